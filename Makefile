@@ -1,0 +1,30 @@
+# Set-up and the main entry points. `make demo` and `make test` create .venv on first use,
+# install the pinned dependencies and the package, and reuse all of it on later runs.
+PYTHON ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: demo test bench venv clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt setup.py setup.cfg package.xml
+	@test -x $(VPY) || $(PYTHON) -m venv $(VENV)
+	@# colcon crawls its base path: keep it out of the virtual environment.
+	@touch $(VENV)/COLCON_IGNORE
+	$(VPY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(VPY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/tdrive demo
+
+test: $(STAMP)
+	$(VPY) -m pytest
+
+bench: $(STAMP)
+	$(VENV)/bin/tdrive bench all
+
+clean:
+	rm -rf $(VENV) build install log *.egg-info
