@@ -1,0 +1,5 @@
+"""The paper's model, pure Python (numpy/scipy, no rclpy): Hertz contact, the friction law of each
+regime, and the radial-preload equilibrium with its inverse (MODEL.md sections 3-5)."""
+from tdrive_control.model.regimes import PAPER_STAGES, REGIMES, Regime, regime_of_stage
+
+__all__ = ['PAPER_STAGES', 'REGIMES', 'Regime', 'regime_of_stage']
