@@ -15,6 +15,8 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@touch $(VENV)/COLCON_IGNORE
 	$(VPY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	$(VPY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@# setup.cfg installs the executables where `ros2 run` looks (lib/tdrive); put them on the venv's PATH too.
+	@for exe in $(VENV)/lib/tdrive/*; do ln -sf ../lib/tdrive/$$(basename $$exe) $(VENV)/bin/; done
 	@touch $(STAMP)
 
 demo: $(STAMP)

@@ -1,8 +1,8 @@
 """The `tdrive` command-line tool: offline work on the model, the plant and the stack.
 
 Every sub-command lives in its own module, which provides `add_arguments(parser)` and
-`run(args) -> int`; the module is imported only when its command runs, so `tdrive --help` stays fast
-and a command that needs rclpy does not make the others pay for it.
+`run(args) -> int`. A command module imports its heavy dependencies (rclpy, matplotlib, the plant)
+inside `run`, so `tdrive --help` stays fast and one command does not make the others pay for them.
 """
 from __future__ import annotations
 

@@ -1,0 +1,206 @@
+"""The friction laws of each regime (paper eq. 3, 10-15, 31-34, 40, 42-47), read dimensionally.
+
+Readings taken (MODEL.md section 4); every coefficient below is dimensionless and every pressure is
+compared with an explicit pressure scale:
+
+- Static, eq. 3: ``mu_s = mu0 (p / p_ref)^(-1/3)``; p is the mean contact pressure, p_ref the
+  pressure at which the rubber's reference coefficient mu0 holds.
+- Adhesion, eq. 42 (printed ``K_a E'' / p^r``): ``mu_a = K_a (E''/E*) (p_ref / p)^r``, r = 0.2.
+- Hysteresis, eq. 43 (printed ``K_h E'' p / E*^2``, already dimensionless once p is a pressure):
+  ``mu_h = K_h (E''/E*) (p / E*)``.
+  E'' is the rubber's loss modulus at the drive's working frequency, a material constant: evaluated
+  at the wheel's own speed it would vanish at rest and with it the adhesion of a wheel standing still.
+- Sliding, eq. 10-15 (eq. 15 as printed is not dimensionless): the elastomer-friction estimate
+  ``mu_v = (grad_z / kappa) G''(w) / |G(w)|`` at the micro-contacts' frequency ``w = v_slip / r``,
+  with a standard-linear-solid (Zener) shear modulus
+  ``G(w) = G_inf + (G_0 - G_inf) i w tau / (1 + i w tau)``.
+- Rolling resistance, eq. 35-40: ``mu_roll = 3/4 v tau / R``.
+- Elastic rolling, eq. 34: with the paper's sliding speed at critical traction,
+  ``v_sliding = mu a / (2R) v`` (text after eq. 27), and ``c -> 0``, eq. 34 reduces to
+  ``mu_e = 6 (1 - nu) / (4 - 3 nu) mu`` with mu the local (static) coefficient: 1.2 mu_s at nu = 0.5.
+- Combined, eq. 44-47 (eq. 46's inner "= ..." read as the sum of its terms):
+  static ``mu_a + mu_h + mu_s``; sliding ``mu_a + mu_h + mu_v``; steady rolling
+  ``mu_a + mu_h + mu_e``; transitional rolling ``mu_a + mu_h + mu_roll``.
+
+The traction-creep law of steady rolling (eq. 31-33) is below as `traction_from_creep` and its
+inverse `creep_from_traction`.
+
+Default constants are plausible for nitrile rubber, with E* fitted to Table 1 (`contact.fit_table1`)
+and p_ref set to the mean pressure of the Table 1 operating point, so the coefficients are near their
+reference values there; they make the combined coefficients grow with the preload (hysteresis wins
+over the falling static and adhesion terms) and order them as the paper's experiment does at equal
+preload: steady rolling above transitional rolling above sliding.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from tdrive_control.model.contact import HertzContact, fit_table1
+from tdrive_control.model.regimes import Regime
+
+TABLE1_E_STAR = fit_table1('point').e_star
+"""E* of the point law fitted to Table 1 (about 0.866 MPa)."""
+
+
+@dataclass(frozen=True)
+class RubberModel:
+    """Constants of the wheel's rubber and surface (MODEL.md section 7: plausible, documented)."""
+
+    e_star: float = TABLE1_E_STAR
+    """Effective contact modulus E* (Pa), eq. 12; fitted to Table 1."""
+    poisson: float = 0.5
+    """Poisson's ratio nu; rubber is nearly incompressible."""
+    relaxation_time: float = 0.05
+    """tau = eta / G_inf (s), eq. 40 and the Zener model."""
+    modulus_ratio: float = 3.0
+    """G_0 / G_inf of the Zener model: short-time over long-time shear modulus."""
+    loss_modulus: float = 0.2e6
+    """E'' (Pa), the loss modulus in eq. 42-43."""
+    mu0: float = 0.41
+    """Reference static coefficient of eq. 3 (the paper: about 0.41)."""
+    reference_pressure: float = 134e3
+    """p_ref (Pa): mean contact pressure at which mu_s = mu0 and mu_a = K_a E''/E*."""
+    k_adhesion: float = 0.65
+    """K_a of eq. 42 (dimensionless in our reading)."""
+    adhesion_exponent: float = 0.2
+    """r of eq. 42."""
+    k_hysteresis: float = 7.0
+    """K_h of eq. 43."""
+    surface_slope: float = 0.02
+    """grad z, the tube wall's micro-slope (eq. 13 reading)."""
+    kappa: float = 2.0
+    """kappa of the elastomer-friction estimate (the paper: about 2)."""
+    micro_contact_size: float = 50e-6
+    """r of eq. 11 (m): the micro-contacts' characteristic size."""
+
+    def __post_init__(self) -> None:
+        for field in fields(self):
+            value = getattr(self, field.name)
+            if not math.isfinite(value) or value < 0.0:
+                raise ValueError(f'{field.name} must be a finite number >= 0, got {value!r}')
+        if not 0.0 <= self.poisson < 0.5 + 1e-12:
+            raise ValueError(f'poisson must be in [0, 0.5], got {self.poisson!r}')
+        if self.modulus_ratio < 1.0:
+            raise ValueError(f'modulus_ratio must be >= 1 (G_0 >= G_inf), got {self.modulus_ratio!r}')
+        for name in ('e_star', 'reference_pressure', 'kappa', 'micro_contact_size'):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f'{name} must be > 0, got {getattr(self, name)!r}')
+
+    @property
+    def shear_modulus(self) -> float:
+        """G_inf (Pa) from E* = 2 G / (1 - nu), exact form of eq. 12 (about E*/4 at nu = 0.5)."""
+        return self.e_star * (1.0 - self.poisson) / 2.0
+
+    def complex_shear_modulus(self, omega):
+        """(G', G'') of the Zener model at angular frequency omega (rad/s)."""
+        wt = np.asarray(omega, dtype=float) * self.relaxation_time
+        g_inf = self.shear_modulus
+        delta = g_inf * (self.modulus_ratio - 1.0)
+        denominator = 1.0 + wt * wt
+        return g_inf + delta * wt * wt / denominator, delta * wt / denominator
+
+
+def mu_static(pressure, rubber: RubberModel):
+    """Eq. 3: mu0 (p / p_ref)^(-1/3); the limit at zero pressure is capped at 10 mu0."""
+    ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, 1e-3)
+    return rubber.mu0 * ratio ** (-1.0 / 3.0)
+
+
+def mu_adhesion(pressure, rubber: RubberModel):
+    """Eq. 42: K_a (E''/E*) (p_ref / p)^r (capped as the pressure goes to zero, like mu_static)."""
+    ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, 1e-3)
+    return rubber.k_adhesion * rubber.loss_modulus / rubber.e_star * ratio ** (-rubber.adhesion_exponent)
+
+
+def mu_hysteresis(pressure, rubber: RubberModel):
+    """Eq. 43: K_h (E''/E*) (p / E*)."""
+    p = np.maximum(np.asarray(pressure, dtype=float), 0.0)
+    return rubber.k_hysteresis * rubber.loss_modulus / rubber.e_star * p / rubber.e_star
+
+
+def mu_sliding_viscous(slip_speed, rubber: RubberModel):
+    """Eq. 10-15 reading: (grad_z / kappa) G''(w) / |G(w)| at w = |v_slip| / r."""
+    omega = np.abs(np.asarray(slip_speed, dtype=float)) / rubber.micro_contact_size
+    storage, loss = rubber.complex_shear_modulus(omega)
+    return rubber.surface_slope / rubber.kappa * loss / np.hypot(storage, loss)
+
+
+def mu_rolling_resistance(speed, rubber: RubberModel, radius: float):
+    """Eq. 40: 3/4 v tau / R."""
+    return 0.75 * np.abs(np.asarray(speed, dtype=float)) * rubber.relaxation_time / radius
+
+
+def mu_elastic_rolling(pressure, rubber: RubberModel):
+    """Eq. 34 at critical traction (see module docstring): 6 (1 - nu) / (4 - 3 nu) mu_s."""
+    nu = rubber.poisson
+    return 6.0 * (1.0 - nu) / (4.0 - 3.0 * nu) * mu_static(pressure, rubber)
+
+
+def friction_coefficient(regime: Regime | str, *, pressure, speed=0.0, slip_speed=0.0,
+                         rubber: RubberModel, radius: float = 0.025):
+    """The combined coefficient of a regime, eq. 44-47 (zero when unloaded).
+
+    pressure: mean contact pressure (Pa); speed: rolling speed (m/s); slip_speed: sliding speed
+    in the contact (m/s, sliding regime only); radius: wheel radius (m).
+    """
+    regime = Regime(regime)
+    if regime is Regime.UNLOADED:
+        return np.zeros_like(np.asarray(pressure, dtype=float))
+    viscoelastic = mu_adhesion(pressure, rubber) + mu_hysteresis(pressure, rubber)
+    if regime is Regime.STATIC:
+        return viscoelastic + mu_static(pressure, rubber)
+    if regime is Regime.SLIDING:
+        return viscoelastic + mu_sliding_viscous(slip_speed, rubber)
+    if regime is Regime.STEADY_ROLLING:
+        return viscoelastic + mu_elastic_rolling(pressure, rubber)
+    return viscoelastic + mu_rolling_resistance(speed, rubber, radius)
+
+
+def friction_coefficient_at_preload(regime: Regime | str, *, preload, contact: HertzContact,
+                                    rubber: RubberModel, speed=0.0, slip_speed=0.0):
+    """`friction_coefficient` with the pressure of the Hertz contact under a radial preload (N)."""
+    return friction_coefficient(regime, pressure=contact.mean_pressure_at_force(preload), speed=speed,
+                                slip_speed=slip_speed, rubber=rubber, radius=contact.radius)
+
+
+def creep_saturation(mu, normal_force, half_width, rubber: RubberModel):
+    """|s| at which the adhesion zone vanishes and the contact slides whole (eq. 32 at F_x = mu F_N).
+
+    s_sat = 3 (4 - 3 nu) mu F_N / (32 G a^2); returned as +inf where there is no contact force, so
+    that the traction is zero there rather than undefined.
+    """
+    nu, g = rubber.poisson, rubber.shear_modulus
+    a2 = np.square(np.asarray(half_width, dtype=float))
+    numerator = 3.0 * (4.0 - 3.0 * nu) * np.asarray(mu, dtype=float) * np.asarray(normal_force, dtype=float)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        saturation = numerator / (32.0 * g * a2)
+    return np.where(saturation > 0.0, saturation, np.inf)
+
+
+def traction_from_creep(creep, *, mu, normal_force, half_width, rubber: RubberModel):
+    """Eq. 31-32 inverted: traction F_x (N) from the creep s = 1 - Omega R / v.
+
+    ``F_x = -sign(s) mu F_N [1 - (1 - min(|s| / s_sat, 1))^3]``: a driving wheel (Omega R > v, s < 0)
+    pushes forward. The law is smooth through zero creep with the slope of eq. 33,
+    ``dF_x/ds = -32 G a^2 / (4 - 3 nu)``, and saturates with zero slope at mu F_N (full sliding).
+    """
+    creep = np.asarray(creep, dtype=float)
+    ratio = np.minimum(np.abs(creep) / creep_saturation(mu, normal_force, half_width, rubber), 1.0)
+    return -np.sign(creep) * np.asarray(mu, dtype=float) * np.asarray(normal_force, dtype=float) * (
+        1.0 - (1.0 - ratio) ** 3)
+
+
+def creep_from_traction(traction, *, mu, normal_force, half_width, rubber: RubberModel):
+    """Eq. 32: the creep s that carries the traction F_x; |F_x| must not exceed mu F_N."""
+    traction = np.asarray(traction, dtype=float)
+    limit = np.asarray(mu, dtype=float) * np.asarray(normal_force, dtype=float)
+    if np.any(np.abs(traction) > limit * (1.0 + 1e-12)):
+        raise ValueError('traction exceeds mu * normal_force: the contact slides whole (no creep solution)')
+    with np.errstate(divide='ignore', invalid='ignore'):
+        used = np.where(limit > 0.0, np.abs(traction) / limit, 0.0)
+    saturation = creep_saturation(mu, normal_force, half_width, rubber)
+    return -np.sign(traction) * np.where(np.isfinite(saturation), saturation, 0.0) * (
+        1.0 - np.cbrt(1.0 - np.minimum(used, 1.0)))
