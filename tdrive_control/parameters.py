@@ -1,0 +1,110 @@
+"""Declared parameters: a default, a unit, an allowed range and a description for each.
+
+One declaration serves three places: scene files and `--set` overrides (validated here), the ROS
+nodes (which turn each declaration into a ParameterDescriptor with a FloatingPointRange or
+IntegerRange), and the docs. A rejected value raises `ParameterError` with a one-line message naming
+the parameter and its allowed range, and nothing is changed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+
+class ParameterError(ValueError):
+    """A parameter value outside its declaration: one line naming the parameter and the range."""
+
+
+@dataclass(frozen=True)
+class Declaration:
+    name: str
+    default: Any
+    unit: str
+    low: float | None
+    high: float | None
+    doc: str
+    choices: tuple[str, ...] = ()
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+    def describe_range(self) -> str:
+        if self.kind is bool:
+            return 'true or false'
+        if self.kind is str:
+            return f"one of {', '.join(self.choices)}" if self.choices else 'a string'
+        unit = f' {self.unit}' if self.unit and self.unit != '1' else ''
+        return f'[{self.low:g}, {self.high:g}]{unit}'
+
+    def validate(self, value: Any) -> Any:
+        """The value converted to the declared type, or ParameterError."""
+        expected = self.kind
+        if expected is bool:
+            if isinstance(value, bool):
+                return value
+            raise ParameterError(f'{self.name}: must be true or false, got {value!r}')
+        if expected is str:
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                raise ParameterError(f'{self.name}: must be {self.describe_range()}, got {value!r}')
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f'{self.name}: must be a number in {self.describe_range()}, got {value!r}')
+        if expected is int:
+            if float(value) != int(value):
+                raise ParameterError(f'{self.name}: must be an integer in {self.describe_range()}, got {value!r}')
+            value = int(value)
+        else:
+            value = float(value)
+        if not math.isfinite(value) or not (self.low <= value <= self.high):
+            raise ParameterError(f'{self.name}: must be in {self.describe_range()}, got {value!r}')
+        return value
+
+
+def param(default: Any, unit: str = '', low: float | None = None, high: float | None = None, doc: str = '',
+          choices: tuple[str, ...] = ()):
+    """A dataclass field carrying its declaration (completed with the field's name by `declarations`)."""
+    return dataclasses.field(default=default, metadata={'unit': unit, 'low': low, 'high': high, 'doc': doc,
+                                                        'choices': choices})
+
+
+def declarations(cls) -> dict[str, Declaration]:
+    """The declarations of a parameter dataclass, by name, in field order."""
+    out = {}
+    for field in dataclasses.fields(cls):
+        meta = field.metadata
+        out[field.name] = Declaration(field.name, field.default, meta.get('unit', ''), meta.get('low'),
+                                      meta.get('high'), meta.get('doc', ''), meta.get('choices', ()))
+    return out
+
+
+def build(cls, values: dict[str, Any], *, prefix: str = ''):
+    """An instance of the parameter dataclass `cls` from the defaults updated by `values`.
+
+    Unknown names and out-of-range values raise ParameterError naming `prefix + name`.
+    """
+    decls = declarations(cls)
+    checked = {}
+    for name, value in values.items():
+        if name not in decls:
+            raise ParameterError(f'{prefix}{name}: unknown parameter (known: {", ".join(decls)})')
+        try:
+            checked[name] = decls[name].validate(value)
+        except ParameterError as error:
+            raise ParameterError(f'{prefix}{error}') from None
+    instance = cls(**checked)
+    check = getattr(instance, 'check', None)
+    if check is not None:
+        try:
+            check()
+        except ParameterError as error:
+            raise ParameterError(f'{prefix}{error}') from None
+    return instance
+
+
+def changed(instance) -> dict[str, Any]:
+    """The fields of a parameter dataclass that differ from their defaults."""
+    return {f.name: getattr(instance, f.name) for f in dataclasses.fields(instance)
+            if getattr(instance, f.name) != f.default}

@@ -1,0 +1,164 @@
+"""The wheel on the tube wall: a radial-spring rubber wheel against a polygonal wall profile.
+
+The rubber is a bed of springs along the wheel's radii (the radial-spring tyre model used for
+tyres enveloping steps and cleats). A ray from the wheel centre at angle psi (from the outward
+radial direction, positive towards +x) whose undeformed length R reaches past the wall is
+compressed by ``delta = R - rho(psi)``, rho the distance to the wall along the ray, and pushes the
+wheel back towards its centre with ``k_r delta dpsi``.
+
+Why this model: on a flat wall it gives the Hertz law of the paper (``F = 4/3 k_r sqrt(2/R) d^1.5``
+for small d, so ``k_r = E* R / sqrt(2)`` reproduces eq. 8 with the E* fitted to Table 1; at the
+Table 1 depth of 3.6 mm it differs from eq. 8 by 0.6 %), and on a step it gives - with no extra
+assumption - the force's inclination beta and its growth as the wheel envelops the edge, for any
+edge shape from a gentle chamfer to a sharp 90 degree step.
+
+The integral over each straight wall segment has a closed form, so the force is exact for the
+polygonal wall (no ray sampling, no ripple as the wheel rolls). With phi = psi - beta_n (beta_n the
+segment normal's angle) and h the centre's distance to the segment's line:
+``int delta cos(phi) dphi = R sin(phi) - h phi`` and ``int delta sin(phi) dphi = -R cos(phi) + h ln cos(phi)``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+SQRT2 = math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A straight piece of wall from (xa, ya) to (xb, yb), left to right, with the wall beyond it
+    (away from the wheel) on the side of its normal (nx, ny)."""
+
+    xa: float
+    ya: float
+    xb: float
+    yb: float
+    nx: float
+    ny: float
+    is_flat: bool
+
+
+@dataclass
+class ContactForce:
+    """The elastic contact force on the wheel and what the sensors and friction laws need of it."""
+
+    normal_force: float
+    """|F|, magnitude of the elastic (spring-bed) force (N)."""
+    sin_beta: float
+    cos_beta: float
+    """Direction of the force's reaction, from the wheel centre towards the wall: (sin b, cos b)."""
+    penetration: float
+    """Largest compression of the rubber (m): what the displacement sensor reads."""
+    step_fraction: float
+    """Share of the force not carried by one flat stretch of wall: 0 on a continuous wall."""
+
+
+NO_CONTACT = ContactForce(0.0, 0.0, 1.0, 0.0, 0.0)
+
+
+def _segment_force(segment: Segment, cx: float, cy: float, radius: float):
+    """(F_out_x, F_out_y, max_penetration) of one segment: the spring-bed force pushing the wall
+    outwards (the wheel gets the opposite); zeros if the segment is out of reach."""
+    nx, ny = segment.nx, segment.ny
+    # distance along the normal from the centre to the segment's line, through a finite end point
+    anchor_x = segment.xa if math.isfinite(segment.xa) else segment.xb
+    h = (anchor_x - cx) * nx + (segment.ya - cy) * ny
+    if h >= radius:
+        return 0.0, 0.0, 0.0
+    # A centre on or past the line would be a wheel crushed flat: keep the window below 90 degrees so the
+    # force stays finite (it is then about 2 k_r R, far beyond any load) and the state can recover.
+    h = max(h, 1e-6 * radius)
+    beta = math.atan2(nx, ny)
+    half_window = math.acos(h / radius)
+    lo, hi = beta - half_window, beta + half_window
+    if math.isfinite(segment.xa):
+        lo = max(lo, math.atan2(segment.xa - cx, segment.ya - cy))
+    if math.isfinite(segment.xb):
+        hi = min(hi, math.atan2(segment.xb - cx, segment.yb - cy))
+    if hi <= lo:
+        return 0.0, 0.0, 0.0
+    a, b = lo - beta, hi - beta
+    along_normal = radius * (math.sin(b) - math.sin(a)) - h * (b - a)
+    along_tangent = -radius * (math.cos(b) - math.cos(a)) + h * (math.log(math.cos(b)) - math.log(math.cos(a)))
+    tx, ty = ny, -nx
+    fx = along_normal * nx + along_tangent * tx
+    fy = along_normal * ny + along_tangent * ty
+    if a <= 0.0 <= b:  # the foot of the perpendicular lies on the segment
+        deepest = radius - h
+    elif a > 0.0:  # the whole segment lies past the foot: its start is nearest
+        deepest = radius - math.hypot(segment.xa - cx, segment.ya - cy)
+    else:
+        deepest = radius - math.hypot(segment.xb - cx, segment.yb - cy)
+    return fx, fy, max(deepest, 0.0)
+
+
+class FlatWallContact:
+    """One continuous wall at y = 0: the closed form of a single infinite segment."""
+
+    def __init__(self, radius: float, contact_modulus: float):
+        self.radius = radius
+        self.spring_density = contact_modulus * radius / SQRT2
+
+    def evaluate(self, x: float, y: float) -> ContactForce:
+        depth = y  # the undeformed wheel top sits at y; the wall at 0
+        if depth <= 0.0:
+            return NO_CONTACT
+        radius = self.radius
+        h = max(radius - depth, 1e-6 * radius)  # see _segment_force
+        window = math.acos(h / radius)
+        force = 2.0 * self.spring_density * (radius * math.sin(window) - h * window)
+        return ContactForce(force, 0.0, 1.0, depth, 0.0)
+
+
+class SteppedWallContact:
+    """A wall of flat stretches joined by step faces inclined at `step_angle` to the axis."""
+
+    def __init__(self, radius: float, contact_modulus: float, edges: tuple[float, ...], step_height: float,
+                 step_angle: float):
+        self.radius = radius
+        self.spring_density = contact_modulus * radius / SQRT2
+        self.segments = self._profile(edges, step_height, step_angle)
+
+    @staticmethod
+    def _profile(edges, step_height, step_angle) -> list[Segment]:
+        sin_a, cos_a = math.sin(step_angle), math.cos(step_angle)
+        run = step_height * cos_a / sin_a  # axial length of each face
+        segments, x, level = [], -math.inf, 0.0
+        for edge in edges:
+            segments.append(Segment(x, level, edge, level, 0.0, 1.0, True))
+            segments.append(Segment(edge, level, edge + run, level - step_height, sin_a, cos_a, False))
+            x, level = edge + run, level - step_height
+        segments.append(Segment(x, level, math.inf, level, 0.0, 1.0, True))
+        return segments
+
+    def evaluate(self, x: float, y: float) -> ContactForce:
+        radius = self.radius
+        cx, cy = x, y - radius
+        total_x = total_y = deepest = largest_flat = total_magnitude = 0.0
+        for segment in self.segments:
+            if segment.xb < cx - radius or segment.xa > cx + radius:
+                continue
+            fx, fy, depth = _segment_force(segment, cx, cy, radius)
+            total_x += fx
+            total_y += fy
+            deepest = max(deepest, depth)
+            magnitude = math.hypot(fx, fy)
+            total_magnitude += magnitude
+            if segment.is_flat:
+                largest_flat = max(largest_flat, magnitude)
+        force = math.hypot(total_x, total_y)
+        if force <= 0.0:
+            return NO_CONTACT
+        k = self.spring_density
+        return ContactForce(k * force, total_x / force, total_y / force, deepest,
+                            1.0 - largest_flat / total_magnitude)
+
+    def wall_height(self, x: float) -> float:
+        """Height of the wall at axial position x (for plots and tests)."""
+        for segment in self.segments:
+            if segment.xa <= x <= segment.xb:
+                if not math.isfinite(segment.xa) or not math.isfinite(segment.xb) or segment.xb == segment.xa:
+                    return segment.ya
+                return segment.ya + (segment.yb - segment.ya) * (x - segment.xa) / (segment.xb - segment.xa)
+        return self.segments[-1].ya
