@@ -32,16 +32,28 @@ class Declaration:
         return type(self.default)
 
     def describe_range(self) -> str:
+        if self.kind is tuple:
+            return f'a list of numbers in [{self.low:g}, {self.high:g}]'
         if self.kind is bool:
             return 'true or false'
         if self.kind is str:
             return f"one of {', '.join(self.choices)}" if self.choices else 'a string'
         unit = f' {self.unit}' if self.unit and self.unit != '1' else ''
-        return f'[{self.low:g}, {self.high:g}]{unit}'
+        low, high = (int(self.low), int(self.high)) if self.kind is int else (self.low, self.high)
+        return f'[{low:g}, {high:g}]{unit}' if self.kind is float else f'[{low}, {high}]{unit}'
 
     def validate(self, value: Any) -> Any:
         """The value converted to the declared type, or ParameterError."""
         expected = self.kind
+        if expected is tuple:
+            if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__'):
+                raise ParameterError(f'{self.name}: must be {self.describe_range()}, got {value!r}')
+            items = tuple(value)
+            for item in items:
+                if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item) \
+                        or not (self.low <= item <= self.high):
+                    raise ParameterError(f'{self.name}: must be {self.describe_range()}, got {value!r}')
+            return tuple(float(item) for item in items)
         if expected is bool:
             if isinstance(value, bool):
                 return value

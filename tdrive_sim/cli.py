@@ -13,6 +13,7 @@ import sys
 # name -> (module, one-line help)
 COMMANDS = {
     'demo': ('tdrive_sim.demo', 'fit the contact law to Table 1 and show what the model computes'),
+    'sim': ('tdrive_sim.sim_command', 'run a scene in one process, without ROS'),
     'bench': ('tdrive_sim.bench', 'run a benchmark and write its report'),
 }
 

@@ -19,6 +19,7 @@ segment normal's angle) and h the centre's distance to the segment's line:
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -119,6 +120,8 @@ class SteppedWallContact:
         self.radius = radius
         self.spring_density = contact_modulus * radius / SQRT2
         self.segments = self._profile(edges, step_height, step_angle)
+        # segments are ordered along x: the wheel reaches those ending after x - R and starting before x + R
+        self._ends = [segment.xb for segment in self.segments]
 
     @staticmethod
     def _profile(edges, step_height, step_angle) -> list[Segment]:
@@ -136,9 +139,11 @@ class SteppedWallContact:
         radius = self.radius
         cx, cy = x, y - radius
         total_x = total_y = deepest = largest_flat = total_magnitude = 0.0
-        for segment in self.segments:
-            if segment.xb < cx - radius or segment.xa > cx + radius:
-                continue
+        segments = self.segments
+        for index in range(bisect.bisect_left(self._ends, cx - radius), len(segments)):
+            segment = segments[index]
+            if segment.xa > cx + radius:
+                break
             fx, fy, depth = _segment_force(segment, cx, cy, radius)
             total_x += fx
             total_y += fy

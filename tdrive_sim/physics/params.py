@@ -42,8 +42,8 @@ class PlantParams:
     # --- tube ----------------------------------------------------------------------------------
     step_count: int = param(3, '1', 0, 10, 'inter-stage steps; 0 is one continuous tube')
     step_height: float = param(0.004, 'm', 0.0, 0.1, 'radial step of the wall at each transition')
-    first_step: float = param(0.03, 'm', -1.0, 10.0, 'axial position of the first step edge')
-    step_spacing: float = param(0.045, 'm', 1e-3, 10.0, 'axial distance between step edges')
+    first_step: float = param(0.025, 'm', -1.0, 10.0, 'axial position of the first step edge')
+    step_spacing: float = param(0.04, 'm', 1e-3, 10.0, 'axial distance between step edges')
     step_angle: float = param(45 * DEG, 'rad', 1 * DEG, 90 * DEG,
                               'inclination of the step face to the axis (90 deg: a sharp step)')
     # --- rubber contact (the plant's truth; the controller has its own model) ------------------
@@ -69,7 +69,7 @@ class PlantParams:
     motor_torque_max: float = param(1.0, 'N m', 0.0, 100.0, 'torque limit of the drive motor at the wheel')
     speed_gain: float = param(2.0, 'N m s/rad', 1e-4, 1e3, 'proportional gain of the speed loop')
     speed_integral_time: float = param(0.05, 's', 1e-4, 100.0, 'integral time of the speed loop')
-    travel: float = param(0.16, 'm', 1e-3, 100.0, 'axial travel at which the deployment is complete')
+    travel: float = param(0.13, 'm', 1e-3, 100.0, 'axial travel at which the deployment is complete')
 
     def check(self) -> None:
         """Relations between parameters that single ranges cannot state."""

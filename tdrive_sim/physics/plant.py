@@ -140,6 +140,8 @@ class PlantModel:
         self.arm_weight = p.hub_mass * p.gravity if self.has_gravity else 0.0
         self.stop_damping = 2.0 * 0.7 * math.sqrt(p.stop_stiffness * p.hub_mass)
         self.carriage_stop_damping = 2.0 * 0.7 * math.sqrt(p.stop_stiffness * p.carriage_mass)
+        self._cache_key = None
+        self._cache_value = None
         self.jacobian_key = None
         """Label of the stiff structure of the state of the last `rhs` call (see integrators.Ros2)."""
         self.drive_enabled = True
@@ -167,7 +169,16 @@ class PlantModel:
         state[Y] = p.hub_retracted - p.return_preload / p.stop_stiffness
         return state
 
-    def _forces(self, t, s, thrust_command):
+    def _forces(self, t, s):
+        # One-entry cache: a step's last state is observed, then becomes the next step's first stage.
+        key = (t, *s)
+        if key == self._cache_key:
+            return self._cache_value
+        value = self._compute_forces(t, s)
+        self._cache_key, self._cache_value = key, value
+        return value
+
+    def _compute_forces(self, t, s):
         p = self.params
         x, v, _theta, omega, y, u, thrust, q, e = s
         R = p.wheel_radius
@@ -235,7 +246,7 @@ class PlantModel:
         p = self.params
         x, v, _theta, omega, y, u, thrust, q, e = s
         (_contact, f_n, traction, wheel_fx, wheel_fy, radial_push, torque, command, error, q_rate, _v_roll,
-         _mu, _creep, _sat, _arm) = self._forces(t, s, thrust_command)
+         _mu, _creep, _sat, _arm) = self._forces(t, s)
         R = p.wheel_radius
         # carriage: contact's axial force against load and gravity; stowed stop at x = 0
         axial = wheel_fx - self.resistance - p.carriage_damping * v
@@ -271,7 +282,7 @@ class PlantModel:
         """Forces, sensor quantities and the true regime of a state."""
         p = self.params
         (contact, f_n, traction, _fx, wheel_fy, _push, torque, _command, _error, _q_rate, v_roll,
-         mu, creep, saturation, arm) = self._forces(t, s, s[THRUST])
+         mu, creep, saturation, arm) = self._forces(t, s)
         v_slip = s[OMEGA] * p.wheel_radius - (s[V] * contact.cos_beta - s[U] * contact.sin_beta)
         regime = self.true_regime(contact, f_n, creep, saturation, v_roll, s)
         return Observation(t=t, contact=contact, normal_force=f_n, traction=traction, preload=-wheel_fy,

@@ -1,0 +1,148 @@
+"""The plant stepped at the control period: what the plant node and the offline loop drive.
+
+`PlantSimulator.step(thrust_command)` advances the plant by one control period with the thrust
+command held (zero-order hold), with the fixed-step ROS2 method or, for comparison, with a
+`scipy.integrate.solve_ivp` method restarted every tick. It never raises and never lets a NaN out:
+a step whose result is not finite leaves the last finite state in place and sets `failure`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from tdrive_control.model.regimes import Regime
+from tdrive_sim.physics.integrators import Ros2
+from tdrive_sim.physics.params import PlantParams
+from tdrive_sim.physics.plant import N_STATES, OMEGA, THETA, THRUST, V, X, Observation, PlantModel
+from tdrive_sim.physics.sensors import SensorModel, SensorParams, SensorSample
+
+STATE_SCALES = (1e-3, 1e-3, 1.0, 0.1, 1e-3, 1e-3, 1.0, 1e-4, 0.1)
+"""Typical magnitude of each state, for the finite-difference Jacobian's increments."""
+
+SOLVE_IVP_METHODS = ('RK45', 'DOP853', 'Radau', 'BDF', 'LSODA')
+INTEGRATORS = ('ros2',) + SOLVE_IVP_METHODS
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth of one sample, for scoring only (never read by the control nodes)."""
+
+    stamp: float
+    regime: Regime
+    stage: int
+    """The paper's stage number (1-6): steady rolling is 4 before the first transition, 6 after."""
+    position: float
+    velocity: float
+    preload: float
+    normal_force: float
+    traction: float
+    mu: float
+    thrust: float
+    embedment: float
+    torque_saturated: bool
+
+
+class PlantSimulator:
+    def __init__(self, plant: PlantParams, sensors: SensorParams | None = None, *, period: float = 1e-3,
+                 integrator: str = 'ros2', substeps: int = 1, jacobian_interval: int = 20,
+                 rtol: float = 1e-6, atol: float | None = None):
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
+        if not (math.isfinite(period) and period > 0.0):
+            raise ValueError(f'period must be a finite number of seconds > 0, got {period!r}')
+        self.model = PlantModel(plant)
+        self.sensor_model = SensorModel(sensors or SensorParams(noise=False))
+        self.period = period
+        self.integrator = integrator
+        self.substeps = substeps
+        self.rtol = rtol
+        self.atol = np.asarray(STATE_SCALES) * 1e-6 if atol is None else atol
+        self.ros2 = Ros2(STATE_SCALES, jacobian_interval, jacobian_key=lambda: self.model.jacobian_key)
+        self.rhs_calls_ivp = 0
+        self.time = 0.0
+        self.ticks = 0
+        self.state = np.array(self.model.initial_state())
+        self.thrust_command = 0.0
+        self.failure: str | None = None
+        self.transitions_done = 0
+        self._in_transition = False
+        self._observation: Observation | None = None
+
+    @property
+    def deployed(self) -> bool:
+        return not self.model.drive_enabled
+
+    @property
+    def rhs_calls(self) -> int:
+        return self.ros2.rhs_calls + self.rhs_calls_ivp
+
+    def _advance(self, command: float) -> np.ndarray:
+        model = self.model
+        t0, h = self.time, self.period
+        if self.integrator == 'ros2':
+            def fun(t, s):
+                return model.rhs(t, s, command)
+            y = self.state
+            sub = h / self.substeps
+            for k in range(self.substeps):
+                y = self.ros2.step(fun, t0 + k * sub, y, sub)
+            return y
+
+        def fun_ivp(t, s):
+            self.rhs_calls_ivp += 1
+            return model.rhs(t, s, command)
+        result = solve_ivp(fun_ivp, (t0, t0 + h), self.state, method=self.integrator, rtol=self.rtol, atol=self.atol)
+        if not result.success:
+            return np.full(N_STATES, np.nan)
+        return result.y[:, -1]
+
+    def step(self, thrust_command: float) -> None:
+        """Advance one control period with the thrust command held. Non-finite commands are the
+        caller's to reject; here they count as zero thrust, so nothing non-finite enters the state."""
+        if self.failure is not None:
+            return
+        command = float(thrust_command) if math.isfinite(thrust_command) else 0.0
+        self.thrust_command = command
+        try:
+            with np.errstate(all='ignore'):
+                new_state = self._advance(command)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as error:
+            new_state, reason = None, f'integration failed at t = {self.time:.4f} s: {error}'
+        else:
+            reason = f'state not finite at t = {self.time + self.period:.4f} s'
+        if new_state is None or not np.all(np.isfinite(new_state)):
+            self.failure = reason
+            return
+        self.state = new_state
+        self.ticks += 1
+        self.time = self.ticks * self.period
+        self._observation = None
+        if self.model.drive_enabled and self.state[X] >= self.model.params.travel:
+            self.model.drive_enabled = False  # deployment complete: the speed set point returns to zero
+            self.ros2.reset()
+        regime = self.observation().regime
+        if regime is Regime.TRANSITIONAL_ROLLING:
+            self._in_transition = True
+        elif self._in_transition and regime is Regime.STEADY_ROLLING:
+            self._in_transition = False
+            self.transitions_done += 1
+
+    def observation(self) -> Observation:
+        if self._observation is None:
+            self._observation = self.model.observe(self.time, self.state)
+        return self._observation
+
+    def sensors(self) -> SensorSample:
+        o, s = self.observation(), self.state
+        return self.sensor_model.read(self.time, (s[X], s[V], s[THETA], s[OMEGA], o.arm_angle, o.embedment,
+                                                  o.preload))
+
+    def truth(self) -> Truth:
+        o, s = self.observation(), self.state
+        stage = {Regime.UNLOADED: 1, Regime.STATIC: 2, Regime.SLIDING: 3, Regime.TRANSITIONAL_ROLLING: 5}.get(
+            o.regime, 6 if self.transitions_done else 4)
+        return Truth(self.time, o.regime, stage, float(s[X]), float(s[V]), o.preload, o.normal_force, o.traction,
+                     o.mu, float(s[THRUST]), o.embedment, o.torque_saturated)

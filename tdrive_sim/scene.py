@@ -1,0 +1,187 @@
+"""Scenes: ROS parameter files (``node_name: ros__parameters: ...``) that state only what differs
+from the defaults, read the same way by `ros2 run ... --params-file`, `tdrive sim` and the tests.
+
+The plant node's parameters are flat: the `PlantParams` fields, the `RunParams` fields, and the
+`SensorParams` fields under ``sensors.`` (a nested ``sensors:`` map in YAML). Other nodes' sections
+are kept as they are for those nodes (`Scene.node_parameters`). `--set name=value` overrides a plant
+parameter; ``node.name=value`` one of another node.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from tdrive_control.parameters import ParameterError, build, declarations, param
+from tdrive_sim.physics.params import PlantParams
+from tdrive_sim.physics.sensors import SensorParams
+from tdrive_sim.physics.simulator import INTEGRATORS
+
+PLANT_NODE = 'plant'
+SENSOR_PREFIX = 'sensors.'
+REPO_SCENES = Path(__file__).resolve().parents[1] / 'config' / 'scenes'
+
+
+@dataclass(frozen=True)
+class RunParams:
+    """How a scene runs: its length, rate, integrator and (without a controller) its thrust."""
+
+    duration: float = param(30.0, 's', 1e-3, 86400.0, 'sim time the scene runs for')
+    rate: float = param(1000.0, 'Hz', 1.0, 20000.0, 'sensor sample and control rate')
+    integrator: str = param('ros2', '', doc='plant integrator', choices=INTEGRATORS)
+    substeps: int = param(1, '1', 1, 1000, 'integrator steps per control period')
+    thrust_times: tuple = param((), 's', 0.0, 86400.0,
+                                'open-loop thrust profile: times (used when no controller runs)')
+    thrust_values: tuple = param((), 'N', 0.0, 1e5, 'open-loop thrust profile: thrust at thrust_times')
+    real_time_factor: float = param(1.0, '1', 0.0, 1000.0, 'plant node: sim speed over wall speed; 0 = free run')
+    command_timeout: float = param(0.1, 's', 1e-3, 60.0,
+                                   'plant node: commands older than this are stale: hold thrust, stop the drive')
+    publish_clock: bool = param(True, '', doc='plant node: publish /clock (sim time)')
+
+    def check(self) -> None:
+        if len(self.thrust_times) != len(self.thrust_values):
+            raise ParameterError(f'thrust_values: must have as many entries as thrust_times '
+                                 f'({len(self.thrust_times)}), got {len(self.thrust_values)}')
+        if any(b <= a for a, b in zip(self.thrust_times, self.thrust_times[1:])):
+            raise ParameterError('thrust_times: must increase strictly')
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate
+
+    def open_loop_thrust(self, t: float) -> float:
+        """The profile, linear between its points and constant beyond them (0 N without one)."""
+        times, values = self.thrust_times, self.thrust_values
+        if not times:
+            return 0.0
+        if t <= times[0]:
+            return values[0]
+        for (t0, v0), (t1, v1) in zip(zip(times, values), zip(times[1:], values[1:])):
+            if t <= t1:
+                return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+        return values[-1]
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    path: Path | None
+    plant: PlantParams
+    sensors: SensorParams
+    run: RunParams
+    node_parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """ros__parameters of the other nodes, by node name."""
+
+    def plant_parameters(self) -> dict[str, Any]:
+        """The plant node's parameters as flat ROS names (all of them, defaults included)."""
+        out = {name: getattr(self.plant, name) for name in declarations(PlantParams)}
+        out.update({name: getattr(self.run, name) for name in declarations(RunParams)})
+        out.update({SENSOR_PREFIX + name: getattr(self.sensors, name) for name in declarations(SensorParams)})
+        return out
+
+
+def plant_declarations():
+    """Every plant-node parameter's declaration, by its flat ROS name."""
+    out = dict(declarations(PlantParams))
+    out.update(declarations(RunParams))
+    out.update({SENSOR_PREFIX + name: d for name, d in declarations(SensorParams).items()})
+    return out
+
+
+def available_scenes() -> list[str]:
+    return sorted({path.stem for directory in _scene_dirs() for path in directory.glob('*.yaml')})
+
+
+def _scene_dirs() -> list[Path]:
+    """Where shipped scenes live: the source tree, and the installed share directory of a sourced
+    ROS workspace (found through the ament index, as `ros2 run` finds the package)."""
+    dirs = [REPO_SCENES]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        dirs.append(Path(get_package_share_directory('tdrive')) / 'config' / 'scenes')
+    except (ImportError, LookupError, OSError):  # no ament index, or the package is not in it
+        pass
+    return [d for d in dirs if d.is_dir()]
+
+
+def resolve_scene(name_or_path: str) -> Path:
+    """A scene file from a path, or from a bare name among the shipped scenes."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    for directory in _scene_dirs():
+        candidate = directory / f'{name_or_path}.yaml'
+        if candidate.is_file():
+            return candidate
+    raise ParameterError(f'scene: no file {name_or_path!r} and no shipped scene of that name '
+                         f'(shipped: {", ".join(available_scenes()) or "none"})')
+
+
+def _flatten(prefix: str, mapping: dict) -> dict[str, Any]:
+    out = {}
+    for key, value in mapping.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            out.update(_flatten(name + '.', value))
+        else:
+            out[name] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """'name=value' with the value read as YAML (numbers, true/false, [lists], strings)."""
+    if '=' not in text:
+        raise ParameterError(f'--set: expected name=value, got {text!r}')
+    name, raw = text.split('=', 1)
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        raise ParameterError(f'--set {name}: cannot read the value {raw!r}') from None
+    if isinstance(value, str):
+        try:  # YAML 1.1 reads '2e6' as a string; a user means the number
+            value = float(value)
+        except ValueError:
+            pass
+    return name.strip(), tuple(value) if isinstance(value, list) else value
+
+
+def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
+    """Read and validate a scene; `overrides` are 'name=value' strings (see module docstring)."""
+    path = resolve_scene(name_or_path)
+    try:
+        document = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as error:
+        raise ParameterError(f'scene {path}: not valid YAML ({str(error).splitlines()[0]})') from None
+    if not isinstance(document, dict):
+        raise ParameterError(f'scene {path}: expected a map of node names to ros__parameters')
+    sections: dict[str, dict[str, Any]] = {}
+    for node, body in document.items():
+        if not isinstance(body, dict) or set(body) != {'ros__parameters'} or not isinstance(body['ros__parameters'],
+                                                                                           dict):
+            raise ParameterError(f'scene {path}: section {node!r} must hold exactly one ros__parameters map')
+        sections[node] = _flatten('', body['ros__parameters'])
+    plant_values = sections.pop(PLANT_NODE, {})
+    known = plant_declarations()
+    for text in overrides:
+        name, value = parse_override(text)
+        node, _, short = name.partition('.')
+        if name in known or node not in sections:
+            plant_values[name] = value  # an unknown name is reported below
+        else:
+            sections[node][short] = value
+    for name in plant_values:
+        if name not in known:
+            raise ParameterError(f'{name}: unknown parameter (plant parameters: `tdrive sim --list-parameters`; '
+                                 f'another node\'s: NODE.NAME with NODE one of {", ".join(sections) or "none here"})')
+    plant_fields = set(declarations(PlantParams))
+    run_fields = set(declarations(RunParams))
+    plant = build(PlantParams, {k: v for k, v in plant_values.items() if k in plant_fields})
+    run = build(RunParams, {k: v for k, v in plant_values.items() if k in run_fields})
+    sensors = build(SensorParams, {k[len(SENSOR_PREFIX):]: v for k, v in plant_values.items()
+                                   if k.startswith(SENSOR_PREFIX)}, prefix=SENSOR_PREFIX)
+    if not math.isfinite(run.duration * run.rate) or run.duration * run.rate > 1e8:
+        raise ParameterError('duration: too many control ticks at this rate (at most 1e8)')
+    return Scene(path.stem, path, plant, sensors, run, sections)

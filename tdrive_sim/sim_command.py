@@ -1,0 +1,64 @@
+"""`tdrive sim SCENE [--set name=value ...] [--json FILE]`: a scene in one process, without ROS."""
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('scene', nargs='?', help='scene file or shipped scene name (e.g. prototype)')
+    parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                        help='override a scene parameter (repeatable); sensors.NAME for a sensor parameter')
+    parser.add_argument('--json', metavar='FILE', help='write the summary as JSON to FILE')
+    parser.add_argument('--list-parameters', action='store_true', help='list the plant parameters and exit')
+    parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from tdrive_control.parameters import ParameterError
+    from tdrive_sim.cli import UsageError
+    from tdrive_sim.offline import run_scene, stderr_progress
+    from tdrive_sim.scene import load_scene, plant_declarations
+
+    if args.list_parameters:
+        for name, decl in plant_declarations().items():
+            print(f'{name:32} {decl.default!s:>14}  {decl.describe_range():32} {decl.doc}')
+        return 0
+    if not args.scene:
+        raise UsageError('a scene is required (a file, or one of the shipped names)')
+    try:
+        scene = load_scene(args.scene, args.set)
+    except ParameterError as error:
+        raise UsageError(str(error)) from None
+    summary, _record = run_scene(scene, None if args.quiet else stderr_progress(f'tdrive sim {scene.name}'))
+    if not args.quiet:
+        print(file=sys.stderr)
+    print(format_summary(summary))
+    if args.json:
+        with open(args.json, 'w', encoding='utf-8') as stream:
+            json.dump(summary, stream, indent=2)
+    return 0 if summary['status'] != 'error' else 1
+
+
+def format_summary(summary: dict) -> str:
+    lines = [f"scene {summary['scene']}: {summary['status']} after {summary['sim_time_s']:.2f} s of sim time "
+             f"in {summary['wall_time_s']:.2f} s ({summary['sim_time_s'] / max(summary['wall_time_s'], 1e-9):.0f}x "
+             f"real time); progress {summary['progress']:.0%}",
+             f"slip events {summary['slip_events']}, jam events {summary['jam_events']}, thrust mean "
+             f"{summary['thrust_mean_N']:.1f} N, max {summary['thrust_max_N']:.1f} N"]
+    if summary.get('failure'):
+        lines.append(f"failure: {summary['failure']}")
+    for k, tr in enumerate(summary['transitions'], 1):
+        lines.append(f"transition {k}: from {tr['t_s']:.2f} s to {tr['end_s']:.2f} s, preload peak "
+                     f"{tr['preload_peak_N']:.1f} N, speed {tr['speed_min_mm_s']:.2f} to {tr['speed_max_mm_s']:.2f} mm/s")
+    lines.append('Table 1 (extreme per stage): ours / paper')
+    for stage, row in summary['table1'].items():
+        if row is None:
+            lines.append(f'  stage {stage}: not reached')
+            continue
+        cells = ', '.join(f"{key.split('_')[0]} {cell['value']:.3f} / {cell['paper']:.3f} ({cell['relative_error']:+.0%})"
+                          for key, cell in row.items())
+        lines.append(f'  stage {stage}: {cells}')
+    return '\n'.join(lines)
