@@ -146,6 +146,8 @@ class PlantModel:
         """Label of the stiff structure of the state of the last `rhs` call (see integrators.Ros2)."""
         self.drive_enabled = True
         """Cleared when the deployment completes: the speed set point then returns to zero."""
+        self.drive_held = False
+        """Set by the plant node while thrust commands are stale: the speed set point is zero."""
 
     # --- pieces shared by the right-hand side and the observation ---------------------------------
     def arm_angle(self, y: float) -> float:
@@ -156,7 +158,7 @@ class PlantModel:
     def speed_reference(self, t: float) -> float:
         """Wheel spin set point (rad/s): a smooth ramp from drive_start over drive_ramp."""
         p = self.params
-        if not self.drive_enabled or t <= p.drive_start:
+        if not self.drive_enabled or self.drive_held or t <= p.drive_start:
             return 0.0
         r = min((t - p.drive_start) / p.drive_ramp, 1.0)
         return p.drive_speed / p.wheel_radius * r * r * (3.0 - 2.0 * r)

@@ -79,6 +79,12 @@ class PlantSimulator:
     def rhs_calls(self) -> int:
         return self.ros2.rhs_calls + self.rhs_calls_ivp
 
+    def hold_drive(self, hold: bool) -> None:
+        """Stop the drive (speed set point zero) while `hold`; resume the scene's profile after."""
+        if hold != self.model.drive_held:
+            self.model.drive_held = hold
+            self.ros2.reset()  # the set point jumps: the lagged Jacobian no longer describes the step
+
     def _advance(self, command: float) -> np.ndarray:
         model = self.model
         t0, h = self.time, self.period
