@@ -1,0 +1,472 @@
+"""Radial-preload equilibrium of the drive wheel and its inverse (paper eq. 48-55, MODEL.md section 5).
+
+The equations
+-------------
+Steady state (same surface), eq. 48-50::
+
+    F_y = sqrt((cos(alpha) F_p)^2 - (mu (F_y - F_t - F_z2) + F_gz)^2)                       (50)
+
+Transitional state (over a step), eq. 51-54; eq. 52 restates eq. 49 and is superseded by eq. 53,
+so the reading taken is eq. 54::
+
+    F_y = sqrt((cos(alpha) F_p)^2 - ((F_y - F_t cos(gamma) - F_z2) mu cos(beta) + F_gz)^2)    (54)
+
+F_p is the preload motor's thrust, alpha the angle between the thrust and the arm's horizontal
+component, F_y the radial preload at the wheel, F_t and F_z2 the force components of the wheel's
+equilibrium, F_gz gravity (zero in orbit), beta the inclination at the contact point on the step and
+gamma the clamping angle of the elastic force. With beta = gamma = 0, eq. 54 is eq. 50 exactly
+(cos 0 = 1 exactly in floating point), so one function serves both.
+
+With P = cos(alpha) F_p, k = mu cos(beta), c = F_gz - k (F_t cos(gamma) + F_z2) and the tangential
+force T(F_y) = k F_y + c, both read F_y = sqrt(P^2 - T^2) with F_y >= 0, that is the quadratic::
+
+    (1 + k^2) F_y^2 + 2 k c F_y + c^2 - P^2 = 0,
+    F_y = (-k c +- sqrt((1 + k^2) P^2 - c^2)) / (1 + k^2).
+
+Written as F_y = g(F_y), plain fixed-point iteration has |g'| = k |T| / F_y, about k^2: it diverges
+for mu above 1, where the closed form still finds the root (tested).
+
+Which root
+----------
+The physical root is the '+' root. It continues the load-free answer P / sqrt(1 + k^2) at c = 0
+(where the '-' root is negative), and it is the only root on which the preload rises with the thrust:
+differentiating the quadratic gives dF_y/dP = P / (+-sqrt(discriminant)), positive on the '+' root
+and negative on the '-' root. The two roots meet at the vertex F_0 = -k c / (1 + k^2).
+
+Feasibility, and how it is reported
+-----------------------------------
+An equilibrium exists exactly when the thrust reaches `minimum_thrust`:
+
+- k c <= 0 (the vertex is at F_0 >= 0): the discriminant must be >= 0, i.e. P >= |c| / sqrt(1 + k^2);
+  at that thrust the two roots touch (tangency) at F_y = F_0. Less thrust cannot hold the wheel.
+- k c > 0 (the vertex is at a negative preload): the '+' root must be >= 0, i.e. P >= c; at that
+  thrust the preload is zero (lift-off). Less thrust would need a negative preload.
+
+Both limits are compared with a relative margin of 1e-12: a thrust that falls short by less than that
+(rounding of the inputs) is answered with the limit's root, whose residual is below 2e-12.
+
+- Scalar calls (every argument a real number) return a float, or raise `InfeasibleEquilibrium` with a
+  one-line message that names the cause and the thrust needed.
+- Array calls (any argument an array or a list; all broadcast together) never raise for infeasible
+  elements and never return NaN: they return a `numpy.ma.MaskedArray` whose mask is True where no
+  equilibrium exists, with 0.0 as the data under the mask. Test it with
+  `numpy.ma.getmaskarray(result)`; `result.filled(x)` gives a plain array.
+
+Invalid input raises a plain `ValueError` (scalar and array calls alike) whose one-line message names
+the parameter and its allowed range. alpha outside [0, 90 deg) is invalid input, not an infeasible
+equilibrium: it is a property of the arm's geometry alone, and at 90 deg the thrust has no component
+along the arm (cos alpha = 0), so the inverse is singular there. The ranges: forces (thrust, preload,
+F_t, F_z2, F_gz) of magnitude at most 1e15 N (thrust and preload >= 0), mu in [0, 1e6], alpha in
+[0, pi/2), beta and gamma in [0, pi/2] (radians). The bounds are far beyond any device; they keep every
+intermediate finite.
+
+Numerics
+--------
+The '+' root is evaluated in the form that adds terms of equal sign, scaled by P so that neither tiny
+nor huge thrusts underflow or overflow:
+
+- k c <= 0: with u = |c| / (sqrt(1 + k^2) P), F_y = (P sqrt(1 - u^2) - k c / sqrt(1 + k^2)) / sqrt(1 + k^2);
+  both terms are >= 0.
+- k c > 0: the textbook form would subtract k c from the square root and cancel; the product of the
+  roots gives instead, with r = c / P, F_y = P (1 - r^2) / (k r + sqrt(1 - r^2 + k^2)).
+
+This keeps the relative residual |F_y^2 + T^2 - P^2| / P^2 at a few 1e-16 over the whole domain
+(target 1e-9). The scalar path uses the math module on Python floats; the array path runs the same
+operations in the same order with numpy, in place, so the two agree to the last bit where the
+library functions (cos) agree.
+
+The inverse
+-----------
+`required_thrust` is explicit: F_p = hypot(F_y, k F_y + c) / cos(alpha) (singular as alpha -> 90 deg).
+A wanted preload below the vertex F_0 lies on the unphysical '-' branch: the thrust formula returns a
+thrust, but at that thrust the physical equilibrium is a different, larger preload. Such preloads are
+infeasible (raised for scalars, masked for arrays; a preload short of the vertex by less than the
+relative margin 1e-12, as rounding leaves the tangency root, is answered), so that
+``radial_preload(thrust=required_thrust(preload=F, ...), ...) == F`` wherever `required_thrust` answers.
+The round trip is exact to rounding; its relative error is the rounding of the thrust (1e-16) times
+the condition number P^2 / (F_y sqrt(discriminant)), which grows without bound at the vertex: near
+it no floating-point algorithm can recover F_y from a rounded thrust to 1e-9.
+
+Eq. 55: friction that depends on the preload
+--------------------------------------------
+Once mu depends on F_y through the contact pressure (eq. 3, 55), the equilibrium is one scalar
+nonlinear equation. `radial_preload_coupled` writes it as rho(F_y) = P with
+rho(F_y) = hypot(F_y, T(F_y)), the thrust component that holds preload F_y. Every root lies in
+[0, P] (F_y <= rho(F_y)). The physical root generalizes the '+' root: rho rises through P there. The
+solver minimizes rho over [0, P] (bounded Brent); if the minimum exceeds P, no equilibrium exists.
+Otherwise rho - P changes sign on [argmin, P] and `scipy.optimize.brentq` finds the root to
+|F_y - F_y*| <= xtol + rtol |F_y*|. This assumes rho has one minimum on [0, P]: true for constant mu
+(rho^2 is a convex quadratic) and for the falling power laws of eq. 3.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = [
+    'InfeasibleEquilibrium',
+    'minimum_thrust',
+    'radial_preload',
+    'radial_preload_coupled',
+    'required_thrust',
+]
+
+FORCE_LIMIT = 1e15
+"""Largest force magnitude accepted (N): far beyond any device, small enough that nothing overflows."""
+MU_LIMIT = 1e6
+"""Largest friction coefficient accepted."""
+HOLD_RTOL = 1e-12
+"""Relative margin by which a thrust may fall short of `minimum_thrust` and still be answered."""
+
+_HALF_PI = math.pi / 2
+_HOLD = 1.0 - HOLD_RTOL
+_cos = math.cos  # bound once: the scalar path saves the attribute lookups
+_sqrt = math.sqrt
+
+
+class InfeasibleEquilibrium(ValueError):
+    """No equilibrium exists for these inputs (scalar calls). The message is one line with the cause."""
+
+
+# ---------------------------------------------------------------------------------------------------
+# Input checks
+
+
+# name -> (low, high, the allowed range in words). Every range is closed except alpha's, which is
+# open at 90 deg.
+_RANGES = {
+    'thrust': (0.0, FORCE_LIMIT, 'a finite force in [0, 1e15] N'),
+    'preload': (0.0, FORCE_LIMIT, 'a finite force in [0, 1e15] N'),
+    'f_t': (-FORCE_LIMIT, FORCE_LIMIT, 'a finite force in [-1e15, 1e15] N'),
+    'f_z2': (-FORCE_LIMIT, FORCE_LIMIT, 'a finite force in [-1e15, 1e15] N'),
+    'f_gz': (-FORCE_LIMIT, FORCE_LIMIT, 'a finite force in [-1e15, 1e15] N'),
+    'mu': (0.0, MU_LIMIT, 'a friction coefficient in [0, 1e6]'),
+    'alpha': (0.0, _HALF_PI, 'an angle in [0, 90) deg, in radians [0, pi/2); at 90 deg the thrust has '
+                             'no component along the arm (cos alpha = 0) and the inverse is singular'),
+    'beta': (0.0, _HALF_PI, 'an angle in [0, 90] deg, in radians [0, pi/2]'),
+    'gamma': (0.0, _HALF_PI, 'an angle in [0, 90] deg, in radians [0, pi/2]'),
+}
+
+
+def _bad_value(name: str, value) -> ValueError:
+    shown = f'{value!r}'
+    if name in ('alpha', 'beta', 'gamma') and isinstance(value, float) and math.isfinite(value):
+        shown = f'{value!r} rad ({math.degrees(value):.6g} deg)'
+    return ValueError(f'{name} must be {_RANGES[name][2]}; got {shown}')
+
+
+def _in_range(name: str, value):
+    """value (a float or an array) within its range; NaN is never within."""
+    low, high, _ = _RANGES[name]
+    return (low <= value) & ((value < high) if name == 'alpha' else (value <= high))
+
+
+def _checked_scalars(**values: float) -> None:
+    """Raise the ValueError of the first value outside its range (NaN fails every comparison)."""
+    for name, value in values.items():
+        if not _in_range(name, value):
+            raise _bad_value(name, value)
+
+
+def _checked_array(name: str, value) -> np.ndarray:
+    """value as a float64 array, checked against its range with two reductions (no temporaries)."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.size:
+        # min and max propagate NaN, which then fails the range test like any value outside.
+        if not _in_range(name, np.array([array.min(), array.max()])).all():
+            first_bad = array.reshape(-1)[np.argmin(_in_range(name, array).reshape(-1))]
+            raise _bad_value(name, float(first_bad))
+    return array
+
+
+def _is_scalar_call(*values) -> bool:
+    return all(isinstance(value, numbers.Real) for value in values)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Coefficients of the quadratic
+
+
+def _coefficients_scalar(alpha, mu, f_t, f_z2, f_gz, beta, gamma):
+    """cos(alpha), k, c and s = sqrt(1 + k^2) from floats (mu <= 1e6, so k^2 cannot overflow)."""
+    k = mu * math.cos(beta)
+    c = f_gz - k * (f_t * math.cos(gamma) + f_z2)
+    return math.cos(alpha), k, c, math.sqrt(1.0 + k * k)
+
+
+def _coefficients_array(alpha, mu, f_t, f_z2, f_gz, beta, gamma):
+    """The same as `_coefficients_scalar`, elementwise, with the same operations in the same order."""
+    k = mu * np.cos(beta)
+    c = f_gz - k * (f_t * np.cos(gamma) + f_z2)
+    return np.cos(alpha), k, c, np.sqrt(1.0 + k * k)
+
+
+def _hold_limit(k, c, s):
+    """The smallest P = cos(alpha) F_p with an equilibrium: c where k c > 0 (lift-off), else
+    |c| / s (tangency of the two roots)."""
+    if np.ndim(k) == 0 and np.ndim(c) == 0:
+        return c if k * c > 0.0 else abs(c) / s
+    return np.where(k * c > 0.0, c, np.abs(c) / s)
+
+
+def _no_hold_message(thrust: float, k: float, c: float, needed: float) -> str:
+    if k * c > 0.0:
+        return (f'no equilibrium: thrust {thrust:.6g} N is outweighed by the tangential load '
+                f'F_gz - k (F_t cos gamma + F_z2) = {c:.6g} N, so the preload would have to be negative '
+                f'(needs at least {needed:.6g} N)')
+    return (f'no equilibrium: thrust {thrust:.6g} N cannot hold the wheel against the tangential load '
+            f'|F_gz - k (F_t cos gamma + F_z2)| = {abs(c):.6g} N (needs at least {needed:.6g} N)')
+
+
+# ---------------------------------------------------------------------------------------------------
+# The forward problem: preload from thrust (eq. 50, 54)
+
+
+def radial_preload(*, thrust, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0):
+    """The radial preload F_y (N) in equilibrium with the thrust F_p (N): eq. 50, or eq. 54 where beta
+    or gamma is nonzero (angles in radians). The physical ('+') root of the quadratic.
+
+    Scalar call (every argument a real number): a float, or `InfeasibleEquilibrium` when the thrust is
+    below `minimum_thrust`. Array call: a `numpy.ma.MaskedArray` of the broadcast shape, masked (data
+    0.0) where no equilibrium exists; it never raises for those elements and never holds NaN.
+    Invalid input raises ValueError naming the parameter and its range (module docstring).
+    """
+    # The fast path takes Python floats only; it is timed against brentq, with a target of 10x
+    # faster, so the checks and the coefficients are inline here (the same operations, in the same
+    # order, as _coefficients_scalar and the array branches). Other real numbers come back as floats.
+    if not (type(thrust) is type(alpha) is type(mu) is type(f_t) is type(f_z2) is type(f_gz)
+            is type(beta) is type(gamma) is float):
+        if _is_scalar_call(thrust, alpha, mu, f_t, f_z2, f_gz, beta, gamma):
+            return radial_preload(thrust=float(thrust), alpha=float(alpha), mu=float(mu),
+                                  f_t=float(f_t), f_z2=float(f_z2), f_gz=float(f_gz),
+                                  beta=float(beta), gamma=float(gamma))
+        return _radial_preload_array(thrust, alpha, mu, f_t, f_z2, f_gz, beta, gamma)
+    if not (0.0 <= thrust <= FORCE_LIMIT and 0.0 <= alpha < _HALF_PI and 0.0 <= mu <= MU_LIMIT
+            and -FORCE_LIMIT <= f_t <= FORCE_LIMIT and -FORCE_LIMIT <= f_z2 <= FORCE_LIMIT
+            and -FORCE_LIMIT <= f_gz <= FORCE_LIMIT and 0.0 <= beta <= _HALF_PI
+            and 0.0 <= gamma <= _HALF_PI):
+        _checked_scalars(thrust=thrust, alpha=alpha, mu=mu, f_t=f_t, f_z2=f_z2, f_gz=f_gz, beta=beta,
+                         gamma=gamma)
+    # cos(0) = 1 exactly, so skipping it at zero angles (the steady state, eq. 50) changes no bit.
+    k = mu * _cos(beta) if beta else mu
+    c = f_gz - k * ((f_t * _cos(gamma) if gamma else f_t) + f_z2)
+    s = _sqrt(1.0 + k * k)
+    cos_alpha = _cos(alpha)
+    p = cos_alpha * thrust
+    kc = k * c
+    if kc > 0.0:
+        if p < c * _HOLD:
+            raise InfeasibleEquilibrium(_no_hold_message(thrust, k, c, c / cos_alpha))
+        r = c / p
+        num = 1.0 - r * r
+        if num < 0.0:  # P short of c by less than HOLD_RTOL: the lift-off root 0
+            num = 0.0
+        return p * num / (k * r + _sqrt(num + k * k))
+    limit = (-c if c < 0.0 else c) / s
+    if p < limit * _HOLD:
+        raise InfeasibleEquilibrium(_no_hold_message(thrust, k, c, limit / cos_alpha))
+    if p == 0.0:  # then c = 0 too: no thrust, no load, no preload
+        return 0.0
+    u = limit / p
+    root = 1.0 - u * u
+    if root < 0.0:  # P short of the tangency by less than HOLD_RTOL: the double root
+        root = 0.0
+    return (p * _sqrt(root) - kc / s) / s
+
+
+def _radial_preload_array(thrust, alpha, mu, f_t, f_z2, f_gz, beta, gamma):
+    thrust = _checked_array('thrust', thrust)
+    cos_alpha, k, c, s = _coefficients_array(
+        _checked_array('alpha', alpha), _checked_array('mu', mu), _checked_array('f_t', f_t),
+        _checked_array('f_z2', f_z2), _checked_array('f_gz', f_gz), _checked_array('beta', beta),
+        _checked_array('gamma', gamma))
+    shape = np.broadcast_shapes(thrust.shape, cos_alpha.shape, c.shape)
+    p = np.multiply(thrust, cos_alpha)
+    kc = k * c
+    # Infeasible elements and P = 0 make inf and NaN in the temporaries; the clamps in the branches
+    # map them to finite values and the mask covers them, so the warnings would only be noise.
+    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
+        if np.ndim(kc) == 0:  # one branch for the whole array: the common sweep over thrust
+            preload, infeasible = (_lift_off_branch(p, k, c, shape) if kc > 0.0
+                                   else _tangency_branch(p, k, c, s, shape))
+        else:
+            lift_off = kc > 0.0
+            preload_t, infeasible_t = _tangency_branch(p, k, c, s, shape)
+            preload_l, infeasible_l = _lift_off_branch(p, k, c, shape)
+            preload = np.where(lift_off, preload_l, preload_t)
+            infeasible = np.where(lift_off, infeasible_l, infeasible_t)
+    return _masked(preload, infeasible)
+
+
+def _tangency_branch(p, k, c, s, shape):
+    """The '+' root where k c <= 0: (P sqrt(1 - u^2) - k c / s) / s with u = |c| / (s P), computed in
+    one array of the result's shape; and the mask of P below the tangency limit |c| / s."""
+    limit = np.abs(c) / s
+    infeasible = p < limit * _HOLD
+    root = np.divide(limit, p, out=np.empty(shape))
+    np.multiply(root, root, out=root)
+    np.subtract(1.0, root, out=root)
+    np.fmax(root, 0.0, out=root)  # fmax also maps the NaN of 0/0 (P = 0 = c) to 0
+    np.sqrt(root, out=root)
+    np.multiply(p, root, out=root)
+    np.subtract(root, k * c / s, out=root)
+    np.divide(root, s, out=root)
+    return root, infeasible
+
+
+def _lift_off_branch(p, k, c, shape):
+    """The '+' root where k c > 0: P (1 - r^2) / (k r + sqrt(1 - r^2 + k^2)) with r = c / P; and the
+    mask of P below the lift-off limit c."""
+    infeasible = p < c * _HOLD
+    r = np.divide(c, p, out=np.empty(shape))
+    num = np.multiply(r, r)
+    np.subtract(1.0, num, out=num)
+    np.fmax(num, 0.0, out=num)  # a P short of c by less than HOLD_RTOL gives the lift-off root 0
+    den = np.add(num, k * k)
+    np.sqrt(den, out=den)
+    np.multiply(r, k, out=r)
+    np.add(r, den, out=den)
+    np.multiply(p, num, out=num)
+    np.divide(num, den, out=num)
+    return num, infeasible
+
+
+def _masked(values, infeasible) -> np.ma.MaskedArray:
+    """values as a MaskedArray masked where infeasible, with 0.0 under the mask (one shape for both)."""
+    shape = np.broadcast_shapes(np.shape(values), np.shape(infeasible))
+    values = np.broadcast_to(values, shape).copy() if np.shape(values) != shape else np.asarray(values)
+    infeasible = np.broadcast_to(infeasible, shape).copy() if np.shape(infeasible) != shape \
+        else np.asarray(infeasible)
+    if infeasible.any():
+        np.copyto(values, 0.0, where=infeasible)
+    return np.ma.MaskedArray(values, mask=infeasible, copy=False)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The smallest thrust that holds the wheel
+
+
+def minimum_thrust(*, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0):
+    """The smallest thrust F_p (N) for which eq. 50/54 has an equilibrium: c / cos(alpha) where k c > 0
+    (below it the preload would be negative), |c| / (sqrt(1 + k^2) cos(alpha)) otherwise (below it the
+    discriminant is negative). A float for scalar arguments, a plain array for arrays (always finite).
+    """
+    if _is_scalar_call(alpha, mu, f_t, f_z2, f_gz, beta, gamma):
+        values = dict(alpha=float(alpha), mu=float(mu), f_t=float(f_t), f_z2=float(f_z2),
+                      f_gz=float(f_gz), beta=float(beta), gamma=float(gamma))
+        _checked_scalars(**values)
+        cos_alpha, k, c, s = _coefficients_scalar(**values)
+    else:
+        cos_alpha, k, c, s = _coefficients_array(
+            _checked_array('alpha', alpha), _checked_array('mu', mu), _checked_array('f_t', f_t),
+            _checked_array('f_z2', f_z2), _checked_array('f_gz', f_gz), _checked_array('beta', beta),
+            _checked_array('gamma', gamma))
+    return _hold_limit(k, c, s) / cos_alpha
+
+
+# ---------------------------------------------------------------------------------------------------
+# The inverse: thrust for a wanted preload
+
+
+def required_thrust(*, preload, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0):
+    """The thrust F_p (N) that holds the radial preload F_y (N) in equilibrium (eq. 50/54 solved for
+    F_p): hypot(F_y, k F_y + c) / cos(alpha).
+
+    A preload below the vertex -k c / (1 + k^2) (by more than the relative margin HOLD_RTOL) is
+    infeasible: it lies on the unphysical root, and at the thrust the formula gives the physical
+    equilibrium is a larger preload. Scalar call: a float, or
+    `InfeasibleEquilibrium`. Array call: a `numpy.ma.MaskedArray`, masked (data 0.0) there. Invalid
+    input raises ValueError naming the parameter and its range.
+    """
+    if _is_scalar_call(preload, alpha, mu, f_t, f_z2, f_gz, beta, gamma):
+        values = dict(alpha=float(alpha), mu=float(mu), f_t=float(f_t), f_z2=float(f_z2),
+                      f_gz=float(f_gz), beta=float(beta), gamma=float(gamma))
+        preload = float(preload)
+        _checked_scalars(preload=preload, **values)
+        cos_alpha, k, c, s = _coefficients_scalar(**values)
+        tangential = k * preload + c
+        # (1 + k^2) F + k c = F + k T < 0 means F is below the vertex; the margin lets the vertex
+        # itself, as radial_preload returns it at the tangency, through despite rounding.
+        if preload + k * tangential < -HOLD_RTOL * (preload + abs(k * tangential)):
+            vertex = -k * c / (s * s)
+            raise InfeasibleEquilibrium(
+                f'no equilibrium on the physical branch: preload {preload:.6g} N is below the smallest '
+                f'preload any thrust holds, {vertex:.6g} N (at thrust {abs(c) / s / cos_alpha:.6g} N); '
+                f'smaller preloads lie on the unphysical root, where preload would fall as thrust rises')
+        return math.hypot(preload, tangential) / cos_alpha
+    preload = _checked_array('preload', preload)
+    cos_alpha, k, c, s = _coefficients_array(
+        _checked_array('alpha', alpha), _checked_array('mu', mu), _checked_array('f_t', f_t),
+        _checked_array('f_z2', f_z2), _checked_array('f_gz', f_gz), _checked_array('beta', beta),
+        _checked_array('gamma', gamma))
+    tangential = k * preload + c
+    k_tangential = k * tangential
+    below_vertex = preload + k_tangential < -HOLD_RTOL * (preload + np.abs(k_tangential))
+    return _masked(np.hypot(preload, tangential) / cos_alpha, below_vertex)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Eq. 55: friction coefficient that depends on the preload
+
+
+def radial_preload_coupled(*, thrust, alpha, mu_of_preload: Callable[[float], float], f_t=0.0,
+                           f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0, xtol: float = 1e-12,
+                           rtol: float = 1e-12) -> float:
+    """The radial preload F_y (N) of eq. 50/54 when mu = mu_of_preload(F_y) (eq. 55): one scalar
+    nonlinear equation, solved with a bracketed, safeguarded method (bounded Brent minimization of
+    rho(F) = hypot(F, T(F)) on [0, P], then `scipy.optimize.brentq` on [argmin, P]; module docstring).
+
+    Returns F_y with |F_y - F_y*| <= xtol + rtol |F_y*| (N) for the physical root F_y*. Scalar thrust
+    and angles only. mu_of_preload is called with floats in (0, P], P = cos(alpha) thrust, and must
+    return a finite coefficient >= 0. Raises InfeasibleEquilibrium when no root lies in [0, P], and
+    ValueError on invalid input.
+    """
+    values = dict(alpha=alpha, f_t=f_t, f_z2=f_z2, f_gz=f_gz, beta=beta, gamma=gamma, thrust=thrust)
+    for name, value in values.items():
+        if not isinstance(value, numbers.Real):
+            raise ValueError(f'{name} must be a real number for the coupled solve (scalar only); '
+                             f'got {type(value).__name__}')
+    values = {name: float(value) for name, value in values.items()}
+    _checked_scalars(**values)
+    if not callable(mu_of_preload):
+        raise ValueError(f'mu_of_preload must be a callable F_y -> mu; got {type(mu_of_preload).__name__}')
+    if not (xtol > 0.0 and math.isfinite(xtol)):
+        raise ValueError(f'xtol must be a finite tolerance > 0 N; got {xtol!r}')
+    if not (4 * np.finfo(float).eps <= rtol < 1.0):
+        raise ValueError(f'rtol must be in [4 eps, 1) = [{4 * np.finfo(float).eps:.3g}, 1); got {rtol!r}')
+
+    cos_beta = math.cos(values['beta'])
+    held_load = values['f_t'] * math.cos(values['gamma']) + values['f_z2']
+    p = math.cos(values['alpha']) * values['thrust']
+    f_gz = values['f_gz']
+    if p == 0.0:
+        # Only F_y = 0 is left, and it balances only when the load vanishes whatever mu is.
+        if held_load == 0.0 and f_gz == 0.0:
+            return 0.0
+        raise InfeasibleEquilibrium(
+            f'no equilibrium: thrust {values["thrust"]:.6g} N gives no thrust along the arm, and the '
+            f'tangential load is not zero (F_gz = {f_gz:.6g} N, F_t cos gamma + F_z2 = {held_load:.6g} N)')
+
+    def holding(preload: float) -> float:
+        """rho(F_y): the thrust component along the arm that holds preload F_y."""
+        mu = mu_of_preload(preload)
+        if not (0.0 <= mu <= MU_LIMIT):
+            raise ValueError(f'mu_of_preload({preload!r}) returned {mu!r}; it must be a friction '
+                             f'coefficient in [0, 1e6]')
+        return math.hypot(preload, mu * cos_beta * (preload - held_load) + f_gz)
+
+    # Imported here: scipy.optimize costs a noticeable import time that the closed form never needs.
+    from scipy.optimize import brentq, minimize_scalar
+
+    # The minimizer's tolerance sets only how close to the tangency a thrust may be and still be found.
+    lowest = minimize_scalar(holding, bounds=(0.0, p), method='bounded',
+                             options={'xatol': max(xtol, rtol * p)})
+    if lowest.fun > p:
+        raise InfeasibleEquilibrium(
+            f'no equilibrium: thrust {values["thrust"]:.6g} N cannot hold the wheel: holding any preload '
+            f'in [0, {p:.6g}] N needs at least {lowest.fun:.6g} N along the arm (at F_y = {lowest.x:.6g} N), '
+            f'more than cos(alpha) F_p = {p:.6g} N')
+    return brentq(lambda preload: holding(preload) - p, lowest.x, p, xtol=xtol, rtol=rtol)
