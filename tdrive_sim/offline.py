@@ -56,7 +56,8 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None) -> 
                        true_stage=stage[:count], torque_saturated=saturated[:count], drive_speed=plant.drive_speed,
                        drive_start=plant.drive_start, travel=plant.travel, failure=sim.failure,
                        extra={'integrator': scene.run.integrator, 'rate_hz': scene.run.rate,
-                              'rhs_calls': sim.rhs_calls, 'jacobians': sim.ros2.jacobians})
+                              'rhs_calls': sim.rhs_calls, 'jacobians': sim.ros2.jacobians,
+                              'step_splits': sim.ros2.splits})
     return summarize(record, scene.name, wall), record
 
 

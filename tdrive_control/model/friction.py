@@ -67,7 +67,7 @@ class RubberModel:
     """K_a of eq. 42 (dimensionless in our reading)."""
     adhesion_exponent: float = 0.2
     """r of eq. 42."""
-    k_hysteresis: float = 7.0
+    k_hysteresis: float = 12.0
     """K_h of eq. 43."""
     surface_slope: float = 0.02
     """grad z, the tube wall's micro-slope (eq. 13 reading)."""

@@ -30,13 +30,16 @@ Rhs = Callable[[float, Sequence[float]], Sequence[float]]
 
 
 class Ros2:
-    """Fixed-step ROS2 with a lagged finite-difference Jacobian.
+    """Fixed-step ROS2 with a lagged finite-difference Jacobian and a step guard (see `step`).
 
-    scales: typical magnitude of each state component, for the difference increments.
+    scales: typical magnitude of each state component, for the difference increments and the guard.
+    guard_tolerance: relative size of the step's error estimate (in units of |y| + scales) above
+    which a step is retried with a fresh Jacobian, then split.
     """
 
     def __init__(self, scales: Sequence[float], jacobian_interval: int = 10,
-                 jacobian_key: Callable[[], object] | None = None):
+                 jacobian_key: Callable[[], object] | None = None, guard_tolerance: float = 0.05,
+                 max_split_depth: int = 8):
         if jacobian_interval < 1:
             raise ValueError(f'jacobian_interval must be >= 1, got {jacobian_interval!r}')
         self.scales = np.asarray(scales, dtype=float)
@@ -45,13 +48,16 @@ class Ros2:
         self._key = None
         self.rhs_calls = 0
         self.jacobians = 0
-        self._inverse = None
-        self._inverse_h = None
+        self.guard_tolerance = guard_tolerance
+        self.max_split_depth = max_split_depth
+        self.splits = 0
+        self._jac = None
+        self._inverses: dict[float, np.ndarray] = {}
         self._age = 0
 
     def reset(self) -> None:
         """Forget the Jacobian (after a discontinuity the caller knows of)."""
-        self._inverse = None
+        self._jac = None
 
     def _jacobian(self, fun: Rhs, t: float, y: np.ndarray, f0: np.ndarray) -> np.ndarray:
         n = y.size
@@ -65,20 +71,58 @@ class Ros2:
         self.jacobians += 1
         return jac
 
-    def step(self, fun: Rhs, t: float, y: np.ndarray, h: float) -> np.ndarray:
+    def _refresh(self, fun: Rhs, t: float, y: np.ndarray, f0: np.ndarray, key) -> None:
+        self._key = key
+        self._jac = self._jacobian(fun, t, y, f0)
+        self._inverses = {}
+        self._age = 0
+
+    def _inverse(self, h: float) -> np.ndarray:
+        inverse = self._inverses.get(h)
+        if inverse is None:
+            inverse = self._inverses[h] = np.linalg.inv(np.eye(self._jac.shape[0]) - GAMMA * h * self._jac)
+        return inverse
+
+    def _attempt(self, fun: Rhs, t: float, y: np.ndarray, h: float, f0: np.ndarray):
+        """One ROS2 step and its error estimate: the scaled difference from the first-order
+        linearly implicit Euler solution y + h k1 (infinite if the step is not finite)."""
+        inverse = self._inverse(h)
+        k1 = inverse @ f0
+        f1 = np.asarray(fun(t + h, y + h * k1))
+        self.rhs_calls += 1
+        k2 = inverse @ (f1 - 2.0 * k1)
+        y_new = y + h * (1.5 * k1 + 0.5 * k2)
+        error = np.max(np.abs(0.5 * h * (k1 + k2)) / (self.scales * self.guard_tolerance
+                                                        + self.guard_tolerance * np.abs(y_new)))
+        return y_new, error if np.isfinite(error) else np.inf
+
+    def step(self, fun: Rhs, t: float, y: np.ndarray, h: float, depth: int = 0) -> np.ndarray:
+        """Advance y from t by h.
+
+        The step is taken whole unless its error estimate exceeds the guard tolerance - which it
+        does not in smooth going, but does where a lagged Jacobian meets a sudden change (a slip
+        starting, a contact made): then the Jacobian is refreshed and the step retried, and if it is
+        still too large the step is split in halves (at most `max_split_depth` times). So the
+        method is fixed-step where it can be, and never lets a stale linearisation blow up.
+        """
         f0 = np.asarray(fun(t, y))
         self.rhs_calls += 1
         key = self.jacobian_key() if self.jacobian_key is not None else None
-        if (self._inverse is None or self._age >= self.jacobian_interval or self._inverse_h != h
-                or key != self._key):
-            self._key = key
-            jac = self._jacobian(fun, t, y, f0)
-            self._inverse = np.linalg.inv(np.eye(y.size) - GAMMA * h * jac)
-            self._inverse_h = h
-            self._age = 0
+        fresh = self._jac is None or self._age >= self.jacobian_interval or key != self._key
+        if fresh:
+            self._refresh(fun, t, y, f0, key)
         self._age += 1
-        k1 = self._inverse @ f0
-        f1 = np.asarray(fun(t + h, y + h * k1))
-        self.rhs_calls += 1
-        k2 = self._inverse @ (f1 - 2.0 * k1)
-        return y + h * (1.5 * k1 + 0.5 * k2)
+        y_new, error = self._attempt(fun, t, y, h, f0)
+        if error <= 1.0:
+            return y_new
+        if not fresh:
+            self._refresh(fun, t, y, f0, key)
+            y_new, error = self._attempt(fun, t, y, h, f0)
+            if error <= 1.0:
+                return y_new
+        if depth >= self.max_split_depth:
+            return y_new
+        self.splits += 1
+        half = 0.5 * h
+        middle = self.step(fun, t, y, half, depth + 1)
+        return self.step(fun, t + half, middle, half, depth + 1)

@@ -44,7 +44,7 @@ class PlantParams:
     step_height: float = param(0.004, 'm', 0.0, 0.1, 'radial step of the wall at each transition')
     first_step: float = param(0.025, 'm', -1.0, 10.0, 'axial position of the first step edge')
     step_spacing: float = param(0.04, 'm', 1e-3, 10.0, 'axial distance between step edges')
-    step_angle: float = param(45 * DEG, 'rad', 1 * DEG, 90 * DEG,
+    step_angle: float = param(30 * DEG, 'rad', 1 * DEG, 90 * DEG,
                               'inclination of the step face to the axis (90 deg: a sharp step)')
     # --- rubber contact (the plant's truth; the controller has its own model) ------------------
     contact_modulus: float = param(TABLE1_E_STAR, 'Pa', 1e3, 1e10, 'effective contact modulus E* (eq. 12)')
