@@ -1,6 +1,11 @@
 """The closed loop in one process, without ROS: `tdrive sim`, the sweeps, the tests.
 
-Until the detector and controller run here, the thrust is the scene's open-loop profile.
+Each control tick: the plant steps with the last thrust command (zero-order hold), the sensors are
+read, the stage detector classifies the sample, and the preload controller computes the next thrust
+from the detected regime and the readings - the same pure objects the ROS nodes wrap. The loop can
+also run the scene's open-loop thrust profile, take the regime from the plant's truth instead of the
+detector (to separate the controller's performance from the detector's), or a constant-preload
+baseline.
 """
 from __future__ import annotations
 
@@ -10,9 +15,17 @@ from typing import Callable
 
 import numpy as np
 
+from tdrive_control.controller import ControlInput, ControllerParams, PreloadController
+from tdrive_control.detector import DetectorParams, Reading, StageDetector
+from tdrive_control.model.regimes import REGIMES
+from tdrive_control.parameters import ParameterError, build
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import Scene
 from tdrive_sim.summary import RunRecord, summarize
+
+MODES = ('closed-loop', 'open-loop')
+REGIME_SOURCES = ('detector', 'truth')
+DETECTOR_NODE, CONTROLLER_NODE = 'stage_detector', 'preload_controller'
 
 
 def simulator_for(scene: Scene) -> PlantSimulator:
@@ -21,30 +34,75 @@ def simulator_for(scene: Scene) -> PlantSimulator:
                           substeps=run.substeps)
 
 
-def run_scene(scene: Scene, progress: Callable[[float], None] | None = None) -> tuple[dict, RunRecord]:
-    """Run a scene to its duration (or until the plant fails); the summary and the record."""
+def detector_params(scene: Scene) -> DetectorParams:
+    return build(DetectorParams, scene.node_parameters.get(DETECTOR_NODE, {}), prefix=f'{DETECTOR_NODE}.')
+
+
+def controller_params(scene: Scene, **changes) -> ControllerParams:
+    values = dict(scene.node_parameters.get(CONTROLLER_NODE, {}))
+    values.update(changes)
+    return build(ControllerParams, values, prefix=f'{CONTROLLER_NODE}.')
+
+
+def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, mode: str = 'closed-loop',
+              regime_source: str = 'detector', constant_preload: float | None = None) -> tuple[dict, RunRecord]:
+    """Run a scene to its duration (or until the plant fails); the summary and the record.
+
+    constant_preload: a baseline that holds this preload target in every regime (N).
+    """
+    if mode not in MODES:
+        raise ParameterError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    if regime_source not in REGIME_SOURCES:
+        raise ParameterError(f"regime_source: must be one of {', '.join(REGIME_SOURCES)}, got {regime_source!r}")
     sim = simulator_for(scene)
+    detector = StageDetector(detector_params(scene))
+    controller = PreloadController(controller_params(scene))
     n = int(round(scene.run.duration * scene.run.rate))
-    columns = {name: np.zeros(n) for name in ('t', 'position', 'velocity', 'preload', 'embedment', 'thrust_command')}
+    names = ('t', 'position', 'velocity', 'preload', 'embedment', 'thrust_command', 'normal_force', 'traction',
+             'mu', 'preload_target', 'wheel_velocity', 'measured_preload')
+    columns = {name: np.zeros(n) for name in names}
     regime = np.zeros(n, dtype=np.int8)
+    detected = np.zeros(n, dtype=np.int8)
     stage = np.zeros(n, dtype=np.int8)
     saturated = np.zeros(n, dtype=bool)
+    held = 0
+    command = 0.0
     started = time.perf_counter()
     count = 0
     report_every = max(n // 20, 1)
     for k in range(n):
-        command = scene.run.open_loop_thrust(sim.time)
+        if mode == 'open-loop':
+            command = scene.run.open_loop_thrust(sim.time)
         sim.step(command)
         if sim.failure:
             break
         truth = sim.truth()
+        sample = sim.sensors()
+        detection = detector.update(Reading(sample.stamp, sample.axial_velocity, sample.wheel_velocity,
+                                            sample.arm_angle, sample.embedment, sample.preload))
+        used_regime = detection.regime if regime_source == 'detector' else truth.regime
+        if mode == 'closed-loop':
+            if constant_preload is not None:
+                controller.preload_target = lambda *_args, target=constant_preload: (target, 'baseline')
+            out = controller.update(ControlInput(sample.stamp, used_regime, sample.axial_position,
+                                                 sample.axial_velocity, sample.arm_angle, sample.embedment,
+                                                 sample.preload))
+            command = out.thrust
+            held += out.status.startswith('held')
+            columns['preload_target'][k] = out.preload_target
         columns['t'][k] = truth.stamp
         columns['position'][k] = truth.position
         columns['velocity'][k] = truth.velocity
         columns['preload'][k] = truth.preload
         columns['embedment'][k] = truth.embedment
         columns['thrust_command'][k] = command
+        columns['normal_force'][k] = truth.normal_force
+        columns['traction'][k] = truth.traction
+        columns['mu'][k] = truth.mu
+        columns['wheel_velocity'][k] = sample.wheel_velocity
+        columns['measured_preload'][k] = sample.preload
         regime[k] = truth.regime.index
+        detected[k] = detection.regime.index
         stage[k] = truth.stage
         saturated[k] = truth.torque_saturated
         count = k + 1
@@ -52,12 +110,17 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None) -> 
             progress(k / n)
     wall = time.perf_counter() - started
     plant = scene.plant
-    record = RunRecord(**{name: values[:count] for name, values in columns.items()}, true_regime=regime[:count],
-                       true_stage=stage[:count], torque_saturated=saturated[:count], drive_speed=plant.drive_speed,
-                       drive_start=plant.drive_start, travel=plant.travel, failure=sim.failure,
-                       extra={'integrator': scene.run.integrator, 'rate_hz': scene.run.rate,
-                              'rhs_calls': sim.rhs_calls, 'jacobians': sim.ros2.jacobians,
-                              'step_splits': sim.ros2.splits})
+    record = RunRecord(t=columns['t'][:count], position=columns['position'][:count],
+                       velocity=columns['velocity'][:count], preload=columns['preload'][:count],
+                       embedment=columns['embedment'][:count], thrust_command=columns['thrust_command'][:count],
+                       true_regime=regime[:count], true_stage=stage[:count], torque_saturated=saturated[:count],
+                       detected_regime=detected[:count], drive_speed=plant.drive_speed, drive_start=plant.drive_start,
+                       travel=plant.travel, failure=sim.failure,
+                       extra={'mode': mode if constant_preload is None else f'constant preload {constant_preload:g} N',
+                              'regime_source': regime_source, 'integrator': scene.run.integrator,
+                              'rate_hz': scene.run.rate, 'rhs_calls': sim.rhs_calls, 'jacobians': sim.ros2.jacobians,
+                              'step_splits': sim.ros2.splits, 'held_commands': held})
+    record.columns = {name: values[:count] for name, values in columns.items()}
     return summarize(record, scene.name, wall), record
 
 
@@ -65,3 +128,6 @@ def stderr_progress(label: str) -> Callable[[float], None]:
     def show(fraction: float) -> None:
         print(f'\r{label}: {fraction:5.0%}', end='', file=sys.stderr, flush=True)
     return show
+
+
+__all__ = ['MODES', 'REGIME_SOURCES', 'REGIMES', 'run_scene', 'simulator_for', 'stderr_progress']

@@ -21,6 +21,8 @@ from tdrive_sim.physics.sensors import SensorParams
 from tdrive_sim.physics.simulator import INTEGRATORS
 
 PLANT_NODE = 'plant'
+OTHER_NODES = ('stage_detector', 'preload_controller', 'recorder')
+"""Nodes whose parameters a scene (or --set NODE.NAME=VALUE) may carry besides the plant's."""
 SENSOR_PREFIX = 'sensors.'
 REPO_SCENES = Path(__file__).resolve().parents[1] / 'config' / 'scenes'
 
@@ -168,14 +170,14 @@ def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -
     for text in overrides:
         name, value = parse_override(text)
         node, _, short = name.partition('.')
-        if name in known or node not in sections:
+        if name in known or node not in OTHER_NODES + tuple(sections):
             plant_values[name] = value  # an unknown name is reported below
         else:
-            sections[node][short] = value
+            sections.setdefault(node, {})[short] = value
     for name in plant_values:
         if name not in known:
             raise ParameterError(f'{name}: unknown parameter (plant parameters: `tdrive sim --list-parameters`; '
-                                 f'another node\'s: NODE.NAME with NODE one of {", ".join(sections) or "none here"})')
+                                 f'another node\'s: NODE.NAME with NODE one of {", ".join(OTHER_NODES)})')
     plant_fields = set(declarations(PlantParams))
     run_fields = set(declarations(RunParams))
     plant = build(PlantParams, {k: v for k, v in plant_values.items() if k in plant_fields})

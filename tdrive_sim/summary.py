@@ -5,9 +5,9 @@ The same functions score an offline run (`tdrive sim`) and a bag (`tdrive report
 
 Definitions (from the plant's ground truth):
 
-- slip event: a stretch of at least `SLIP_MIN_DURATION` in the `sliding` regime after the wheel
-  first rolled (the break-away before it is stage 3 of the paper, not a slip), or the carriage
-  running backwards faster than `BACKSLIDE_SPEED`;
+- slip event: a stretch of at least `SLIP_MIN_DURATION`, before the deployment completes, in the
+  `sliding` regime after the wheel first rolled (the break-away before it is stage 3 of the paper,
+  not a slip), or with the carriage running backwards faster than `BACKSLIDE_SPEED`;
 - jam event: a stretch of at least `JAM_MIN_DURATION`, while the drive is on and the deployment not
   complete, with the carriage slower than `JAM_SPEED_SHARE` of the drive speed and the drive motor at
   its torque limit;
@@ -66,17 +66,21 @@ def _long_runs(mask: np.ndarray, t: np.ndarray, min_duration: float) -> list[tup
     return [(a, b) for a, b in _runs(mask) if (b - a) * period >= min_duration - 1e-12]
 
 
+def _deploying(record: RunRecord) -> np.ndarray:
+    """Samples before the deployment completed (after it the drive stops and holds)."""
+    deployed_at = np.flatnonzero(record.position >= record.travel)
+    return np.arange(record.t.size) < (deployed_at[0] if deployed_at.size else record.t.size)
+
+
 def slip_events(record: RunRecord) -> list[tuple[int, int]]:
     rolled = np.cumsum(record.true_regime == Regime.STEADY_ROLLING.index) > 0
     sliding = (record.true_regime == Regime.SLIDING.index) & rolled
     backwards = record.velocity < -BACKSLIDE_SPEED
-    return _long_runs(sliding | backwards, record.t, SLIP_MIN_DURATION)
+    return _long_runs((sliding | backwards) & _deploying(record), record.t, SLIP_MIN_DURATION)
 
 
 def jam_events(record: RunRecord) -> list[tuple[int, int]]:
-    deployed_at = np.flatnonzero(record.position >= record.travel)
-    end = deployed_at[0] if deployed_at.size else record.t.size
-    drive_on = (record.t > record.drive_start) & (np.arange(record.t.size) < end)
+    drive_on = (record.t > record.drive_start) & _deploying(record)
     stuck = record.velocity < JAM_SPEED_SHARE * record.drive_speed
     return _long_runs(drive_on & stuck & record.torque_saturated, record.t, JAM_MIN_DURATION)
 

@@ -313,9 +313,9 @@ class TruthThresholds:
 
     contact_force = 0.5
     """N: below this normal force the wheel is unloaded."""
-    saturated_creep = 0.98
+    saturated_creep = 0.9
     """Share of the saturation creep at which the adhesion zone is gone: the contact slides."""
     moving_speed = 5e-4
     """m/s: rolling or carriage speed above which the wheel counts as moving."""
-    step_fraction = 0.1
+    step_fraction = 0.03
     """Share of the contact force off the single flat stretch of wall that makes it transitional."""

@@ -1,0 +1,237 @@
+"""Preload control with the paper's model: the thrust that keeps a traction margin in every regime.
+
+Each sample, from the detected regime and the readings:
+
+1. The traction the wheel must transmit, D: its share of the load, the moving mass's weight where
+   there is gravity, and the rolling resistance of eq. 40.
+2. The radial preload that transmits D with the margin m (`traction_margin`), using the model's
+   combined friction coefficient of the regime (eq. 44-47) at that preload (eq. 55's coupling, solved
+   by a bracketed root finder):
+   - static and rolling on a wall: ``mu(F) F = m D``;
+   - sliding: the same with the sliding coefficient (the contact must get its grip back);
+   - transitional rolling over a step whose reaction leans back by beta:
+     ``F (mu cos(beta) - sin(beta)) = m D``, and no more than the drive's torque can roll over the
+     step: ``(D + F sin(beta)) / cos(beta) <= torque_max / R / jam_margin``.
+   It is bounded to [preload_min, preload_max]; preload_max keeps the embedment under
+   `embedment_max` through the model's Hertz law.
+3. The thrust for that preload from the model's inverse equilibrium (eq. 50 on a wall, eq. 54 over a
+   step), with alpha from the arm angle, the arm's return spring as F_t at the clamping angle gamma,
+   the arm's weight as F_gz, and the friction the contact actually transmits (D over the preload) as
+   eq. 49's coefficient.
+4. A PI correction on the measured preload, a rate limit and the thrust limits.
+
+In a transition, beta is estimated from the hub's descent against the axial travel (the wall's slope
+as the wheel feels it) and gamma from the arm's rotation since the transition began.
+
+Safe on bad input: a non-finite reading or a stale one holds the last safe thrust; an infeasible
+equilibrium is reported and the last thrust held - never a NaN command.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from scipy.optimize import brentq
+
+from tdrive_control.model.contact import HertzContact
+from tdrive_control.model.equilibrium import InfeasibleEquilibrium, required_thrust
+from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel, friction_coefficient_at_preload
+from tdrive_control.model.regimes import Regime
+from tdrive_control.parameters import ParameterError, param
+
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    # --- what the controller knows of the device (its model; the device may differ) -------------
+    wheel_radius: float = param(0.025, 'm', 0.005, 0.2, 'wheel radius R')
+    contact_modulus: float = param(TABLE1_E_STAR, 'Pa', 1e3, 1e10, 'model E* (Table 1 fit)')
+    load: float = param(60.0, 'N', 0.0, 1e5, 'axial load on the device')
+    load_share: float = param(1.0 / 6.0, '1', 0.0, 1.0, "this wheel's share of the load")
+    moving_mass: float = param(0.5, 'kg', 0.0, 1e3, 'axially moving mass carried by this wheel')
+    arm_mass: float = param(0.1, 'kg', 0.0, 10.0, 'arm and wheel mass (F_gz of eq. 48)')
+    gravity: float = param(9.81, 'm/s^2', -100.0, 100.0, 'gravity along -x; 0 in orbit')
+    arm_length: float = param(0.145, 'm', 0.02, 1.0, 'drive arm length')
+    arm_angle_nominal: float = param(30 * DEG, 'rad', 0.0, 80 * DEG, 'arm angle at hub height 0')
+    thrust_angle: float = param(15 * DEG, 'rad', 0.0, 80 * DEG, 'alpha at the nominal arm angle')
+    hub_retracted: float = param(-0.010, 'm', -0.2, 0.0, 'hub height with the rod retracted')
+    return_stiffness: float = param(200.0, 'N/m', 0.0, 1e5, 'arm return spring')
+    return_preload: float = param(1.0, 'N', 0.0, 100.0, 'return spring force, rod retracted')
+    motor_torque_max: float = param(1.0, 'N m', 0.0, 100.0, 'drive torque limit at the wheel')
+    thrust_max: float = param(120.0, 'N', 0.0, 1e5, 'largest thrust of the preload motor')
+    relaxation_time: float = param(0.05, 's', 1e-7, 10.0, 'rubber relaxation time (eq. 40)')
+    # --- the control law -------------------------------------------------------------------------
+    traction_margin: float = param(2.2, '1', 1.0, 10.0, 'available over needed traction')
+    jam_margin: float = param(1.3, '1', 1.0, 10.0, 'torque limit over the torque a step needs')
+    engage_preload: float = param(30.0, 'N', 0.0, 1e4, 'preload target before the wheel moves')
+    preload_min: float = param(10.0, 'N', 0.0, 1e4, 'lowest preload target (keeps the contact)')
+    embedment_max: float = param(0.006, 'm', 1e-4, 0.05, 'deepest embedment allowed (over-compression)')
+    step_inclination_max: float = param(20 * DEG, 'rad', 0.0, 80 * DEG, 'cap of the estimated beta')
+    step_inclination_min: float = param(5 * DEG, 'rad', 0.0, 80 * DEG, 'floor of beta in a transition')
+    slope_filter_time: float = param(0.1, 's', 1e-3, 10.0, 'filter of the wall-slope estimate')
+    feedback_gain: float = param(0.5, '1', 0.0, 100.0, 'proportional gain on the preload error (N/N)')
+    integral_time: float = param(0.2, 's', 1e-3, 100.0, 'integral time of the preload correction')
+    thrust_rate_max: float = param(400.0, 'N/s', 1.0, 1e6, 'largest rate of change of the command')
+    stale_timeout: float = param(0.05, 's', 1e-3, 10.0, 'a reading older than this is stale')
+
+    def check(self) -> None:
+        if self.step_inclination_min > self.step_inclination_max:
+            raise ParameterError(f'step_inclination_min: must not exceed step_inclination_max '
+                                 f'({self.step_inclination_max:g}), got {self.step_inclination_min!r}')
+
+
+@dataclass(frozen=True)
+class ControlInput:
+    stamp: float
+    regime: Regime
+    axial_position: float
+    axial_velocity: float
+    arm_angle: float
+    embedment: float
+    preload: float
+
+
+@dataclass(frozen=True)
+class Command:
+    stamp: float
+    thrust: float
+    preload_target: float
+    mu: float
+    beta: float
+    gamma: float
+    demand: float
+    status: str
+    """'ok', 'held: <reason>' (bad or stale input, infeasible equilibrium), 'limited: <which>'."""
+
+
+class PreloadController:
+    def __init__(self, params: ControllerParams | None = None):
+        self.params = p = params or ControllerParams()
+        self.contact = HertzContact(e_star=p.contact_modulus, radius=p.wheel_radius)
+        self.rubber = RubberModel(e_star=p.contact_modulus, relaxation_time=p.relaxation_time)
+        self.preload_max = float(self.contact.force(p.embedment_max))
+        self.pivot_height = -p.arm_length * math.sin(p.arm_angle_nominal)
+        self.reset()
+
+    def reset(self) -> None:
+        self.thrust = 0.0
+        self.integral = 0.0
+        self.last_stamp: float | None = None
+        self._slope = 0.0
+        self._slope_ref: tuple[float, float] | None = None
+        self._transition_arm: float | None = None
+
+    # --- the model ---------------------------------------------------------------------------------
+    def demand(self, preload: float, speed: float) -> float:
+        p = self.params
+        rolling = 0.75 * abs(speed) * p.relaxation_time / p.wheel_radius * preload
+        return p.load * p.load_share + p.moving_mass * p.gravity + rolling
+
+    def mu(self, regime: Regime, preload: float, speed: float) -> float:
+        return float(friction_coefficient_at_preload(regime, preload=max(preload, 1e-3), contact=self.contact,
+                                                     rubber=self.rubber, speed=speed, slip_speed=speed))
+
+    def preload_target(self, regime: Regime, speed: float, beta: float) -> tuple[float, str]:
+        """The preload that carries the demand with the margin (see module docstring), and a note."""
+        p = self.params
+        if regime is Regime.UNLOADED:
+            return p.engage_preload, 'engaging'
+        law = Regime.STEADY_ROLLING if regime is Regime.STATIC else regime
+        margin = p.traction_margin
+        sin_b, cos_b = (math.sin(beta), math.cos(beta)) if regime is Regime.TRANSITIONAL_ROLLING else (0.0, 1.0)
+
+        def surplus(preload: float) -> float:
+            return preload * (self.mu(law, preload, speed) * cos_b - sin_b) - margin * self.demand(preload, speed)
+
+        low, high = p.preload_min, self.preload_max
+        note = ''
+        if surplus(high) < 0.0:
+            target, note = high, 'limited: traction margin not reachable below preload_max'
+        elif surplus(low) >= 0.0:
+            target = low
+        else:
+            target = brentq(surplus, low, high, xtol=1e-6)
+        if regime is Regime.STATIC:
+            target = max(target, p.engage_preload)
+        if sin_b > 0.0:
+            torque_room = p.motor_torque_max / p.wheel_radius / p.jam_margin * cos_b - self.demand(target, speed)
+            jam_limit = torque_room / sin_b
+            if target > jam_limit:
+                target, note = max(jam_limit, p.preload_min), 'limited: drive torque (jam) at the step'
+        return target, note
+
+    def thrust_for(self, preload: float, arm_angle: float, regime: Regime, speed: float, beta: float,
+                   gamma: float) -> float:
+        """Eq. 50 / 54 inverted for the thrust that gives `preload` (raises InfeasibleEquilibrium)."""
+        p = self.params
+        alpha = p.thrust_angle + arm_angle - p.arm_angle_nominal
+        hub = self.pivot_height + p.arm_length * math.sin(arm_angle)
+        f_t = p.return_preload + p.return_stiffness * max(hub - p.hub_retracted, 0.0)
+        mobilised = min(self.demand(preload, speed) / max(preload, 1e-9), self.mu(regime, preload, speed))
+        transitional = regime is Regime.TRANSITIONAL_ROLLING
+        return float(required_thrust(preload=preload, alpha=alpha, mu=mobilised, f_t=f_t, f_z2=0.0,
+                                     f_gz=p.arm_mass * p.gravity, beta=beta if transitional else 0.0,
+                                     gamma=gamma if transitional else 0.0))
+
+    # --- one control step ----------------------------------------------------------------------------
+    def _estimate_step(self, sample: ControlInput, dt: float) -> tuple[float, float]:
+        """(beta, gamma) in a transition: the wall slope felt by the wheel, the arm's rotation."""
+        p = self.params
+        hub = self.pivot_height + p.arm_length * math.sin(sample.arm_angle)
+        wall = hub - sample.embedment  # where the undeformed wheel would touch: moves only with the wall
+        if self._slope_ref is not None:
+            x0, w0 = self._slope_ref
+            travel = sample.axial_position - x0
+            if abs(travel) > 1e-5:
+                gain = 1.0 - math.exp(-dt / p.slope_filter_time)
+                self._slope += (-(wall - w0) / travel - self._slope) * gain
+                self._slope_ref = (sample.axial_position, wall)
+        else:
+            self._slope_ref = (sample.axial_position, wall)
+        if sample.regime is not Regime.TRANSITIONAL_ROLLING:
+            self._transition_arm = None
+            return 0.0, 0.0
+        if self._transition_arm is None:
+            self._transition_arm = sample.arm_angle
+        beta = min(max(math.atan(max(self._slope, 0.0)), p.step_inclination_min), p.step_inclination_max)
+        return beta, abs(sample.arm_angle - self._transition_arm)
+
+    def hold(self, stamp: float, reason: str) -> Command:
+        return Command(stamp, self.thrust, math.nan, math.nan, 0.0, 0.0, math.nan, f'held: {reason}')
+
+    def update(self, sample: ControlInput, now: float | None = None) -> Command:
+        """The thrust command for a sample; `now` (the controller's clock) detects stale samples."""
+        p = self.params
+        values = (sample.stamp, sample.axial_position, sample.axial_velocity, sample.arm_angle, sample.embedment,
+                  sample.preload)
+        if not all(math.isfinite(v) for v in values):
+            return self.hold(sample.stamp, 'non-finite reading')
+        if now is not None and now - sample.stamp > p.stale_timeout:
+            return self.hold(sample.stamp, f'stale reading ({now - sample.stamp:.3f} s old)')
+        dt = 0.0 if self.last_stamp is None else max(sample.stamp - self.last_stamp, 0.0)
+        self.last_stamp = sample.stamp
+        speed = sample.axial_velocity
+        beta, gamma = self._estimate_step(sample, dt)
+        target, note = self.preload_target(sample.regime, speed, beta)
+        law = Regime.STEADY_ROLLING if sample.regime in (Regime.STATIC, Regime.UNLOADED) else sample.regime
+        try:
+            feedforward = self.thrust_for(target, sample.arm_angle, law, speed, beta, gamma)
+        except InfeasibleEquilibrium as error:
+            return self.hold(sample.stamp, f'infeasible equilibrium: {error}')
+        error = target - sample.preload
+        if sample.regime is not Regime.UNLOADED:
+            self.integral += error * dt / p.integral_time
+        else:
+            self.integral = 0.0
+        wanted = feedforward + p.feedback_gain * (error + self.integral)
+        step = p.thrust_rate_max * dt
+        limited = min(max(wanted, self.thrust - step), self.thrust + step) if dt > 0.0 else wanted
+        command = min(max(limited, 0.0), p.thrust_max)
+        if command != wanted and not note:
+            note = 'limited: thrust rate or range'
+            # anti-windup: do not integrate an error the actuator cannot act on
+            self.integral -= error * dt / p.integral_time
+        self.thrust = command
+        mu = self.mu(law, target, speed)
+        return Command(sample.stamp, command, target, mu, beta, gamma, self.demand(target, speed), note or 'ok')
