@@ -141,7 +141,8 @@ def test_the_unphysical_root_is_refused_by_the_inverse():
         required_thrust(preload=57.6 * (1 - 1e-9), alpha=0.0, mu=0.75, f_gz=-120.0)
     just_below = 57.6 * (1 - 1e-15)
     thrust = required_thrust(preload=just_below, alpha=0.0, mu=0.75, f_gz=-120.0)
-    assert radial_preload(thrust=thrust, alpha=0.0, mu=0.75, f_gz=-120.0) == pytest.approx(just_below, rel=1e-9)
+    back = radial_preload(thrust=thrust, alpha=0.0, mu=0.75, f_gz=-120.0)
+    assert back == pytest.approx(just_below, rel=1e-9)
 
 
 @pytest.mark.parametrize('inputs, needed', [

@@ -23,8 +23,9 @@ force T(F_y) = k F_y + c, both read F_y = sqrt(P^2 - T^2) with F_y >= 0, that is
     (1 + k^2) F_y^2 + 2 k c F_y + c^2 - P^2 = 0,
     F_y = (-k c +- sqrt((1 + k^2) P^2 - c^2)) / (1 + k^2).
 
-Written as F_y = g(F_y), plain fixed-point iteration has |g'| = k |T| / F_y, about k^2: it diverges
-for mu above 1, where the closed form still finds the root (tested).
+Written as F_y = g(F_y), plain fixed-point iteration has |g'| = k |T| / F_y at the root, k^2 without
+load (T = k F_y): it diverges for mu above 1, where the closed form still finds the root (tested; a
+load that shrinks |T| can keep |g'| below 1 a little above mu = 1, so "about mu^2" is only a guide).
 
 Which root
 ----------
@@ -70,10 +71,10 @@ nor huge thrusts underflow or overflow:
 - k c > 0: the textbook form would subtract k c from the square root and cancel; the product of the
   roots gives instead, with r = c / P, F_y = P (1 - r^2) / (k r + sqrt(1 - r^2 + k^2)).
 
-This keeps the relative residual |F_y^2 + T^2 - P^2| / P^2 at a few 1e-16 over the whole domain
-(target 1e-9). The scalar path uses the math module on Python floats; the array path runs the same
-operations in the same order with numpy, in place, so the two agree to the last bit where the
-library functions (cos) agree.
+This keeps the relative residual |F_y^2 + T^2 - P^2| / P^2 at rounding level (at most 2e-15 over 2e6
+random inputs spanning the extreme domain, thrust down to 1e-300 N; target 1e-9). The scalar path
+uses the math module on Python floats; the array path runs the same operations in the same order
+with numpy, in place, so the two agree to the last bit where the library functions (cos) agree.
 
 The inverse
 -----------
@@ -96,7 +97,8 @@ rho(F_y) = hypot(F_y, T(F_y)), the thrust component that holds preload F_y. Ever
 solver minimizes rho over [0, P] (bounded Brent); if the minimum exceeds P, no equilibrium exists.
 Otherwise rho - P changes sign on [argmin, P] and `scipy.optimize.brentq` finds the root to
 |F_y - F_y*| <= xtol + rtol |F_y*|. This assumes rho has one minimum on [0, P]: true for constant mu
-(rho^2 is a convex quadratic) and for the falling power laws of eq. 3.
+(rho^2 is a convex quadratic); for the falling power law of eq. 3 the tests check that the root found
+is the largest one, and that the preload rises with the thrust.
 """
 from __future__ import annotations
 
@@ -190,18 +192,21 @@ def _is_scalar_call(*values) -> bool:
 # Coefficients of the quadratic
 
 
-def _coefficients_scalar(alpha, mu, f_t, f_z2, f_gz, beta, gamma):
-    """cos(alpha), k, c and s = sqrt(1 + k^2) from floats (mu <= 1e6, so k^2 cannot overflow)."""
-    k = mu * math.cos(beta)
-    c = f_gz - k * (f_t * math.cos(gamma) + f_z2)
-    return math.cos(alpha), k, c, math.sqrt(1.0 + k * k)
-
-
-def _coefficients_array(alpha, mu, f_t, f_z2, f_gz, beta, gamma):
-    """The same as `_coefficients_scalar`, elementwise, with the same operations in the same order."""
-    k = mu * np.cos(beta)
-    c = f_gz - k * (f_t * np.cos(gamma) + f_z2)
-    return np.cos(alpha), k, c, np.sqrt(1.0 + k * k)
+def _coefficients(scalar: bool, alpha, mu, f_t, f_z2, f_gz, beta, gamma):
+    """cos(alpha), k, c and s = sqrt(1 + k^2), the inputs checked first: as floats with the math
+    module for a scalar call, as arrays with numpy otherwise; the same operations in the same order
+    as the fast path of radial_preload (mu <= 1e6, so k^2 cannot overflow)."""
+    inputs = dict(alpha=alpha, mu=mu, f_t=f_t, f_z2=f_z2, f_gz=f_gz, beta=beta, gamma=gamma)
+    if scalar:
+        inputs = {name: float(value) for name, value in inputs.items()}
+        _checked_scalars(**inputs)
+        functions = math
+    else:
+        inputs = {name: _checked_array(name, value) for name, value in inputs.items()}
+        functions = np
+    k = inputs['mu'] * functions.cos(inputs['beta'])
+    c = inputs['f_gz'] - k * (inputs['f_t'] * functions.cos(inputs['gamma']) + inputs['f_z2'])
+    return functions.cos(inputs['alpha']), k, c, functions.sqrt(1.0 + k * k)
 
 
 def _hold_limit(k, c, s):
@@ -236,7 +241,7 @@ def radial_preload(*, thrust, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, 
     """
     # The fast path takes Python floats only; it is timed against brentq, with a target of 10x
     # faster, so the checks and the coefficients are inline here (the same operations, in the same
-    # order, as _coefficients_scalar and the array branches). Other real numbers come back as floats.
+    # order, as _coefficients and the array branches). Other real numbers come back as floats.
     if not (type(thrust) is type(alpha) is type(mu) is type(f_t) is type(f_z2) is type(f_gz)
             is type(beta) is type(gamma) is float):
         if _is_scalar_call(thrust, alpha, mu, f_t, f_z2, f_gz, beta, gamma):
@@ -253,7 +258,6 @@ def radial_preload(*, thrust, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, 
     # cos(0) = 1 exactly, so skipping it at zero angles (the steady state, eq. 50) changes no bit.
     k = mu * _cos(beta) if beta else mu
     c = f_gz - k * ((f_t * _cos(gamma) if gamma else f_t) + f_z2)
-    s = _sqrt(1.0 + k * k)
     cos_alpha = _cos(alpha)
     p = cos_alpha * thrust
     kc = k * c
@@ -265,6 +269,7 @@ def radial_preload(*, thrust, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, 
         if num < 0.0:  # P short of c by less than HOLD_RTOL: the lift-off root 0
             num = 0.0
         return p * num / (k * r + _sqrt(num + k * k))
+    s = _sqrt(1.0 + k * k)
     limit = (-c if c < 0.0 else c) / s
     if p < limit * _HOLD:
         raise InfeasibleEquilibrium(_no_hold_message(thrust, k, c, limit / cos_alpha))
@@ -279,10 +284,7 @@ def radial_preload(*, thrust, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, 
 
 def _radial_preload_array(thrust, alpha, mu, f_t, f_z2, f_gz, beta, gamma):
     thrust = _checked_array('thrust', thrust)
-    cos_alpha, k, c, s = _coefficients_array(
-        _checked_array('alpha', alpha), _checked_array('mu', mu), _checked_array('f_t', f_t),
-        _checked_array('f_z2', f_z2), _checked_array('f_gz', f_gz), _checked_array('beta', beta),
-        _checked_array('gamma', gamma))
+    cos_alpha, k, c, s = _coefficients(False, alpha, mu, f_t, f_z2, f_gz, beta, gamma)
     shape = np.broadcast_shapes(thrust.shape, cos_alpha.shape, c.shape)
     p = np.multiply(thrust, cos_alpha)
     kc = k * c
@@ -354,16 +356,8 @@ def minimum_thrust(*, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.
     (below it the preload would be negative), |c| / (sqrt(1 + k^2) cos(alpha)) otherwise (below it the
     discriminant is negative). A float for scalar arguments, a plain array for arrays (always finite).
     """
-    if _is_scalar_call(alpha, mu, f_t, f_z2, f_gz, beta, gamma):
-        values = dict(alpha=float(alpha), mu=float(mu), f_t=float(f_t), f_z2=float(f_z2),
-                      f_gz=float(f_gz), beta=float(beta), gamma=float(gamma))
-        _checked_scalars(**values)
-        cos_alpha, k, c, s = _coefficients_scalar(**values)
-    else:
-        cos_alpha, k, c, s = _coefficients_array(
-            _checked_array('alpha', alpha), _checked_array('mu', mu), _checked_array('f_t', f_t),
-            _checked_array('f_z2', f_z2), _checked_array('f_gz', f_gz), _checked_array('beta', beta),
-            _checked_array('gamma', gamma))
+    scalar = _is_scalar_call(alpha, mu, f_t, f_z2, f_gz, beta, gamma)
+    cos_alpha, k, c, s = _coefficients(scalar, alpha, mu, f_t, f_z2, f_gz, beta, gamma)
     return _hold_limit(k, c, s) / cos_alpha
 
 
@@ -377,16 +371,14 @@ def required_thrust(*, preload, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0
 
     A preload below the vertex -k c / (1 + k^2) (by more than the relative margin HOLD_RTOL) is
     infeasible: it lies on the unphysical root, and at the thrust the formula gives the physical
-    equilibrium is a larger preload. Scalar call: a float, or
-    `InfeasibleEquilibrium`. Array call: a `numpy.ma.MaskedArray`, masked (data 0.0) there. Invalid
-    input raises ValueError naming the parameter and its range.
+    equilibrium is a larger preload. Scalar call: a float, or `InfeasibleEquilibrium`. Array call: a
+    `numpy.ma.MaskedArray`, masked (data 0.0) there. Invalid input raises ValueError naming the
+    parameter and its range.
     """
     if _is_scalar_call(preload, alpha, mu, f_t, f_z2, f_gz, beta, gamma):
-        values = dict(alpha=float(alpha), mu=float(mu), f_t=float(f_t), f_z2=float(f_z2),
-                      f_gz=float(f_gz), beta=float(beta), gamma=float(gamma))
         preload = float(preload)
-        _checked_scalars(preload=preload, **values)
-        cos_alpha, k, c, s = _coefficients_scalar(**values)
+        _checked_scalars(preload=preload)
+        cos_alpha, k, c, s = _coefficients(True, alpha, mu, f_t, f_z2, f_gz, beta, gamma)
         tangential = k * preload + c
         # (1 + k^2) F + k c = F + k T < 0 means F is below the vertex; the margin lets the vertex
         # itself, as radial_preload returns it at the tangency, through despite rounding.
@@ -398,10 +390,7 @@ def required_thrust(*, preload, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0
                 f'smaller preloads lie on the unphysical root, where preload would fall as thrust rises')
         return math.hypot(preload, tangential) / cos_alpha
     preload = _checked_array('preload', preload)
-    cos_alpha, k, c, s = _coefficients_array(
-        _checked_array('alpha', alpha), _checked_array('mu', mu), _checked_array('f_t', f_t),
-        _checked_array('f_z2', f_z2), _checked_array('f_gz', f_gz), _checked_array('beta', beta),
-        _checked_array('gamma', gamma))
+    cos_alpha, k, c, s = _coefficients(False, alpha, mu, f_t, f_z2, f_gz, beta, gamma)
     tangential = k * preload + c
     k_tangential = k * tangential
     below_vertex = preload + k_tangential < -HOLD_RTOL * (preload + np.abs(k_tangential))

@@ -1,0 +1,129 @@
+"""Helpers shared by every benchmark: the machine a run was made on, timing, and the report files.
+
+A benchmark compares figures as ratios within one run (DESIGN.md): absolute times depend on the
+machine and on what else runs on it, so every report records the machine and its load next to them.
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def default_out_dir() -> Path:
+    """docs/bench at the repo root when running from a checkout (the editable install), else
+    docs/bench under the working directory (an installed package has no repo around it)."""
+    root = REPO_ROOT if (REPO_ROOT / 'package.xml').is_file() else Path.cwd()
+    return root / 'docs' / 'bench'
+
+
+def _cpu_model() -> str:
+    try:
+        with open('/proc/cpuinfo', encoding='utf-8') as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith('model name'):
+                    return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info() -> dict:
+    """What a figure ran on: CPU model and cores, OS, Python, numpy and scipy versions, load, date."""
+    import numpy
+    import scipy
+
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count()
+    info = {
+        'cpu': _cpu_model(),
+        'cores': os.cpu_count(),
+        'cores_usable': usable,
+        'platform': platform.platform(),
+        'python': f'{platform.python_implementation()} {platform.python_version()}',
+        'numpy': numpy.__version__,
+        'scipy': scipy.__version__,
+        'date': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
+    }
+    if hasattr(os, 'getloadavg'):
+        # The machine may be shared: the load at the start says how much to trust absolute times.
+        info['load_average_1min'] = round(os.getloadavg()[0], 2)
+    return info
+
+
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """Per-call times (s) of `repeats` runs of `number` calls each."""
+
+    min_s: float
+    median_s: float
+    number: int
+    repeats: int
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _calls_lasting(function: Callable[[], object], min_time_s: float) -> int:
+    """The smallest power of two of calls whose run lasts min_time_s (timeit's autorange)."""
+    number = 1
+    while True:
+        started = time.perf_counter()
+        for _ in range(number):
+            function()
+        if time.perf_counter() - started >= min_time_s:
+            return number
+        number *= 2
+
+
+def time_calls(functions: dict[str, Callable[[], object]], *, repeats: int = 7,
+               min_time_s: float = 0.05, number: int | None = None) -> dict[str, Timing]:
+    """Time each function() with time.perf_counter, the repeats interleaved (one repeat of each in
+    turn), so that load from elsewhere on a shared machine falls on all of them alike and their
+    ratios hold. Each repeat makes `number` calls (by default enough to last min_time_s). The
+    minimum per call is the least disturbed figure, the median the typical one."""
+    if repeats < 1:
+        raise ValueError(f'repeats must be >= 1; got {repeats}')
+    numbers = {name: number or _calls_lasting(function, min_time_s) for name, function in functions.items()}
+    per_call: dict[str, list[float]] = {name: [] for name in functions}
+    for _ in range(repeats):
+        for name, function in functions.items():
+            started = time.perf_counter()
+            for _ in range(numbers[name]):
+                function()
+            per_call[name].append((time.perf_counter() - started) / numbers[name])
+    return {name: Timing(min(times), statistics.median(times), numbers[name], repeats)
+            for name, times in per_call.items()}
+
+
+def time_call(function: Callable[[], object], *, repeats: int = 7, min_time_s: float = 0.05,
+              number: int | None = None) -> Timing:
+    """`time_calls` for one function."""
+    return time_calls({'function': function}, repeats=repeats, min_time_s=min_time_s,
+                      number=number)['function']
+
+
+def progress(bench: str, message: str) -> None:
+    """One line per phase on stderr, so a long run shows where it is (stdout stays the summary)."""
+    print(f'tdrive bench {bench}: {message}', file=sys.stderr, flush=True)
+
+
+def write_report(name: str, markdown_text: str, data_dict: dict,
+                 out_dir: str | os.PathLike | None = None) -> tuple[Path, Path]:
+    """Write <out_dir>/<name>.md and <out_dir>/<name>.json (default out_dir: `default_out_dir()`);
+    return both paths. The JSON is strict (no NaN or infinity), so any reader can load it."""
+    out = Path(out_dir) if out_dir is not None else default_out_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    markdown_path, json_path = out / f'{name}.md', out / f'{name}.json'
+    markdown_path.write_text(markdown_text if markdown_text.endswith('\n') else markdown_text + '\n',
+                             encoding='utf-8')
+    json_path.write_text(json.dumps(data_dict, indent=2, allow_nan=False) + '\n', encoding='utf-8')
+    return markdown_path, json_path

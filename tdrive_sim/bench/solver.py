@@ -1,0 +1,525 @@
+"""`tdrive bench solver`: the radial-preload closed form (eq. 50/54) against iterative solvers.
+
+All three solve the same equation, F_y = sqrt(P^2 - (k F_y + c)^2) with P = cos(alpha) F_p,
+k = mu cos(beta), c = F_gz - k (F_t cos(gamma) + F_z2) (MODEL.md section 5):
+
+- closed form: `tdrive_control.model.equilibrium.radial_preload`, input checks included;
+- brentq: `scipy.optimize.brentq` on the residual G(F) = F^2 + (k F + c)^2 - P^2 over [0, P], the
+  bracket a caller knows without solving the quadratic (every root has F_y <= P); xtol = 1e-14 P.
+  Vectorized, its fair counterpart is scipy's elementwise bracketed solver
+  `scipy.optimize.elementwise.find_root` (Chandrupatla) on the same residual and bracket; a Python
+  loop of brentq over a subsample is reported too;
+- fixed point: F <- sqrt(P^2 - (k F + c)^2) from F = P, converged when a step is below 1e-13 P, at
+  most 500 iterations; a negative radicand stops it with "no equilibrium" (clamping it at 0 instead
+  turns infeasible inputs into false answers F = 0). Vectorized, it iterates on the elements still
+  going only.
+
+Phases: scalar call time (median of interleaved repeats, so that load from elsewhere falls on every
+solver alike), the vectorized sweep of --n thrust values with the
+other inputs scalar (ns per element), and failures over a grid of extreme inputs, each judged against
+an exact (rational arithmetic) classification of the same floating-point coefficients:
+
+- a returned F_y is right if it is finite, >= 0, on the physical ('+') branch, and its relative
+  residual |F^2 + (k F + c)^2 - P^2| / P^2 is at most 1e-9;
+- a reported "no equilibrium" is right if the equation has no root F_y >= 0.
+
+The targets: closed form at least 10x faster than brentq per scalar call, at most 20 ns per element
+vectorized, and zero failures. The run writes docs/bench/solver.md and solver.json (or --out), prints a
+short summary, and exits 1 if the closed form failed any grid point (a defect, unlike a timing miss).
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from tdrive_control.model.equilibrium import InfeasibleEquilibrium, radial_preload
+from tdrive_sim.bench.common import machine_info, progress, time_call, time_calls, write_report
+from tdrive_sim.cli import UsageError
+
+NAME = 'solver'
+RESIDUAL_TARGET = 1e-9
+SCALAR_SPEEDUP_TARGET = 10.0
+NS_PER_ELEMENT_TARGET = 20.0
+FIXED_POINT_MAX_ITERATIONS = 500
+FIXED_POINT_STEP_TOL = 1e-13
+BRENTQ_LOOP_SAMPLE = 2000
+DEG = math.pi / 180
+
+# The operating point of the scalar timing and of the sweep: a prototype-like steady state (eq. 50).
+OPERATING_POINT = dict(alpha=30 * DEG, mu=0.8, f_t=20.0, f_z2=15.0, f_gz=5.0, beta=0.0, gamma=0.0)
+OPERATING_THRUST = 100.0
+SWEEP_THRUST_MAX = 400.0
+
+# The extreme grid: every combination of these values.
+GRID_AXES = {
+    'full': {
+        'thrust': [0.0, 1e-9, 1e-3, 1.0, 30.0, 100.0, 1e3, 1e4],
+        'alpha': [0.0, 30 * DEG, 60 * DEG, 89.9 * DEG],
+        'mu': [0.0, 0.3, 0.8, 1.0, 1.1, 2.0, 5.0],
+        'beta': [0.0, 45 * DEG, 90 * DEG],
+        'gamma': [0.0, 60 * DEG],
+        'f_t': [-1e3, 0.0, 30.0, 3e3],
+        'f_z2': [0.0, 15.0],
+        'f_gz': [-2e3, -10.0, 0.0, 10.0, 2e3],
+    },
+    'coarse': {
+        'thrust': [0.0, 1e-3, 30.0, 1e4],
+        'alpha': [0.0, 89.9 * DEG],
+        'mu': [0.0, 1.1, 5.0],
+        'beta': [0.0, 90 * DEG],
+        'gamma': [0.0],
+        'f_t': [0.0, 30.0, 3e3],
+        'f_z2': [0.0],
+        'f_gz': [-2e3, 0.0, 10.0],
+    },
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--n', type=int, default=1_000_000,
+                        help='thrust values in the vectorized sweep (default 1e6)')
+    parser.add_argument('--repeats', type=int, default=7,
+                        help='timing repeats; medians are reported (default 7; slow solvers use at most 3)')
+    parser.add_argument('--grid', choices=sorted(GRID_AXES), default='full',
+                        help='the grid of extreme inputs for the failure counts (default full)')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='directory of solver.md and solver.json (default docs/bench at the repo root)')
+    parser.add_argument('--json', type=Path, default=None, metavar='FILE',
+                        help='also write the summary dict to FILE')
+
+
+# ---------------------------------------------------------------------------------------------------
+# The equation's coefficients and the judge
+
+
+def coefficients(thrust, alpha, mu, f_t, f_z2, f_gz, beta, gamma):
+    """P, k, c of eq. 54 (eq. 50 at beta = gamma = 0), as floats."""
+    k = mu * math.cos(beta)
+    return math.cos(alpha) * thrust, k, f_gz - k * (f_t * math.cos(gamma) + f_z2)
+
+
+def relative_residual(preload, p, k, c) -> float:
+    """|F^2 + (k F + c)^2 - P^2| / max(P, m)^2 evaluated scaled (m: the smallest normal float)."""
+    scale = max(p, 2.2250738585072014e-308)
+    f, t = preload / scale, (k * preload + c) / scale
+    return abs(f * f + t * t - (p / scale) ** 2)
+
+
+def has_nonnegative_root(p, k, c) -> bool:
+    """Exactly (rational arithmetic): the quadratic has a real root >= 0 (discriminant >= 0 and the
+    larger root >= 0)."""
+    p, k, c = Fraction(p), Fraction(k), Fraction(c)
+    return (1 + k * k) * p * p - c * c >= 0 and (k * c <= 0 or c * c <= p * p)
+
+
+def judge(answer, p, k, c, feasible: bool) -> str:
+    """'ok' or the kind of failure of one answer (a float, or None for "no equilibrium")."""
+    if answer is None:
+        return 'missed' if feasible else 'ok'
+    if not math.isfinite(answer):
+        return 'not_finite'
+    if answer < 0.0 or relative_residual(answer, p, k, c) > RESIDUAL_TARGET:
+        return 'wrong' if feasible else 'false_answer'
+    # The '-' branch lies below the vertex -k c / (1 + k^2) (the tolerance admits both roots where
+    # they coincide to 1e-6 P, at the tangency).
+    if answer < -k * c / (1.0 + k * k) - 1e-6 * p:
+        return 'unphysical_root'
+    return 'ok'
+
+
+# ---------------------------------------------------------------------------------------------------
+# The iterative solvers
+
+
+def brentq_solver():
+    """preload_by_brentq(thrust, alpha, mu, ...): F_y by brentq on G over [0, P], or None where brentq
+    finds no sign change (it raises). A factory, so that scipy is imported once, when a phase needs
+    it, and not by every `tdrive` command that builds the argument parser."""
+    from scipy.optimize import brentq
+
+    def preload_by_brentq(thrust, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0):
+        p, k, c = coefficients(thrust, alpha, mu, f_t, f_z2, f_gz, beta, gamma)
+
+        def residual(preload):
+            tangential = k * preload + c
+            return preload * preload + tangential * tangential - p * p
+
+        try:
+            return brentq(residual, 0.0, p, xtol=max(1e-14 * p, 5e-324))
+        except ValueError:  # f(0) and f(P) of the same sign
+            return None
+
+    return preload_by_brentq
+
+
+def fixed_point_outcome(thrust, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0):
+    """Fixed-point iteration of eq. 50/54 from F = P: (F_y, 'converged'), or (None, 'undefined') when
+    the radicand turns negative (the iteration has no next step: reported as no equilibrium), or
+    (None, 'not_converged') after FIXED_POINT_MAX_ITERATIONS."""
+    p, k, c = coefficients(thrust, alpha, mu, f_t, f_z2, f_gz, beta, gamma)
+    preload = p
+    for _ in range(FIXED_POINT_MAX_ITERATIONS):
+        tangential = k * preload + c
+        radicand = p * p - tangential * tangential
+        if radicand < 0.0:
+            return None, 'undefined'
+        following = math.sqrt(radicand)
+        if abs(following - preload) <= FIXED_POINT_STEP_TOL * p:
+            return following, 'converged'
+        preload = following
+    return None, 'not_converged'
+
+
+def fixed_point_vectorized(p: np.ndarray, k: float, c: float) -> np.ndarray:
+    """The fixed-point iteration over an array, on the elements still iterating only; NaN where it
+    stops on a negative radicand or does not converge."""
+    result = np.full(p.shape, np.nan)
+    active = np.arange(p.size)
+    preload = p.copy()
+    for _ in range(FIXED_POINT_MAX_ITERATIONS):
+        tangential = k * preload + c
+        radicand = p[active] ** 2 - tangential * tangential
+        defined = radicand >= 0.0
+        following = np.sqrt(np.where(defined, radicand, 0.0))
+        converged = defined & (np.abs(following - preload) <= FIXED_POINT_STEP_TOL * p[active])
+        result[active[converged]] = following[converged]
+        going_on = defined & ~converged
+        active, preload = active[going_on], following[going_on]
+        if not active.size:
+            break
+    return result
+
+
+def brentq_vectorized(p: np.ndarray, k: float, c: float) -> np.ndarray:
+    """scipy.optimize.elementwise.find_root on G over [0, P]; NaN where it fails (no sign change)."""
+    from scipy.optimize import elementwise
+
+    def residual(preload, p):
+        tangential = k * preload + c
+        return preload * preload + tangential * tangential - p * p
+
+    found = elementwise.find_root(residual, (np.zeros_like(p), p), args=(p,),
+                                  tolerances=dict(xatol=5e-324, xrtol=4 * np.finfo(float).eps))
+    return np.where(found.success, found.x, np.nan)
+
+
+def closed_form_or_none(**inputs):
+    try:
+        return radial_preload(**inputs)
+    except InfeasibleEquilibrium:
+        return None
+
+
+# ---------------------------------------------------------------------------------------------------
+# Phases
+
+
+def measure_scalar(repeats: int) -> dict:
+    inputs = dict(thrust=OPERATING_THRUST, **OPERATING_POINT)
+    alpha, mu, f_t, f_z2, f_gz = (OPERATING_POINT[name] for name in ('alpha', 'mu', 'f_t', 'f_z2', 'f_gz'))
+    thrust = OPERATING_THRUST
+    preload_by_brentq = brentq_solver()
+    answers = {
+        'closed_form': radial_preload(**inputs),
+        'brentq': preload_by_brentq(**inputs),
+        'fixed_point': fixed_point_outcome(**inputs)[0],
+    }
+    # Keywords spelled out as a caller writes them: a **dict call costs more than the solve itself.
+    # Interleaved repeats: the ratios hold on a shared machine.
+    timings = time_calls({
+        'closed_form': lambda: radial_preload(thrust=thrust, alpha=alpha, mu=mu, f_t=f_t, f_z2=f_z2,
+                                              f_gz=f_gz),
+        'brentq': lambda: preload_by_brentq(thrust, alpha, mu, f_t, f_z2, f_gz),
+        'fixed_point': lambda: fixed_point_outcome(thrust, alpha, mu, f_t, f_z2, f_gz),
+    }, repeats=repeats)
+    return {
+        'inputs': inputs,
+        'answers_N': answers,
+        'timings': {name: timing.as_dict() for name, timing in timings.items()},
+        'median_ns': {name: timing.median_s * 1e9 for name, timing in timings.items()},
+        'speedup_vs_brentq': timings['brentq'].median_s / timings['closed_form'].median_s,
+        'speedup_vs_fixed_point': timings['fixed_point'].median_s / timings['closed_form'].median_s,
+    }
+
+
+def measure_vectorized(n: int, repeats: int) -> dict:
+    thrust = np.linspace(0.0, SWEEP_THRUST_MAX, n)
+    p, k, c = coefficients(thrust, **OPERATING_POINT)  # numpy broadcasts the one array through
+
+    def closed():
+        return radial_preload(thrust=thrust, **OPERATING_POINT)
+
+    closed_result = closed()
+    preload_by_brentq = brentq_solver()
+    sample = np.linspace(0, n - 1, min(n, BRENTQ_LOOP_SAMPLE)).astype(int)
+    timings = {'closed_form': time_call(closed, repeats=repeats)}
+    # The slow ones: seconds per call at n = 1e6, so one call per repeat and at most 3 repeats.
+    timings.update(time_calls({
+        'find_root': lambda: brentq_vectorized(p, k, c),
+        'fixed_point': lambda: fixed_point_vectorized(p, k, c),
+        'brentq_loop': lambda: [preload_by_brentq(thrust[i], **OPERATING_POINT) for i in sample],
+    }, repeats=min(repeats, 3), number=1))
+    elements = {'closed_form': n, 'find_root': n, 'fixed_point': n, 'brentq_loop': sample.size}
+    ns_per_element = {name: timing.median_s * 1e9 / elements[name] for name, timing in timings.items()}
+    ns_per_element_min = {name: timing.min_s * 1e9 / elements[name] for name, timing in timings.items()}
+    # Elements with an equilibrium (by the closed form's mask: the grid phase checks that mask
+    # independently) that an iterative solver leaves without an answer.
+    feasible = ~np.ma.getmaskarray(closed_result)
+    unanswered = {
+        'find_root': int(np.count_nonzero(feasible & np.isnan(brentq_vectorized(p, k, c)))),
+        'fixed_point': int(np.count_nonzero(feasible & np.isnan(fixed_point_vectorized(p, k, c)))),
+    }
+    return {
+        'n': n,
+        'thrust_range_N': [0.0, SWEEP_THRUST_MAX],
+        'other_inputs': OPERATING_POINT,
+        'infeasible_elements': int(np.count_nonzero(~feasible)),
+        'elements_timed': elements,
+        'timings': {name: timing.as_dict() for name, timing in timings.items()},
+        'ns_per_element': ns_per_element,
+        'ns_per_element_min': ns_per_element_min,
+        'feasible_elements_unanswered': unanswered,
+        'speedup_vs_find_root': ns_per_element['find_root'] / ns_per_element['closed_form'],
+    }
+
+
+def count_failures(grid_name: str, bench_progress) -> dict:
+    axes = GRID_AXES[grid_name]
+    names = list(axes)
+    points = [dict(zip(names, values)) for values in itertools.product(*axes.values())]
+    bench_progress(f'grid: {len(points)} points, exact classification')
+    exact = []
+    for point in points:
+        p, k, c = coefficients(**point)
+        exact.append((p, k, c, has_nonnegative_root(p, k, c)))
+
+    columns = {name: np.array([point[name] for point in points]) for name in names}
+    array_result = radial_preload(**columns)
+    array_answers = [None if masked else float(value)
+                     for value, masked in zip(array_result.data, np.ma.getmaskarray(array_result))]
+    preload_by_brentq = brentq_solver()
+    fixed_point_outcomes: dict[str, int] = {}
+
+    def fixed_point(point):
+        answer, outcome = fixed_point_outcome(**point)
+        fixed_point_outcomes[outcome] = fixed_point_outcomes.get(outcome, 0) + 1
+        return answer
+
+    solvers = {
+        'closed_form_array': lambda i, point: array_answers[i],
+        'closed_form_scalar': lambda i, point: closed_form_or_none(**point),
+        'brentq': lambda i, point: preload_by_brentq(**point),
+        'fixed_point': lambda i, point: fixed_point(point),
+    }
+    results = {}
+    for solver, solve in solvers.items():
+        bench_progress(f'grid: {solver}')
+        kinds: dict[str, int] = {}
+        examples = []
+        for i, point in enumerate(points):
+            p, k, c, feasible = exact[i]
+            verdict = judge(solve(i, point), p, k, c, feasible)
+            if verdict != 'ok':
+                kinds[verdict] = kinds.get(verdict, 0) + 1
+                if len(examples) < 3:
+                    examples.append({'inputs': point, 'failure': verdict})
+        results[solver] = {'failures': sum(kinds.values()), 'by_kind': kinds, 'examples': examples}
+    results['fixed_point']['outcomes'] = fixed_point_outcomes
+    feasible_count = sum(entry[3] for entry in exact)
+    return {
+        'grid': grid_name,
+        'axes': axes,
+        'points': len(points),
+        'feasible': feasible_count,
+        'infeasible': len(points) - feasible_count,
+        'solvers': results,
+    }
+
+
+# ---------------------------------------------------------------------------------------------------
+# Report
+
+
+def command_line(args: argparse.Namespace) -> str:
+    parts = ['tdrive bench solver', f'--n {args.n}', f'--repeats {args.repeats}', f'--grid {args.grid}']
+    if args.out is not None:
+        parts.append(f'--out {args.out}')
+    if args.json is not None:
+        parts.append(f'--json {args.json}')
+    return ' '.join(parts)
+
+
+def axis_text(name: str, values: list[float]) -> str:
+    """One grid axis for the report: angles in degrees, forces in N."""
+    if name in ('alpha', 'beta', 'gamma'):
+        return f'{name} {", ".join(f"{math.degrees(value):.4g}" for value in values)} deg'
+    unit = '' if name == 'mu' else ' N'
+    return f'{name} {", ".join(f"{value:g}" for value in values)}{unit}'
+
+
+def markdown(summary: dict) -> str:
+    scalar, vector, grid = summary['scalar'], summary['vectorized'], summary['grid']
+    targets = summary['targets']
+    machine = summary['machine']
+    per, per_min = vector['ns_per_element'], vector['ns_per_element_min']
+    mark = {True: 'met', False: 'NOT met'}
+    solvers = grid['solvers']
+
+    def kinds(name):
+        by_kind = solvers[name]['by_kind']
+        return ', '.join(f'{kind} {count}' for kind, count in sorted(by_kind.items())) or '-'
+
+    lines = [
+        '# Radial-preload solver: closed form against brentq and fixed point',
+        '',
+        f'Made by `{summary["command"]}` on {machine["date"]}.',
+        '',
+        'The same equation for every solver: eq. 50/54, F_y = sqrt(P^2 - (k F_y + c)^2) (MODEL.md '
+        'section 5). Closed form: `radial_preload`, input checks included. brentq: '
+        '`scipy.optimize.brentq` on G(F) = F^2 + (k F + c)^2 - P^2 over [0, P], xtol = 1e-14 P; '
+        'vectorized, `scipy.optimize.elementwise.find_root` (the elementwise bracketed solver) on the '
+        'same G and bracket, and a Python loop of brentq over '
+        f'{vector["elements_timed"]["brentq_loop"]} elements of the sweep. Fixed point: '
+        f'F <- sqrt(P^2 - (k F + c)^2) from F = P, step below {FIXED_POINT_STEP_TOL:g} P, at most '
+        f'{FIXED_POINT_MAX_ITERATIONS} iterations, "no equilibrium" on a negative radicand '
+        '(vectorized: on the elements still iterating only).',
+        '',
+        '## Targets',
+        '',
+        '| target | measured | |',
+        '|---|---|---|',
+        f'| scalar call >= {SCALAR_SPEEDUP_TARGET:g}x faster than brentq | '
+        f'{scalar["speedup_vs_brentq"]:.1f}x | {mark[targets["scalar_speedup"]]} |',
+        f'| vectorized <= {NS_PER_ELEMENT_TARGET:g} ns per element (n = {vector["n"]}) | '
+        f'{vector["ns_per_element"]["closed_form"]:.2f} ns | {mark[targets["ns_per_element"]]} |',
+        f'| zero failures over the extreme grid ({grid["points"]} points) | '
+        f'{solvers["closed_form_array"]["failures"]} (array), {solvers["closed_form_scalar"]["failures"]} '
+        f'(scalar) | {mark[targets["zero_failures"]]} |',
+        '',
+        '## Scalar call (median of repeats)',
+        '',
+        f'At thrust {scalar["inputs"]["thrust"]:g} N, alpha 30 deg, mu 0.8, F_t 20 N, F_z2 15 N, '
+        f'F_gz 5 N: F_y = {scalar["answers_N"]["closed_form"]:.6f} N.',
+        '',
+        '| solver | ns per call | closed form faster by |',
+        '|---|---|---|',
+        f'| closed form | {scalar["median_ns"]["closed_form"]:.0f} | 1 |',
+        f'| brentq | {scalar["median_ns"]["brentq"]:.0f} | {scalar["speedup_vs_brentq"]:.1f}x |',
+        f'| fixed point | {scalar["median_ns"]["fixed_point"]:.0f} | '
+        f'{scalar["speedup_vs_fixed_point"]:.1f}x |',
+        '',
+        f'## Vectorized sweep: {vector["n"]} thrust values in [0, {SWEEP_THRUST_MAX:g}] N, the other '
+        'inputs as above',
+        '',
+        f'{vector["infeasible_elements"]} elements have no equilibrium (thrust below the minimum).',
+        '',
+        '| solver | ns per element, median | min | closed form faster by '
+        '| feasible elements left unanswered |',
+        '|---|---|---|---|---|',
+        f'| closed form (masked array) | {per["closed_form"]:.2f} | {per_min["closed_form"]:.2f} | 1 | - |',
+        f'| find_root (elementwise, bracketed) | {per["find_root"]:.0f} | {per_min["find_root"]:.0f} | '
+        f'{per["find_root"] / per["closed_form"]:.0f}x | '
+        f'{vector["feasible_elements_unanswered"]["find_root"]} |',
+        f'| fixed point (numpy) | {per["fixed_point"]:.0f} | {per_min["fixed_point"]:.0f} | '
+        f'{per["fixed_point"] / per["closed_form"]:.0f}x | '
+        f'{vector["feasible_elements_unanswered"]["fixed_point"]} |',
+        f'| brentq, Python loop over {vector["elements_timed"]["brentq_loop"]} elements | '
+        f'{per["brentq_loop"]:.0f} | {per_min["brentq_loop"]:.0f} | '
+        f'{per["brentq_loop"] / per["closed_form"]:.0f}x | - |',
+        '',
+        f'## Failures over the extreme grid ({grid["grid"]}: {grid["points"]} points, '
+        f'{grid["feasible"]} with an equilibrium)',
+        '',
+        'Judged against an exact (rational) classification of the same floating-point coefficients: '
+        'an answer must be finite, >= 0, on the physical branch and solve the equation to relative '
+        f'residual <= {RESIDUAL_TARGET:g}; "no equilibrium" must mean no root >= 0. `missed`: no answer '
+        'where one exists; `wrong`: an answer that does not solve the equation; `false_answer`: a '
+        'number where none exists; `unphysical_root`: the other root.',
+        '',
+        '| solver | failures | by kind |',
+        '|---|---|---|',
+    ]
+    for name in solvers:
+        lines.append(f'| {name.replace("_", " ")} | {solvers[name]["failures"]} | {kinds(name)} |')
+    outcomes = solvers['fixed_point']['outcomes']
+    lines += [
+        '',
+        f'Fixed point over the grid: {outcomes.get("converged", 0)} converged, '
+        f'{outcomes.get("not_converged", 0)} did not converge in {FIXED_POINT_MAX_ITERATIONS} iterations, '
+        f'{outcomes.get("undefined", 0)} stopped on a negative radicand.',
+        '',
+        'Why the iterative solvers fail: where k c < 0 and |c| > P >= |c| / sqrt(1 + k^2), both roots '
+        'lie in (0, P], G has the same sign at both ends of the bracket and brentq (and find_root) '
+        'stops without an answer; where also |c| = P exactly, G(0) = 0 and brentq returns the end point, '
+        'the unphysical root 0. The fixed point diverges where |g\'| = k |k F + c| / F > 1 (about '
+        'mu^2 > 1), and its first step is undefined wherever |k P + c| > P.',
+        '',
+        'Grid axes: ' + '; '.join(axis_text(name, values) for name, values in grid['axes'].items()) + '.',
+        '',
+        '## Machine',
+        '',
+        '| | |',
+        '|---|---|',
+    ]
+    lines += [f'| {key} | {value} |' for key, value in machine.items()]
+    return '\n'.join(lines) + '\n'
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.n < 1:
+        raise UsageError(f'--n must be a positive number of sweep elements; got {args.n}')
+    if args.repeats < 1:
+        raise UsageError(f'--repeats must be at least 1; got {args.repeats}')
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise UsageError(f'--out must be a directory; {args.out} is a file')
+
+    def bench_progress(message):
+        progress(NAME, message)
+
+    machine = machine_info()
+    bench_progress('scalar calls')
+    scalar = measure_scalar(args.repeats)
+    bench_progress(f'vectorized sweep of {args.n} elements')
+    vectorized = measure_vectorized(args.n, args.repeats)
+    grid = count_failures(args.grid, bench_progress)
+
+    closed_failures = (grid['solvers']['closed_form_array']['failures']
+                       + grid['solvers']['closed_form_scalar']['failures'])
+    targets = {
+        'scalar_speedup': scalar['speedup_vs_brentq'] >= SCALAR_SPEEDUP_TARGET,
+        'ns_per_element': vectorized['ns_per_element']['closed_form'] <= NS_PER_ELEMENT_TARGET,
+        'zero_failures': closed_failures == 0,
+    }
+    summary = {
+        'bench': NAME,
+        'command': command_line(args),
+        'machine': machine,
+        'targets': targets,
+        'targets_met': all(targets.values()),
+        'scalar': scalar,
+        'vectorized': vectorized,
+        'grid': grid,
+    }
+    markdown_path, json_path = write_report(NAME, markdown(summary), summary, args.out)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2, allow_nan=False) + '\n', encoding='utf-8')
+
+    failures = ', '.join(f'{name} {entry["failures"]}' for name, entry in grid['solvers'].items())
+    print(f'scalar: closed form {scalar["median_ns"]["closed_form"]:.0f} ns, brentq '
+          f'{scalar["median_ns"]["brentq"]:.0f} ns: {scalar["speedup_vs_brentq"]:.1f}x '
+          f'(target >= {SCALAR_SPEEDUP_TARGET:g}x)')
+    per = vectorized['ns_per_element']
+    print(f'vectorized: {per["closed_form"]:.2f} ns/element over {args.n} '
+          f'(target <= {NS_PER_ELEMENT_TARGET:g}); find_root {per["find_root"]:.0f} ns/element')
+    print(f'grid failures ({grid["points"]} points): {failures}')
+    print(f'targets {"met" if summary["targets_met"] else "NOT met"}: '
+          + ', '.join(f'{name} {"yes" if ok else "no"}' for name, ok in targets.items()))
+    print(f'report: {markdown_path}, {json_path}')
+    return 0 if targets['zero_failures'] else 1
