@@ -430,6 +430,19 @@ def test_coupled_with_pressure_dependent_mu_solves_eq55(inputs):
     assert more > preload
 
 
+def test_coupled_at_the_tangency_and_near_zero_preload():
+    # The minimum thrust of the two-root case is 96 N (tangency at F = 57.6 N): answered, like the
+    # closed form, and a hair below it refused.
+    tangency = radial_preload_coupled(thrust=96.0, alpha=0.0, mu_of_preload=lambda preload: 0.75,
+                                      f_gz=-120.0)
+    assert tangency == pytest.approx(57.6, rel=1e-6)
+    with pytest.raises(InfeasibleEquilibrium):
+        radial_preload_coupled(thrust=95.9, alpha=0.0, mu_of_preload=lambda preload: 0.75, f_gz=-120.0)
+    # A pressure law grows without bound as F -> 0 (eq. 3): a huge mu there is not invalid input.
+    small = radial_preload_coupled(thrust=1e-3, alpha=0.0, mu_of_preload=pressure_law())
+    assert 0.0 < small < 1e-3
+
+
 def test_coupled_reports_infeasible_and_bad_input():
     with pytest.raises(InfeasibleEquilibrium) as error:
         radial_preload_coupled(thrust=1.0, alpha=0.0, mu_of_preload=pressure_law(), f_t=50.0)
@@ -437,8 +450,9 @@ def test_coupled_reports_infeasible_and_bad_input():
     with pytest.raises(InfeasibleEquilibrium):
         radial_preload_coupled(thrust=0.0, alpha=0.0, mu_of_preload=pressure_law(), f_gz=1.0)
     assert radial_preload_coupled(thrust=0.0, alpha=0.0, mu_of_preload=pressure_law()) == 0.0
-    with pytest.raises(ValueError, match='^mu_of_preload'):
-        radial_preload_coupled(thrust=10.0, alpha=0.0, mu_of_preload=lambda preload: -1.0)
+    for bad_mu in (-1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match='^mu_of_preload'):
+            radial_preload_coupled(thrust=10.0, alpha=0.0, mu_of_preload=lambda preload: bad_mu)
     with pytest.raises(ValueError, match='^thrust must be a real number'):
         radial_preload_coupled(thrust=np.array([1.0, 2.0]), alpha=0.0, mu_of_preload=pressure_law())
     with pytest.raises(ValueError, match='^rtol'):

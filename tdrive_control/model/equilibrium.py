@@ -94,7 +94,8 @@ Once mu depends on F_y through the contact pressure (eq. 3, 55), the equilibrium
 nonlinear equation. `radial_preload_coupled` writes it as rho(F_y) = P with
 rho(F_y) = hypot(F_y, T(F_y)), the thrust component that holds preload F_y. Every root lies in
 [0, P] (F_y <= rho(F_y)). The physical root generalizes the '+' root: rho rises through P there. The
-solver minimizes rho over [0, P] (bounded Brent); if the minimum exceeds P, no equilibrium exists.
+solver minimizes rho over [0, P] (bounded Brent); if the minimum exceeds P (by more than the margin
+HOLD_RTOL, inside which the minimizer is the answer), no equilibrium exists.
 Otherwise rho - P changes sign on [argmin, P] and `scipy.optimize.brentq` finds the root to
 |F_y - F_y*| <= xtol + rtol |F_y*|. This assumes rho has one minimum on [0, P]: true for constant mu
 (rho^2 is a convex quadratic); for the falling power law of eq. 3 the tests check that the root found
@@ -410,7 +411,7 @@ def radial_preload_coupled(*, thrust, alpha, mu_of_preload: Callable[[float], fl
 
     Returns F_y with |F_y - F_y*| <= xtol + rtol |F_y*| (N) for the physical root F_y*. Scalar thrust
     and angles only. mu_of_preload is called with floats in (0, P], P = cos(alpha) thrust, and must
-    return a finite coefficient >= 0. Raises InfeasibleEquilibrium when no root lies in [0, P], and
+    return a finite coefficient >= 0 (it may grow without bound as F_y -> 0, as eq. 3 does). Raises InfeasibleEquilibrium when no root lies in [0, P], and
     ValueError on invalid input.
     """
     values = dict(alpha=alpha, f_t=f_t, f_z2=f_z2, f_gz=f_gz, beta=beta, gamma=gamma, thrust=thrust)
@@ -439,12 +440,15 @@ def radial_preload_coupled(*, thrust, alpha, mu_of_preload: Callable[[float], fl
             f'no equilibrium: thrust {values["thrust"]:.6g} N gives no thrust along the arm, and the '
             f'tangential load is not zero (F_gz = {f_gz:.6g} N, F_t cos gamma + F_z2 = {held_load:.6g} N)')
 
-    def holding(preload: float) -> float:
+    def holding(preload) -> float:
         """rho(F_y): the thrust component along the arm that holds preload F_y."""
-        mu = mu_of_preload(preload)
-        if not (0.0 <= mu <= MU_LIMIT):
-            raise ValueError(f'mu_of_preload({preload!r}) returned {mu!r}; it must be a friction '
-                             f'coefficient in [0, 1e6]')
+        preload = float(preload)  # the scipy solvers pass numpy floats
+        mu = float(mu_of_preload(preload))
+        # No upper bound here: a pressure law such as eq. 3 grows without bound as F_y -> 0, and a huge
+        # mu only makes rho large (hypot does not overflow), which the solvers handle.
+        if not (0.0 <= mu < math.inf):
+            raise ValueError(f'mu_of_preload({preload!r}) returned {mu!r}; it must be a finite '
+                             f'friction coefficient >= 0')
         return math.hypot(preload, mu * cos_beta * (preload - held_load) + f_gz)
 
     # Imported here: scipy.optimize costs a noticeable import time that the closed form never needs.
@@ -453,9 +457,11 @@ def radial_preload_coupled(*, thrust, alpha, mu_of_preload: Callable[[float], fl
     # The minimizer's tolerance sets only how close to the tangency a thrust may be and still be found.
     lowest = minimize_scalar(holding, bounds=(0.0, p), method='bounded',
                              options={'xatol': max(xtol, rtol * p)})
-    if lowest.fun > p:
+    if lowest.fun > p * (1.0 + HOLD_RTOL):
         raise InfeasibleEquilibrium(
             f'no equilibrium: thrust {values["thrust"]:.6g} N cannot hold the wheel: holding any preload '
             f'in [0, {p:.6g}] N needs at least {lowest.fun:.6g} N along the arm (at F_y = {lowest.x:.6g} N), '
             f'more than cos(alpha) F_p = {p:.6g} N')
+    if lowest.fun >= p:  # at the tangency, within the margin of the closed form: the double root
+        return float(lowest.x)
     return brentq(lambda preload: holding(preload) - p, lowest.x, p, xtol=xtol, rtol=rtol)
