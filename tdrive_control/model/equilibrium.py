@@ -411,8 +411,8 @@ def radial_preload_coupled(*, thrust, alpha, mu_of_preload: Callable[[float], fl
 
     Returns F_y with |F_y - F_y*| <= xtol + rtol |F_y*| (N) for the physical root F_y*. Scalar thrust
     and angles only. mu_of_preload is called with floats in (0, P], P = cos(alpha) thrust, and must
-    return a finite coefficient >= 0 (it may grow without bound as F_y -> 0, as eq. 3 does). Raises InfeasibleEquilibrium when no root lies in [0, P], and
-    ValueError on invalid input.
+    return a finite coefficient >= 0 (it may grow without bound as F_y -> 0, as eq. 3 does). Raises
+    InfeasibleEquilibrium when no root lies in [0, P], and ValueError on invalid input.
     """
     values = dict(alpha=alpha, f_t=f_t, f_z2=f_z2, f_gz=f_gz, beta=beta, gamma=gamma, thrust=thrust)
     for name, value in values.items():
@@ -422,7 +422,8 @@ def radial_preload_coupled(*, thrust, alpha, mu_of_preload: Callable[[float], fl
     values = {name: float(value) for name, value in values.items()}
     _checked_scalars(**values)
     if not callable(mu_of_preload):
-        raise ValueError(f'mu_of_preload must be a callable F_y -> mu; got {type(mu_of_preload).__name__}')
+        raise ValueError(f'mu_of_preload must be a callable F_y -> mu; '
+                         f'got {type(mu_of_preload).__name__}')
     if not (xtol > 0.0 and math.isfinite(xtol)):
         raise ValueError(f'xtol must be a finite tolerance > 0 N; got {xtol!r}')
     if not (4 * np.finfo(float).eps <= rtol < 1.0):
@@ -459,9 +460,9 @@ def radial_preload_coupled(*, thrust, alpha, mu_of_preload: Callable[[float], fl
                              options={'xatol': max(xtol, rtol * p)})
     if lowest.fun > p * (1.0 + HOLD_RTOL):
         raise InfeasibleEquilibrium(
-            f'no equilibrium: thrust {values["thrust"]:.6g} N cannot hold the wheel: holding any preload '
-            f'in [0, {p:.6g}] N needs at least {lowest.fun:.6g} N along the arm (at F_y = {lowest.x:.6g} N), '
-            f'more than cos(alpha) F_p = {p:.6g} N')
+            f'no equilibrium: thrust {values["thrust"]:.6g} N cannot hold the wheel: holding any '
+            f'preload in [0, {p:.6g}] N needs at least {lowest.fun:.6g} N along the arm '
+            f'(at F_y = {lowest.x:.6g} N), more than cos(alpha) F_p = {p:.6g} N')
     if lowest.fun >= p:  # at the tangency, within the margin of the closed form: the double root
         return float(lowest.x)
     return brentq(lambda preload: holding(preload) - p, lowest.x, p, xtol=xtol, rtol=rtol)
