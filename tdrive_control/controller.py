@@ -20,8 +20,14 @@ Each sample, from the detected regime and the readings:
    eq. 49's coefficient.
 4. A PI correction on the measured preload, a rate limit and the thrust limits.
 
-In a transition, beta is estimated from the hub's descent against the axial travel (the wall's slope
-as the wheel feels it) and gamma from the arm's rotation since the transition began.
+In a transition, beta follows the model of the step: it rises and falls as ``beta_max sin(pi s / L)``
+with s the axial travel since the transition was detected and L the transit length (the inclination
+of the reaction itself is not observable from these sensors: the displacement sensor reads the
+deepest compression, not the contact's direction), and gamma is the arm's rotation since the
+transition began. The demand follows the stage: the load falls by `stage_load_ratio` at each
+transition completed. After a slip (the wheel sliding once it had rolled) every preload target is
+raised by `slip_boost`, a factor that relaxes back to 1 over `slip_boost_decay` of slip-free running:
+the controller learns grip back where the device has less friction or more load than its model.
 
 Safe on bad input: a non-finite reading or a stale one holds the last safe thrust; an infeasible
 equilibrium is reported and the last thrust held - never a NaN command.
@@ -49,6 +55,7 @@ class ControllerParams:
     contact_modulus: float = param(TABLE1_E_STAR, 'Pa', 1e3, 1e10, 'model E* (Table 1 fit)')
     load: float = param(60.0, 'N', 0.0, 1e5, 'axial load on the device')
     load_share: float = param(1.0 / 6.0, '1', 0.0, 1.0, "this wheel's share of the load")
+    stage_load_ratio: float = param(0.8, '1', 0.0, 1.0, 'load of each next stage over the previous one')
     moving_mass: float = param(0.5, 'kg', 0.0, 1e3, 'axially moving mass carried by this wheel')
     arm_mass: float = param(0.1, 'kg', 0.0, 10.0, 'arm and wheel mass (F_gz of eq. 48)')
     gravity: float = param(9.81, 'm/s^2', -100.0, 100.0, 'gravity along -x; 0 in orbit')
@@ -67,18 +74,22 @@ class ControllerParams:
     engage_preload: float = param(30.0, 'N', 0.0, 1e4, 'preload target before the wheel moves')
     preload_min: float = param(10.0, 'N', 0.0, 1e4, 'lowest preload target (keeps the contact)')
     embedment_max: float = param(0.006, 'm', 1e-4, 0.05, 'deepest embedment allowed (over-compression)')
-    step_inclination_max: float = param(20 * DEG, 'rad', 0.0, 80 * DEG, 'cap of the estimated beta')
-    step_inclination_min: float = param(5 * DEG, 'rad', 0.0, 80 * DEG, 'floor of beta in a transition')
-    slope_filter_time: float = param(0.1, 's', 1e-3, 10.0, 'filter of the wall-slope estimate')
+    step_inclination: float = param(14 * DEG, 'rad', 0.0, 80 * DEG,
+                                    "largest inclination beta of the contact's reaction over a step (the model "
+                                    "of the step: a 60 deg face enveloped by the 25 mm wheel)")
+    step_transit: float = param(0.021, 'm', 1e-4, 1.0, 'axial travel from the start to the end of a transition')
+    slip_boost: float = param(1.15, '1', 1.0, 10.0, 'preload factor added after each slip (grip learned back)')
+    slip_boost_max: float = param(1.8, '1', 1.0, 10.0, 'largest accumulated slip factor')
+    slip_boost_decay: float = param(20.0, 's', 0.1, 1e4, 'time constant of the slip factor back to 1')
     feedback_gain: float = param(0.5, '1', 0.0, 100.0, 'proportional gain on the preload error (N/N)')
     integral_time: float = param(0.2, 's', 1e-3, 100.0, 'integral time of the preload correction')
     thrust_rate_max: float = param(400.0, 'N/s', 1.0, 1e6, 'largest rate of change of the command')
     stale_timeout: float = param(0.05, 's', 1e-3, 10.0, 'a reading older than this is stale')
 
     def check(self) -> None:
-        if self.step_inclination_min > self.step_inclination_max:
-            raise ParameterError(f'step_inclination_min: must not exceed step_inclination_max '
-                                 f'({self.step_inclination_max:g}), got {self.step_inclination_min!r}')
+        if self.slip_boost > self.slip_boost_max:
+            raise ParameterError(f'slip_boost: must not exceed slip_boost_max ({self.slip_boost_max:g}), '
+                                 f'got {self.slip_boost!r}')
 
 
 @dataclass(frozen=True)
@@ -118,15 +129,19 @@ class PreloadController:
         self.thrust = 0.0
         self.integral = 0.0
         self.last_stamp: float | None = None
-        self._slope = 0.0
-        self._slope_ref: tuple[float, float] | None = None
-        self._transition_arm: float | None = None
+        self.stage_index = 0
+        """Transitions completed: the stage of the tube the wheel is in (0 = the first)."""
+        self.boost = 1.0
+        self._rolled = False
+        self._last_regime: Regime | None = None
+        self._transition_start: tuple[float, float] | None = None
 
     # --- the model ---------------------------------------------------------------------------------
     def demand(self, preload: float, speed: float) -> float:
         p = self.params
         rolling = 0.75 * abs(speed) * p.relaxation_time / p.wheel_radius * preload
-        return p.load * p.load_share + p.moving_mass * p.gravity + rolling
+        load = p.load * p.load_share * p.stage_load_ratio ** self.stage_index
+        return load + p.moving_mass * p.gravity + rolling
 
     def mu(self, regime: Regime, preload: float, speed: float) -> float:
         return float(friction_coefficient_at_preload(regime, preload=max(preload, 1e-3), contact=self.contact,
@@ -154,6 +169,7 @@ class PreloadController:
             target = brentq(surplus, low, high, xtol=1e-6)
         if regime is Regime.STATIC:
             target = max(target, p.engage_preload)
+        target = min(target * self.boost, high)
         if sin_b > 0.0:
             torque_room = p.motor_torque_max / p.wheel_radius / p.jam_margin * cos_b - self.demand(target, speed)
             jam_limit = torque_room / sin_b
@@ -175,27 +191,27 @@ class PreloadController:
                                      gamma=gamma if transitional else 0.0))
 
     # --- one control step ----------------------------------------------------------------------------
-    def _estimate_step(self, sample: ControlInput, dt: float) -> tuple[float, float]:
-        """(beta, gamma) in a transition: the wall slope felt by the wheel, the arm's rotation."""
+    def _track(self, sample: ControlInput, dt: float) -> tuple[float, float]:
+        """Follow the regime sequence: stage count, slip factor, and (beta, gamma) in a transition."""
         p = self.params
-        hub = self.pivot_height + p.arm_length * math.sin(sample.arm_angle)
-        wall = hub - sample.embedment  # where the undeformed wheel would touch: moves only with the wall
-        if self._slope_ref is not None:
-            x0, w0 = self._slope_ref
-            travel = sample.axial_position - x0
-            if abs(travel) > 1e-5:
-                gain = 1.0 - math.exp(-dt / p.slope_filter_time)
-                self._slope += (-(wall - w0) / travel - self._slope) * gain
-                self._slope_ref = (sample.axial_position, wall)
-        else:
-            self._slope_ref = (sample.axial_position, wall)
-        if sample.regime is not Regime.TRANSITIONAL_ROLLING:
-            self._transition_arm = None
+        regime, last = sample.regime, self._last_regime
+        if regime is Regime.STEADY_ROLLING:
+            self._rolled = True
+            if last is Regime.TRANSITIONAL_ROLLING:
+                self.stage_index += 1
+        if regime is Regime.SLIDING and last is not Regime.SLIDING and self._rolled:
+            self.boost = min(self.boost * p.slip_boost, p.slip_boost_max)
+        elif regime is not Regime.SLIDING:
+            self.boost = 1.0 + (self.boost - 1.0) * math.exp(-dt / p.slip_boost_decay)
+        self._last_regime = regime
+        if regime is not Regime.TRANSITIONAL_ROLLING:
+            self._transition_start = None
             return 0.0, 0.0
-        if self._transition_arm is None:
-            self._transition_arm = sample.arm_angle
-        beta = min(max(math.atan(max(self._slope, 0.0)), p.step_inclination_min), p.step_inclination_max)
-        return beta, abs(sample.arm_angle - self._transition_arm)
+        if self._transition_start is None:
+            self._transition_start = (sample.axial_position, sample.arm_angle)
+        x0, arm0 = self._transition_start
+        progress = min(max((sample.axial_position - x0) / p.step_transit, 0.0), 1.0)
+        return p.step_inclination * math.sin(math.pi * progress), abs(sample.arm_angle - arm0)
 
     def hold(self, stamp: float, reason: str) -> Command:
         return Command(stamp, self.thrust, math.nan, math.nan, 0.0, 0.0, math.nan, f'held: {reason}')
@@ -212,7 +228,7 @@ class PreloadController:
         dt = 0.0 if self.last_stamp is None else max(sample.stamp - self.last_stamp, 0.0)
         self.last_stamp = sample.stamp
         speed = sample.axial_velocity
-        beta, gamma = self._estimate_step(sample, dt)
+        beta, gamma = self._track(sample, dt)
         target, note = self.preload_target(sample.regime, speed, beta)
         law = Regime.STEADY_ROLLING if sample.regime in (Regime.STATIC, Regime.UNLOADED) else sample.regime
         try:

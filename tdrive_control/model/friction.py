@@ -61,13 +61,13 @@ class RubberModel:
     """E'' (Pa), the loss modulus in eq. 42-43."""
     mu0: float = 0.41
     """Reference static coefficient of eq. 3 (the paper: about 0.41)."""
-    reference_pressure: float = 134e3
+    reference_pressure: float = 5.5e3
     """p_ref (Pa): mean contact pressure at which mu_s = mu0 and mu_a = K_a E''/E*."""
-    k_adhesion: float = 0.65
+    k_adhesion: float = 2.46
     """K_a of eq. 42 (dimensionless in our reading)."""
     adhesion_exponent: float = 0.2
     """r of eq. 42."""
-    k_hysteresis: float = 12.0
+    k_hysteresis: float = 15.0
     """K_h of eq. 43."""
     surface_slope: float = 0.02
     """grad z, the tube wall's micro-slope (eq. 13 reading)."""

@@ -44,7 +44,7 @@ class PlantParams:
     step_height: float = param(0.004, 'm', 0.0, 0.1, 'radial step of the wall at each transition')
     first_step: float = param(0.025, 'm', -1.0, 10.0, 'axial position of the first step edge')
     step_spacing: float = param(0.04, 'm', 1e-3, 10.0, 'axial distance between step edges')
-    step_angle: float = param(30 * DEG, 'rad', 1 * DEG, 90 * DEG,
+    step_angle: float = param(60 * DEG, 'rad', 1 * DEG, 1.5708,
                               'inclination of the step face to the axis (90 deg: a sharp step)')
     # --- rubber contact (the plant's truth; the controller has its own model) ------------------
     contact_modulus: float = param(TABLE1_E_STAR, 'Pa', 1e3, 1e10, 'effective contact modulus E* (eq. 12)')
@@ -57,6 +57,9 @@ class PlantParams:
     carriage_damping: float = param(2.0, 'N s/m', 0.0, 1e5, 'viscous friction of the sliding connector')
     load: float = param(60.0, 'N', 0.0, 1e5, 'axial load on the device')
     load_share: float = param(1.0 / 6.0, '1', 0.0, 1.0, "this wheel's share of the load (6 wheels)")
+    stage_load_ratio: float = param(0.8, '1', 0.0, 1.0,
+                                    'load of each next stage over the previous one (the paper: the load falls '
+                                    'as the sleeve narrows; ADAMS peaks 150, 118.4, 96.3 N fall by about 0.8)')
     gravity: float = param(9.81, 'm/s^2', -100.0, 100.0, 'gravity along -x (deployment upward); 0 in orbit')
     # --- preload actuator ----------------------------------------------------------------------
     thrust_max: float = param(120.0, 'N', 0.0, 1e5, 'largest thrust of the preload motor')
@@ -86,7 +89,7 @@ class PlantParams:
 
     @property
     def axial_load(self) -> float:
-        """The load this wheel pushes against (N), without gravity."""
+        """The load this wheel pushes against in the first stage (N), without gravity."""
         return self.load * self.load_share
 
     @property

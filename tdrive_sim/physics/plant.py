@@ -37,8 +37,9 @@ the wall, t = (cos b, -sin b) along it):
   ``sqrt(P^2 - F_q^2)``. The arm's return spring (F_t) pulls the hub in; the rod's stroke ends are
   stiff, damped stops.
 - Drive: a PI speed loop with a torque limit and back-calculation anti-windup.
-- Axial: load share and gravity (only where the scene has gravity) against the contact's axial force;
-  a stiff stop at x = 0 (the stowed position) holds the carriage before the wheel bears.
+- Axial: load share (falling by `stage_load_ratio` at each step) and gravity (only where the scene
+  has gravity) against the contact's axial force; a stiff stop at x = 0 (the stowed position) holds
+  the carriage before the wheel bears.
 """
 from __future__ import annotations
 
@@ -58,8 +59,20 @@ SPEED_EPS = 1e-5
 """m/s: regularises |.| of speeds so the equations stay smooth through zero."""
 SLIP_RATIO_SLIDING = 0.5
 """Slip ratio at which the friction coefficient is half-way from rolling to sliding."""
+LOAD_BLEND_WIDTH = 0.01
+"""m: axial distance over which the load changes to the next stage's, centred on the step's edge."""
 STILL_SPEED = 2e-4
 """m/s: below this rolling speed the static coefficient dominates (the blend's half-way point)."""
+_SPEED_EPS_2 = SPEED_EPS ** 2
+_STILL_SPEED_2 = STILL_SPEED ** 2
+_SLIP_RATIO_SLIDING_2 = SLIP_RATIO_SLIDING ** 2
+
+
+def _floats(s) -> list:
+    """A state as a list of plain floats: the right-hand side's scalar arithmetic is several times
+    faster on them than on numpy scalars, with the same results."""
+    tolist = getattr(s, 'tolist', None)
+    return tolist() if tolist is not None else [float(value) for value in s]
 
 
 class PlantFriction:
@@ -136,12 +149,29 @@ class PlantModel:
         self.friction = PlantFriction(rubber, p.wheel_radius, p.friction_scale)
         self.hertz_k = 4.0 / 3.0 * p.contact_modulus * math.sqrt(p.wheel_radius)
         self.pivot_height = -p.arm_length * math.sin(p.arm_angle_nominal)
-        self.resistance = p.axial_load + (p.carriage_mass * p.gravity if self.has_gravity else 0.0)
+        self.weight = p.carriage_mass * p.gravity if self.has_gravity else 0.0
+        # the load falls by stage_load_ratio at each step the wheel passes (a smooth change across the
+        # step's edge, over LOAD_BLEND_WIDTH, so the right-hand side stays continuous)
+        self.stage_loads = [] if isinstance(self.contact, FlatWallContact) else [
+            (edge, p.axial_load * p.stage_load_ratio ** k * (p.stage_load_ratio - 1.0))
+            for k, edge in enumerate(p.step_edges)]
         self.arm_weight = p.hub_mass * p.gravity if self.has_gravity else 0.0
         self.stop_damping = 2.0 * 0.7 * math.sqrt(p.stop_stiffness * p.hub_mass)
         self.carriage_stop_damping = 2.0 * 0.7 * math.sqrt(p.stop_stiffness * p.carriage_mass)
+        # Constant factors of the right-hand side, computed once (each as the expression it replaces
+        # evaluates it, so the results are the same to the last bit).
+        self._stiffness_factor = 1.5 * self.hertz_k ** (2.0 / 3.0)
+        self._pressure_factor = (4.0 / (3.0 * math.pi)) * p.contact_modulus
+        self._saturation_numerator = 3.0 * (4.0 - 3.0 * rubber.poisson)
+        self._saturation_denominator = 32.0 * rubber.shear_modulus * p.wheel_radius
+        self._damping_time = p.contact_damping_time
+        self._hub_extended = p.hub_extended
         self._cache_key = None
         self._cache_value = None
+        # Two-entry cache of the wall contact, a function of (x, y) alone: the finite-difference
+        # Jacobian's columns other than x and y reuse the contact of the unshifted state.
+        self._contact_keys = [None, None]
+        self._contact_values = [None, None]
         self.jacobian_key = None
         """Label of the stiff structure of the state of the last `rhs` call (see integrators.Ros2)."""
         self.drive_enabled = True
@@ -163,95 +193,149 @@ class PlantModel:
         r = min((t - p.drive_start) / p.drive_ramp, 1.0)
         return p.drive_speed / p.wheel_radius * r * r * (3.0 - 2.0 * r)
 
+    def resistance(self, x: float) -> float:
+        """Axial load on this wheel at carriage position x, gravity included (N)."""
+        load = self.params.axial_load + self.weight
+        for edge, change in self.stage_loads:
+            r = (x - edge) / LOAD_BLEND_WIDTH + 0.5
+            if r <= 0.0:
+                break
+            load += change * (1.0 if r >= 1.0 else r * r * (3.0 - 2.0 * r))
+        return load
+
     def initial_state(self) -> list[float]:
         """At rest on both stops, wheel retracted and unloaded, in exact static equilibrium."""
         p = self.params
         state = [0.0] * N_STATES
-        state[X] = -self.resistance / p.stop_stiffness
+        state[X] = -self.resistance(0.0) / p.stop_stiffness
         state[Y] = p.hub_retracted - p.return_preload / p.stop_stiffness
         return state
 
     def _forces(self, t, s):
+        return self._forces_of(t, _floats(s), s)
+
+    def _forces_of(self, t, values, s):
+        """The forces of the state `values` (plain floats) of `s` (as the caller passed it)."""
         # One-entry cache: a step's last state is observed, then becomes the next step's first stage.
-        key = (t, *s)
+        key = (t, *values)
         if key == self._cache_key:
             return self._cache_value
-        value = self._compute_forces(t, s)
+        try:
+            value = self._compute_forces(t, values)
+        except (ZeroDivisionError, OverflowError):
+            # Plain floats raise where numpy scalars give inf or nan: compute on the caller's own
+            # numbers, which behave as they always did (raise again if they are plain floats).
+            value = self._compute_forces(t, s)
         self._cache_key, self._cache_value = key, value
         return value
 
+    def _contact(self, x, y):
+        keys, values = self._contact_keys, self._contact_values
+        key = (x, y)
+        if key == keys[0]:
+            return values[0]
+        if key == keys[1]:
+            keys.reverse()
+            values.reverse()
+            return values[0]
+        contact = self.contact.evaluate(x, y)
+        keys[1], keys[0] = keys[0], key
+        values[1], values[0] = values[0], contact
+        return contact
+
     def _compute_forces(self, t, s):
+        # Hot path (thousands of calls per simulated second): locals for attributes, and
+        # `b if b > a else a` for max(a, b) (which returns a unless b > a), `b if b < a else a` for min(a, b).
         p = self.params
         x, v, _theta, omega, y, u, thrust, q, e = s
         R = p.wheel_radius
-        contact = self.contact.evaluate(x, y)
+        contact = self._contact(x, y)
         sb, cb = contact.sin_beta, contact.cos_beta
+        damping_time = self._damping_time
         # normal force with Kelvin-Voigt damping, never tensile
         f_el = contact.normal_force
         if f_el > 0.0:
-            stiffness = 1.5 * self.hertz_k ** (2.0 / 3.0) * f_el ** (1.0 / 3.0)
+            stiffness = self._stiffness_factor * f_el ** (1.0 / 3.0)
             closing = v * sb + u * cb
-            f_n = max(f_el + p.contact_damping_time * stiffness * closing, 0.0)
+            f_n = f_el + damping_time * stiffness * closing
+            if 0.0 > f_n:
+                f_n = 0.0
         else:
             f_n = 0.0
         # kinematics of the contact
         v_t = v * cb - u * sb
         surface = omega * R
         v_slip = surface - v_t
-        v_roll = 0.5 * (math.sqrt(surface * surface + SPEED_EPS ** 2) + math.sqrt(v_t * v_t + SPEED_EPS ** 2))
+        v_roll = 0.5 * (math.sqrt(surface * surface + _SPEED_EPS_2) + math.sqrt(v_t * v_t + _SPEED_EPS_2))
         # friction coefficient and traction
         if f_n > 0.0:
             depth = (f_n / self.hertz_k) ** (2.0 / 3.0)
-            pressure = (4.0 / (3.0 * math.pi)) * p.contact_modulus * math.sqrt(depth / R)
+            pressure = self._pressure_factor * math.sqrt(depth / R)
             mu_static, mu_sliding, mu_steady, mu_transitional = self.friction.coefficients(pressure, v_roll, v_slip)
-            w_roll = v_roll * v_roll / (v_roll * v_roll + STILL_SPEED ** 2)
+            w_roll = v_roll * v_roll / (v_roll * v_roll + _STILL_SPEED_2)
             w_step = contact.step_fraction
             mu_rolling = (1.0 - w_step) * mu_steady + w_step * mu_transitional
             mu_stick = (1.0 - w_roll) * mu_static + w_roll * mu_rolling
             ratio = abs(v_slip) / v_roll
-            w_slide = ratio * ratio / (ratio * ratio + SLIP_RATIO_SLIDING ** 2)
+            w_slide = ratio * ratio / (ratio * ratio + _SLIP_RATIO_SLIDING_2)
             mu = self.friction.scale * ((1.0 - w_slide) * mu_stick + w_slide * mu_sliding)
-            g = self.rubber.shear_modulus
-            saturation = 3.0 * (4.0 - 3.0 * self.rubber.poisson) * mu * f_n / (32.0 * g * R * depth)
+            saturation = self._saturation_numerator * mu * f_n / (self._saturation_denominator * depth)
         else:
             mu, saturation = 0.0, math.inf
         # traction: eq. 31-32 on the relaxation state, with the rubber's damping on its rate
-        creep = -q / p.relaxation_length
+        length = p.relaxation_length
+        creep = -q / length
         if mu > 0.0 and math.isfinite(saturation):
-            q_sat = p.relaxation_length * saturation
-            used = min(abs(q) / q_sat, 1.0)
-            q_rate = v_slip - v_roll * q / p.relaxation_length - abs(v_slip) * q * used ** 4 / q_sat
+            q_sat = length * saturation
+            used = abs(q) / q_sat
+            if used > 1.0:
+                used = 1.0
+            q_rate = v_slip - v_roll * q / length - abs(v_slip) * q * used ** 4 / q_sat
             limit = mu * f_n
             elastic = math.copysign(limit * (1.0 - (1.0 - used) ** 3), q)
             local_stiffness = 3.0 * limit / q_sat * (1.0 - used) ** 2
-            traction = min(max(elastic + p.contact_damping_time * local_stiffness * q_rate, -limit), limit)
+            traction = elastic + damping_time * local_stiffness * q_rate
+            if -limit > traction:
+                traction = -limit
+            if limit < traction:
+                traction = limit
         else:
-            q_rate = v_slip - v_roll * q / p.relaxation_length
+            q_rate = v_slip - v_roll * q / length
             traction = 0.0
         # preload actuator through the shoe (eq. 48): the radial push left after the axial reaction
         wheel_fx = -f_n * sb + traction * cb
         wheel_fy = -f_n * cb - traction * sb
         arm = self.arm_angle(y)
         alpha = p.thrust_angle + arm - p.arm_angle_nominal
-        shoe = max(math.cos(alpha), 0.0) * thrust
+        shoe = math.cos(alpha)
+        if 0.0 > shoe:
+            shoe = 0.0
+        shoe = shoe * thrust
         axial_reaction = wheel_fx + self.arm_weight
-        radial_push = math.sqrt(max(shoe * shoe - axial_reaction * axial_reaction, 0.0))
+        push = shoe * shoe - axial_reaction * axial_reaction
+        radial_push = math.sqrt(0.0 if 0.0 > push else push)
         # drive motor: PI speed loop with a torque limit and back-calculation anti-windup
         error = self.speed_reference(t) - omega
         command = p.speed_gain * (error + e / p.speed_integral_time)
-        torque = min(max(command, -p.motor_torque_max), p.motor_torque_max)
+        torque_max = p.motor_torque_max
+        torque = command
+        if -torque_max > torque:
+            torque = -torque_max
+        if torque_max < torque:
+            torque = torque_max
         return (contact, f_n, traction, wheel_fx, wheel_fy, radial_push, torque, command, error, q_rate, v_roll,
                 mu, creep, saturation, arm)
 
     def rhs(self, t: float, s, thrust_command: float) -> list[float]:
         """ds/dt with the thrust command held over the step (zero-order hold, as the controller's)."""
         p = self.params
-        x, v, _theta, omega, y, u, thrust, q, e = s
+        values = _floats(s)
+        x, v, _theta, omega, y, u, thrust, q, e = values
         (_contact, f_n, traction, wheel_fx, wheel_fy, radial_push, torque, command, error, q_rate, _v_roll,
-         _mu, _creep, _sat, _arm) = self._forces(t, s)
+         _mu, _creep, _sat, _arm) = self._forces_of(t, values, s)
         R = p.wheel_radius
         # carriage: contact's axial force against load and gravity; stowed stop at x = 0
-        axial = wheel_fx - self.resistance - p.carriage_damping * v
+        axial = wheel_fx - self.resistance(x) - p.carriage_damping * v
         if x < 0.0:
             axial += -p.stop_stiffness * x - self.carriage_stop_damping * v
         # hub: radial push, contact, return spring, stroke stops
@@ -259,13 +343,13 @@ class PlantModel:
             - p.hub_damping * u
         if y < p.hub_retracted:
             radial += p.stop_stiffness * (p.hub_retracted - y) - self.stop_damping * u
-        elif y > p.hub_extended:
-            radial -= p.stop_stiffness * (y - p.hub_extended) + self.stop_damping * u
+        elif y > self._hub_extended:
+            radial -= p.stop_stiffness * (y - self._hub_extended) + self.stop_damping * u
         # wheel: motor torque against traction and rolling resistance (eq. 40)
         rolling_torque = 0.75 * p.relaxation_time * f_n * R * omega
         spin = (torque - traction * R - rolling_torque) / p.wheel_inertia
         used = abs(traction) >= 0.999 * _mu * f_n if f_n > 0.0 else False
-        self.jacobian_key = (x < 0.0, y < p.hub_retracted, y > p.hub_extended, abs(torque) >= p.motor_torque_max,
+        self.jacobian_key = (x < 0.0, y < p.hub_retracted, y > self._hub_extended, abs(torque) >= p.motor_torque_max,
                              used, round(4.0 * math.log2(f_n)) if f_n > 1e-3 else None)
         target = min(max(thrust_command, 0.0), p.thrust_max)
         return [
