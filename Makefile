@@ -7,6 +7,9 @@ STAMP := $(VENV)/.installed-stamp
 
 .PHONY: demo test bench venv clean
 
+out:
+	mkdir -p out
+
 venv: $(STAMP)
 
 $(STAMP): requirements.txt setup.py setup.cfg package.xml
@@ -19,8 +22,9 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@for exe in $(VENV)/lib/tdrive/*; do ln -sf ../lib/tdrive/$$(basename $$exe) $(VENV)/bin/; done
 	@touch $(STAMP)
 
-demo: $(STAMP)
+demo: $(STAMP) | out
 	$(VENV)/bin/tdrive demo
+	$(VENV)/bin/tdrive sim prototype --json out/prototype.json
 
 test: $(STAMP)
 	$(VPY) -m pytest

@@ -10,6 +10,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='override a scene parameter (repeatable); sensors.NAME for a sensor parameter')
     parser.add_argument('--json', metavar='FILE', help='write the summary as JSON to FILE')
     parser.add_argument('--list-parameters', action='store_true', help='list the plant parameters and exit')
+    parser.add_argument('--mode', choices=('closed-loop', 'open-loop'), default='closed-loop',
+                        help="closed-loop (detector and controller; the default) or open-loop (the scene's thrust profile)")
+    parser.add_argument('--regime-source', choices=('detector', 'truth'), default='detector',
+                        help="where the controller's regime comes from: the detector, or the plant's truth")
+    parser.add_argument('--constant-preload', type=float, metavar='N',
+                        help='baseline: hold this preload target in every regime (closed loop)')
     parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
 
 
@@ -32,7 +38,11 @@ def run(args: argparse.Namespace) -> int:
         scene = load_scene(args.scene, args.set)
     except ParameterError as error:
         raise UsageError(str(error)) from None
-    summary, _record = run_scene(scene, None if args.quiet else stderr_progress(f'tdrive sim {scene.name}'))
+    if args.constant_preload is not None and not (0.0 <= args.constant_preload <= 1e4):
+        raise UsageError(f'--constant-preload: must be in [0, 10000] N, got {args.constant_preload!r}')
+    summary, _record = run_scene(scene, None if args.quiet else stderr_progress(f'tdrive sim {scene.name}'),
+                                 mode=args.mode, regime_source=args.regime_source,
+                                 constant_preload=args.constant_preload)
     if not args.quiet:
         print(file=sys.stderr)
     print(format_summary(summary))
@@ -43,11 +53,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def format_summary(summary: dict) -> str:
-    lines = [f"scene {summary['scene']}: {summary['status']} after {summary['sim_time_s']:.2f} s of sim time "
+    lines = [f"scene {summary['scene']} ({summary.get('mode', '')}): {summary['status']} after {summary['sim_time_s']:.2f} s of sim time "
              f"in {summary['wall_time_s']:.2f} s ({summary['sim_time_s'] / max(summary['wall_time_s'], 1e-9):.0f}x "
              f"real time); progress {summary['progress']:.0%}",
              f"slip events {summary['slip_events']}, jam events {summary['jam_events']}, thrust mean "
              f"{summary['thrust_mean_N']:.1f} N, max {summary['thrust_max_N']:.1f} N"]
+    if 'regime_accuracy' in summary:
+        lines.append(f"detector accuracy {summary['regime_accuracy']:.2%} against the plant's truth")
     if summary.get('failure'):
         lines.append(f"failure: {summary['failure']}")
     for k, tr in enumerate(summary['transitions'], 1):
