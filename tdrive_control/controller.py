@@ -118,12 +118,17 @@ class Command:
 
 class PreloadController:
     def __init__(self, params: ControllerParams | None = None):
-        self.params = p = params or ControllerParams()
-        self.contact = HertzContact(e_star=p.contact_modulus, radius=p.wheel_radius)
-        self.rubber = RubberModel(e_star=p.contact_modulus, relaxation_time=p.relaxation_time)
-        self.preload_max = float(self.contact.force(p.embedment_max))
-        self.pivot_height = -p.arm_length * math.sin(p.arm_angle_nominal)
         self.reset()
+        self.set_params(params or ControllerParams())
+
+    def set_params(self, params: ControllerParams) -> None:
+        """New parameters at run time (gains, margins, the device model), keeping the loop's state."""
+        self.params = params
+        self.contact = HertzContact(e_star=params.contact_modulus, radius=params.wheel_radius)
+        self.rubber = RubberModel(e_star=params.contact_modulus, relaxation_time=params.relaxation_time)
+        self.preload_max = float(self.contact.force(params.embedment_max))
+        self.pivot_height = -params.arm_length * math.sin(params.arm_angle_nominal)
+        self._targets = {}
 
     def reset(self) -> None:
         self.thrust = 0.0
@@ -131,6 +136,7 @@ class PreloadController:
         self.last_stamp: float | None = None
         self.stage_index = 0
         """Transitions completed: the stage of the tube the wheel is in (0 = the first)."""
+        self._targets: dict[tuple, tuple[float, str]] = {}
         self.boost = 1.0
         self._rolled = False
         self._last_regime: Regime | None = None
@@ -153,29 +159,42 @@ class PreloadController:
         if regime is Regime.UNLOADED:
             return p.engage_preload, 'engaging'
         law = Regime.STEADY_ROLLING if regime is Regime.STATIC else regime
-        margin = p.traction_margin
-        sin_b, cos_b = (math.sin(beta), math.cos(beta)) if regime is Regime.TRANSITIONAL_ROLLING else (0.0, 1.0)
-
-        def surplus(preload: float) -> float:
-            return preload * (self.mu(law, preload, speed) * cos_b - sin_b) - margin * self.demand(preload, speed)
-
-        low, high = p.preload_min, self.preload_max
-        note = ''
-        if surplus(high) < 0.0:
-            target, note = high, 'limited: traction margin not reachable below preload_max'
-        elif surplus(low) >= 0.0:
-            target = low
-        else:
-            target = brentq(surplus, low, high, xtol=1e-6)
+        transitional = regime is Regime.TRANSITIONAL_ROLLING
+        # The root depends on the speed only through the small rolling-resistance term, and beta varies
+        # slowly: solved once per 0.1 mm/s of speed and 1 mrad of beta, and remembered.
+        key = (law, self.stage_index, round(speed, 4), round(beta, 3) if transitional else 0.0)
+        cached = self._targets.get(key)
+        if cached is None:
+            cached = self._targets[key] = self._carrying_preload(law, key[2], key[3])
+        target, note = cached
+        high = self.preload_max
         if regime is Regime.STATIC:
             target = max(target, p.engage_preload)
         target = min(target * self.boost, high)
-        if sin_b > 0.0:
-            torque_room = p.motor_torque_max / p.wheel_radius / p.jam_margin * cos_b - self.demand(target, speed)
-            jam_limit = torque_room / sin_b
+        if transitional and beta > 0.0:
+            torque_room = (p.motor_torque_max / p.wheel_radius / p.jam_margin * math.cos(beta)
+                           - self.demand(target, speed))
+            jam_limit = torque_room / math.sin(beta)
             if target > jam_limit:
                 target, note = max(jam_limit, p.preload_min), 'limited: drive torque (jam) at the step'
         return target, note
+
+    def _carrying_preload(self, law: Regime, speed: float, beta: float) -> tuple[float, str]:
+        """The smallest preload in [preload_min, preload_max] whose available traction (less the
+        step's lean-back) covers the margin times the demand: eq. 55's coupling, by Brent's method."""
+        p = self.params
+        sin_b, cos_b = math.sin(beta), math.cos(beta)
+
+        def surplus(preload: float) -> float:
+            return preload * (self.mu(law, preload, speed) * cos_b - sin_b) - p.traction_margin * self.demand(
+                preload, speed)
+
+        low, high = p.preload_min, self.preload_max
+        if surplus(high) < 0.0:
+            return high, 'limited: traction margin not reachable below preload_max'
+        if surplus(low) >= 0.0:
+            return low, ''
+        return brentq(surplus, low, high, xtol=1e-6), ''
 
     def thrust_for(self, preload: float, arm_angle: float, regime: Regime, speed: float, beta: float,
                    gamma: float) -> float:
