@@ -7,6 +7,7 @@ import importlib
 # name -> (module, one-line help); each module provides add_arguments(parser) and run(args).
 BENCHES = {
     'solver': ('tdrive_sim.bench.solver', 'radial-preload solver: closed form against brentq and fixed point'),
+    'control': ('tdrive_sim.bench.control', 'model controller against constant-preload baselines; robustness sweep'),
 }
 
 
