@@ -217,7 +217,8 @@ class PlantModel:
     def _forces_of(self, t, values, s):
         """The forces of the state `values` (plain floats) of `s` (as the caller passed it)."""
         # One-entry cache: a step's last state is observed, then becomes the next step's first stage.
-        key = (t, *values)
+        # The speed set point is part of the key: `hold_drive` between two steps changes it.
+        key = (t, self.drive_enabled, self.drive_held, *values)
         if key == self._cache_key:
             return self._cache_value
         try:
