@@ -17,6 +17,9 @@ from pathlib import Path
 
 import pytest
 
+# DDS discovery stays on this machine (loopback only) in every test and every process it starts.
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'tdrive'
 # The colcon of the virtual environment that runs the tests (the same Python builds the package).
@@ -138,3 +141,17 @@ def colcon_workspace(tmp_path_factory) -> ColconWorkspace:
 def colcon_symlink_workspace(tmp_path_factory) -> ColconWorkspace:
     """The package built by `colcon build --symlink-install` (a develop install), once."""
     return build_workspace(tmp_path_factory.mktemp('colcon_ws_symlink'), symlink_install=True)
+
+
+# --- ROS 2 graph isolation (plant node tests and other in-process node tests) --------------------
+
+_ROS_DOMAIN_COUNTER = iter(range(1 << 30))
+ROS_DOMAIN_IDS = 101
+"""Tests use ROS domain ids 1..101 (within the range every RMW supports on one host)."""
+
+
+@pytest.fixture
+def ros_domain_id() -> int:
+    """A ROS domain id for this test alone: distinct from every other test of this process (until
+    101 tests have run), and offset by the pid so concurrent pytest processes mostly differ too."""
+    return 1 + (os.getpid() * 37 + next(_ROS_DOMAIN_COUNTER)) % ROS_DOMAIN_IDS
