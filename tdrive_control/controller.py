@@ -69,7 +69,7 @@ class ControllerParams:
     thrust_max: float = param(120.0, 'N', 0.0, 1e5, 'largest thrust of the preload motor')
     relaxation_time: float = param(0.05, 's', 1e-7, 10.0, 'rubber relaxation time (eq. 40)')
     # --- the control law -------------------------------------------------------------------------
-    traction_margin: float = param(2.2, '1', 1.0, 10.0, 'available over needed traction')
+    traction_margin: float = param(2.0, '1', 1.0, 10.0, 'available over needed traction')
     jam_margin: float = param(1.3, '1', 1.0, 10.0, 'torque limit over the torque a step needs')
     engage_preload: float = param(30.0, 'N', 0.0, 1e4, 'preload target before the wheel moves')
     preload_min: float = param(10.0, 'N', 0.0, 1e4, 'lowest preload target (keeps the contact)')
