@@ -50,4 +50,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    # Run as `python -m tdrive_sim.cli`, this file is `__main__`; the command modules import
+    # `tdrive_sim.cli` (for UsageError), so call main through that module, not this copy.
+    from tdrive_sim import cli
+    sys.exit(cli.main())

@@ -35,11 +35,11 @@ def simulator_for(scene: Scene) -> PlantSimulator:
 
 
 def detector_params(scene: Scene) -> DetectorParams:
-    return build(DetectorParams, scene.node_parameters.get(DETECTOR_NODE, {}), prefix=f'{DETECTOR_NODE}.')
+    return build(DetectorParams, scene.node_values(DETECTOR_NODE), prefix=f'{DETECTOR_NODE}.')
 
 
 def controller_params(scene: Scene, **changes) -> ControllerParams:
-    values = dict(scene.node_parameters.get(CONTROLLER_NODE, {}))
+    values = scene.node_values(CONTROLLER_NODE)
     values.update(changes)
     return build(ControllerParams, values, prefix=f'{CONTROLLER_NODE}.')
 

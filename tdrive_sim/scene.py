@@ -77,12 +77,26 @@ class Scene:
     node_parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
     """ros__parameters of the other nodes, by node name."""
 
+    def node_values(self, node: str) -> dict[str, Any]:
+        """A node's parameters from the scene, less those every ROS node has (use_sim_time)."""
+        return {k: v for k, v in self.node_parameters.get(node, {}).items() if k not in ROS_NODE_PARAMETERS}
+
     def plant_parameters(self) -> dict[str, Any]:
         """The plant node's parameters as flat ROS names (all of them, defaults included)."""
         out = {name: getattr(self.plant, name) for name in declarations(PlantParams)}
         out.update({name: getattr(self.run, name) for name in declarations(RunParams)})
         out.update({SENSOR_PREFIX + name: getattr(self.sensors, name) for name in declarations(SensorParams)})
         return out
+
+
+ROS_NODE_PARAMETERS = ('use_sim_time',)
+"""Parameters every ROS node has, which a scene may set for any node."""
+
+
+def _node_parameter_classes() -> dict[str, type]:
+    from tdrive_control.controller import ControllerParams
+    from tdrive_control.detector import DetectorParams
+    return {'stage_detector': DetectorParams, 'preload_controller': ControllerParams}
 
 
 def plant_declarations():
@@ -122,6 +136,18 @@ def resolve_scene(name_or_path: str) -> Path:
                          f'(shipped: {", ".join(available_scenes()) or "none"})')
 
 
+def _number(value: Any) -> Any:
+    """YAML 1.1 reads 2e6 as a string; ROS's parameter parser (strtod) and a user mean the number."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    if isinstance(value, list):
+        return tuple(_number(item) for item in value)
+    return value
+
+
 def _flatten(prefix: str, mapping: dict) -> dict[str, Any]:
     out = {}
     for key, value in mapping.items():
@@ -129,7 +155,7 @@ def _flatten(prefix: str, mapping: dict) -> dict[str, Any]:
         if isinstance(value, dict):
             out.update(_flatten(name + '.', value))
         else:
-            out[name] = tuple(value) if isinstance(value, list) else value
+            out[name] = _number(value)
     return out
 
 
@@ -142,12 +168,7 @@ def parse_override(text: str) -> tuple[str, Any]:
         value = yaml.safe_load(raw)
     except yaml.YAMLError:
         raise ParameterError(f'--set {name}: cannot read the value {raw!r}') from None
-    if isinstance(value, str):
-        try:  # YAML 1.1 reads '2e6' as a string; a user means the number
-            value = float(value)
-        except ValueError:
-            pass
-    return name.strip(), tuple(value) if isinstance(value, list) else value
+    return name.strip(), _number(value)
 
 
 def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
@@ -186,4 +207,7 @@ def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -
                                    if k.startswith(SENSOR_PREFIX)}, prefix=SENSOR_PREFIX)
     if not math.isfinite(run.duration * run.rate) or run.duration * run.rate > 1e8:
         raise ParameterError('duration: too many control ticks at this rate (at most 1e8)')
-    return Scene(path.stem, path, plant, sensors, run, sections)
+    scene = Scene(path.stem, path, plant, sensors, run, sections)
+    for node, cls in _node_parameter_classes().items():
+        build(cls, scene.node_values(node), prefix=f'{node}.')  # as the offline loop and the node will
+    return scene

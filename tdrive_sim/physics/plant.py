@@ -98,8 +98,8 @@ class PlantFriction:
 
     def coefficients(self, pressure: float, speed: float, slip_speed: float):
         """(static, sliding, steady rolling, transitional rolling) combined coefficients, eq. 44-47."""
-        p = max(pressure, self.p_floor)
-        viscoelastic = self.adhesion * p ** (-self.rubber.adhesion_exponent) + self.hysteresis * p
+        p = max(pressure, self.p_floor)  # the model's floor of the power laws in p^-r and p^-1/3
+        viscoelastic = self.adhesion * p ** (-self.rubber.adhesion_exponent) + self.hysteresis * max(pressure, 0.0)
         mu_s = self.static * p ** (-1.0 / 3.0)
         wt = abs(slip_speed) / self.rubber.micro_contact_size * self.rubber.relaxation_time
         storage = self.g_inf + self.g_delta * wt * wt / (1.0 + wt * wt)
@@ -208,7 +208,8 @@ class PlantModel:
         p = self.params
         state = [0.0] * N_STATES
         state[X] = -self.resistance(0.0) / p.stop_stiffness
-        state[Y] = p.hub_retracted - p.return_preload / p.stop_stiffness
+        # on the retracted stop: the stop's spring balances the return spring, which relaxes as it yields
+        state[Y] = p.hub_retracted - p.return_preload / (p.stop_stiffness + p.return_stiffness)
         return state
 
     def _forces(self, t, s):
