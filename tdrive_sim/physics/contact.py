@@ -122,6 +122,9 @@ class SteppedWallContact:
         self.segments = self._profile(edges, step_height, step_angle)
         # segments are ordered along x: the wheel reaches those ending after x - R and starting before x + R
         self._ends = [segment.xb for segment in self.segments]
+        # what `evaluate` needs of each segment, in a tuple (the inner loop of the plant's right-hand side)
+        self._constants = [(s.xa, s.ya, s.xb, s.yb, s.nx, s.ny, s.is_flat, s.xa if math.isfinite(s.xa) else s.xb,
+                            math.atan2(s.nx, s.ny), math.isfinite(s.xa), math.isfinite(s.xb)) for s in self.segments]
 
     @staticmethod
     def _profile(edges, step_height, step_angle) -> list[Segment]:
@@ -136,23 +139,60 @@ class SteppedWallContact:
         return segments
 
     def evaluate(self, x: float, y: float) -> ContactForce:
+        # `_segment_force` summed over the segments in reach, written out in the loop (this is the
+        # plant's hottest code): the same operations in the same order, so the same result to the
+        # last bit; `b if b > a else a` is max(a, b), `b if b < a else a` is min(a, b). A segment out
+        # of reach adds nothing (its zeros leave every sum and maximum as it is).
         radius = self.radius
         cx, cy = x, y - radius
+        reach = cx + radius
+        floor = 1e-6 * radius
+        atan2, hypot, sin, cos, log = math.atan2, math.hypot, math.sin, math.cos, math.log
         total_x = total_y = deepest = largest_flat = total_magnitude = 0.0
-        segments = self.segments
-        for index in range(bisect.bisect_left(self._ends, cx - radius), len(segments)):
-            segment = segments[index]
-            if segment.xa > cx + radius:
+        constants = self._constants
+        for index in range(bisect.bisect_left(self._ends, cx - radius), len(constants)):
+            xa, ya, xb, yb, nx, ny, is_flat, anchor_x, beta, finite_a, finite_b = constants[index]
+            if xa > reach:
                 break
-            fx, fy, depth = _segment_force(segment, cx, cy, radius)
+            h = (anchor_x - cx) * nx + (ya - cy) * ny
+            if h >= radius:
+                continue
+            if floor > h:
+                h = floor
+            half_window = math.acos(h / radius)
+            lo, hi = beta - half_window, beta + half_window
+            if finite_a:
+                edge = atan2(xa - cx, ya - cy)
+                if edge > lo:
+                    lo = edge
+            if finite_b:
+                edge = atan2(xb - cx, yb - cy)
+                if edge < hi:
+                    hi = edge
+            if hi <= lo:
+                continue
+            a, b = lo - beta, hi - beta
+            along_normal = radius * (sin(b) - sin(a)) - h * (b - a)
+            along_tangent = -radius * (cos(b) - cos(a)) + h * (log(cos(b)) - log(cos(a)))
+            fx = along_normal * nx + along_tangent * ny
+            fy = along_normal * ny + along_tangent * -nx
+            if a <= 0.0 <= b:
+                depth = radius - h
+            elif a > 0.0:
+                depth = radius - hypot(xa - cx, ya - cy)
+            else:
+                depth = radius - hypot(xb - cx, yb - cy)
+            if 0.0 > depth:
+                depth = 0.0
             total_x += fx
             total_y += fy
-            deepest = max(deepest, depth)
-            magnitude = math.hypot(fx, fy)
+            if depth > deepest:
+                deepest = depth
+            magnitude = hypot(fx, fy)
             total_magnitude += magnitude
-            if segment.is_flat:
-                largest_flat = max(largest_flat, magnitude)
-        force = math.hypot(total_x, total_y)
+            if is_flat and magnitude > largest_flat:
+                largest_flat = magnitude
+        force = hypot(total_x, total_y)
         if force <= 0.0:
             return NO_CONTACT
         k = self.spring_density

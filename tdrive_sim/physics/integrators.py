@@ -25,6 +25,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+_SQRT_EPS = np.sqrt(np.finfo(float).eps)
 
 Rhs = Callable[[float, Sequence[float]], Sequence[float]]
 
@@ -35,14 +36,17 @@ class Ros2:
     scales: typical magnitude of each state component, for the difference increments and the guard.
     guard_tolerance: relative size of the step's error estimate (in units of |y| + scales) above
     which a step is retried with a fresh Jacobian, then split.
+    zero_columns: indices of state components the right-hand side does not read (the plant's wheel
+    angle): their Jacobian columns are zero, so the difference quotients skip them.
     """
 
     def __init__(self, scales: Sequence[float], jacobian_interval: int = 10,
                  jacobian_key: Callable[[], object] | None = None, guard_tolerance: float = 0.05,
-                 max_split_depth: int = 8):
+                 max_split_depth: int = 8, zero_columns: Sequence[int] = ()):
         if jacobian_interval < 1:
             raise ValueError(f'jacobian_interval must be >= 1, got {jacobian_interval!r}')
         self.scales = np.asarray(scales, dtype=float)
+        self.zero_columns = frozenset(int(j) for j in zero_columns)
         self.jacobian_interval = jacobian_interval
         self.jacobian_key = jacobian_key
         self._key = None
@@ -54,6 +58,7 @@ class Ros2:
         self._jac = None
         self._inverses: dict[float, np.ndarray] = {}
         self._age = 0
+        self._guard_floor = None  # (guard_tolerance, scales * guard_tolerance)
 
     def reset(self) -> None:
         """Forget the Jacobian (after a discontinuity the caller knows of)."""
@@ -61,13 +66,14 @@ class Ros2:
 
     def _jacobian(self, fun: Rhs, t: float, y: np.ndarray, f0: np.ndarray) -> np.ndarray:
         n = y.size
-        jac = np.empty((n, n))
-        increments = np.sqrt(np.finfo(float).eps) * np.maximum(np.abs(y), self.scales)
-        for j in range(n):
+        jac = np.zeros((n, n))
+        increments = _SQRT_EPS * np.maximum(np.abs(y), self.scales)
+        columns = [j for j in range(n) if j not in self.zero_columns]
+        for j in columns:
             shifted = y.copy()
             shifted[j] += increments[j]
             jac[:, j] = (np.asarray(fun(t, shifted)) - f0) / increments[j]
-        self.rhs_calls += n
+        self.rhs_calls += len(columns)
         self.jacobians += 1
         return jac
 
@@ -86,15 +92,19 @@ class Ros2:
     def _attempt(self, fun: Rhs, t: float, y: np.ndarray, h: float, f0: np.ndarray):
         """One ROS2 step and its error estimate: the scaled difference from the first-order
         linearly implicit Euler solution y + h k1 (infinite if the step is not finite)."""
-        inverse = self._inverse(h)
+        inverse = self._inverses.get(h)
+        if inverse is None:
+            inverse = self._inverse(h)
         k1 = inverse @ f0
         f1 = np.asarray(fun(t + h, y + h * k1))
         self.rhs_calls += 1
         k2 = inverse @ (f1 - 2.0 * k1)
         y_new = y + h * (1.5 * k1 + 0.5 * k2)
-        error = np.max(np.abs(0.5 * h * (k1 + k2)) / (self.scales * self.guard_tolerance
-                                                        + self.guard_tolerance * np.abs(y_new)))
-        return y_new, error if np.isfinite(error) else np.inf
+        guard = self.guard_tolerance
+        if self._guard_floor is None or self._guard_floor[0] != guard:
+            self._guard_floor = (guard, self.scales * guard)
+        error = (np.abs(0.5 * h * (k1 + k2)) / (self._guard_floor[1] + guard * np.abs(y_new))).max()
+        return y_new, error if math.isfinite(error) else math.inf
 
     def step(self, fun: Rhs, t: float, y: np.ndarray, h: float, depth: int = 0) -> np.ndarray:
         """Advance y from t by h.

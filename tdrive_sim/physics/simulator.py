@@ -60,7 +60,9 @@ class PlantSimulator:
         self.substeps = substeps
         self.rtol = rtol
         self.atol = np.asarray(STATE_SCALES) * 1e-6 if atol is None else atol
-        self.ros2 = Ros2(STATE_SCALES, jacobian_interval, jacobian_key=lambda: self.model.jacobian_key)
+        # the plant's right-hand side never reads the wheel angle: its Jacobian column is zero
+        self.ros2 = Ros2(STATE_SCALES, jacobian_interval, jacobian_key=lambda: self.model.jacobian_key,
+                         zero_columns=(THETA,))
         self.rhs_calls_ivp = 0
         self.time = 0.0
         self.ticks = 0
@@ -119,7 +121,7 @@ class PlantSimulator:
             new_state, reason = None, f'integration failed at t = {self.time:.4f} s: {error}'
         else:
             reason = f'state not finite at t = {self.time + self.period:.4f} s'
-        if new_state is None or not np.all(np.isfinite(new_state)):
+        if new_state is None or not np.isfinite(new_state).all():
             self.failure = reason
             return
         self.state = new_state
