@@ -1,0 +1,747 @@
+"""The `plant` node: a thin rclpy shell over `PlantSimulator` (no physics here).
+
+Run it with a scene, the standard way::
+
+    ros2 run tdrive plant --ros-args --params-file config/scenes/prototype.yaml
+
+Parameters
+----------
+Every entry of `tdrive_sim.scene.plant_declarations()` is declared, with a descriptor carrying the
+unit, the doc, the range (`floating_point_range` / `integer_range`; for the list parameters the
+element range is in the description and `additional_constraints`) and the choices. The values are
+turned into `PlantParams`, `RunParams` and `SensorParams` by `tdrive_control.parameters.build`, the
+same code `tdrive sim` validates a scene with; a bad value at start-up prints that one-line reason
+and exits with status 2.
+
+* Changeable while running (`MUTABLE`): ``real_time_factor`` (the stepping timer is re-made and
+  re-anchored), ``command_timeout``, and the sensors' noise levels and resolutions
+  (``sensors.*_noise``, ``sensors.*_resolution``; the noise stream goes on from the same generator;
+  levels matter only where ``sensors.noise`` is true). Everything else describes the device, the
+  tube, the integrator or the run's structure and is ``read_only``.
+* An integer given for a double (``load: 60`` in YAML, ``ros2 param set /plant real_time_factor 2``),
+  or integers in a double list, is accepted on purpose and stored as a double: the parameters are
+  declared dynamically typed, checked by our callback (registered before declaring, so a start-up
+  override is checked too), then given their final static-typed descriptor with the converted value
+  (`Node.set_descriptor`). At run time a pre-set callback does the same conversion.
+* A rejected set returns ``SetParametersResult(successful=False, reason=...)`` with the one-line
+  `ParameterError` message (naming the parameter and its range) and keeps the old value. rclpy
+  applies a descriptor's range and type before any on-set callback, with its own wording (a type
+  mismatch does not even name the parameter); so the pre-set callback validates first and, for a
+  bad value, passes the current value on and notes the reason, which the on-set callback returns.
+* A list parameter with an empty default (``thrust_times``) is a ``double[]``: rclpy cannot infer a
+  type from an empty Python list (it guesses byte[]), so it is typed explicitly.
+* Names in the parameter file that the plant does not declare are logged as a warning (a ``/**:``
+  section may well hold other nodes' settings), not an error as in `tdrive sim`.
+
+Stepping
+--------
+A steady-clock timer advances the simulator one control period per sample; sim time therefore
+never depends on the node's own ROS clock (which would follow the /clock it publishes). At
+``real_time_factor > 0`` the timer runs at ``rate * real_time_factor`` (period at least
+`MIN_TIMER_PERIOD`; faster rates take several steps a tick) and each tick takes the steps due since
+an anchor on the steady clock, so jitter is caught up and the long-run rate is exact; when more than
+`MAX_CATCH_UP_S` behind, the debt is dropped (counted as ``lag_events``). ``real_time_factor == 0``
+runs free: a zero-period timer taking `FREE_RUN_STEPS` steps per call, so the executor serves the
+subscriptions, parameter services and shutdown between steps. At ``duration`` the stepping stops and
+/diagnostics says so (``state: finished``); a plant failure (non-finite state) stops it with ERROR.
+
+Topics (QoS chosen on purpose)
+------------------------------
+* ``tdrive/sensors`` (sensor_msgs/JointState), ``tdrive/sim/truth`` (diagnostic_msgs/DiagnosticArray)
+  and the ``tdrive/thrust_cmd`` subscription (geometry_msgs/WrenchStamped): reliable, keep-last
+  `STREAM_DEPTH` (50 = 50 ms at 1 kHz: a recorder that falls behind for a moment loses nothing),
+  volatile. Default-QoS publishers and subscribers (reliable, depth 10) match them; a best-effort
+  thrust publisher does not, and an incompatible-QoS event is logged and shown on /diagnostics.
+* ``/clock`` (rosgraph_msgs/Clock), when ``publish_clock``: one message per step; reliable, keep-last
+  1, volatile. Time sources subscribe best-effort depth 1 (the ROS convention), and a reliable
+  publisher serves best-effort and reliable subscribers alike.
+* ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): default QoS (reliable, depth 10), as
+  diagnostic_aggregator expects; published every `DIAGNOSTICS_PERIOD` s of wall time and at once
+  whenever a status level changes (stale commands, rejections, failure, finish).
+
+The sensor sample (``tdrive/sensors``): names exactly ``axial``, ``wheel``, ``arm``, ``embedment``,
+``preload``; position, velocity and effort always have five entries, NaN where a channel has no
+such quantity (as JointState allows): axial (position m, velocity m/s), wheel (position rad,
+velocity rad/s), arm (position rad: the displacement angle), embedment (position m), preload
+(effort N). header.stamp is the sample's sim time; frame_id is empty (joint states have no frame).
+
+The truth (``tdrive/sim/truth``): one DiagnosticStatus named ``tdrive/sim/truth``, level OK, message
+= the regime's name, values (strings, floats written with repr so they read back exactly):
+stage, position, velocity, preload, normal_force, traction, mu, thrust, embedment,
+torque_saturated (``true``/``false``); header.stamp = the same sample's stamp.
+
+Thrust commands
+---------------
+force.x (``wrench.force.x``) is the thrust in N. A non-finite value is rejected: not applied,
+counted, WARN on /diagnostics, and it does not refresh the command's age (a controller sending only
+NaN goes stale). A value outside [0, thrust_max] is clamped, applied, counted and reported (WARN).
+Before the first command, a scene with an open-loop profile (``thrust_times`` non-empty) follows it
+and nothing is stale; a scene without one holds zero thrust with the drive stopped (WARN "waiting
+for the first command") until the first command. After the first command the profile is no longer
+used. When no good command has arrived for more than ``command_timeout`` of sim time, the last good
+thrust is held, the drive stopped (`PlantSimulator.hold_drive`), and /diagnostics reports ERROR at
+once; the next good command resumes the drive.
+
+Executor and shutdown
+---------------------
+`main` spins `rclpy.experimental.EventsExecutor` (far cheaper than the SingleThreadedExecutor here;
+the latter if the former cannot be made) in slices with a timeout (`spin_in_slices`): in rclpy
+7.1.6 an EventsExecutor spun without a timeout fires a periodic timer once and then stalls. SIGINT
+and SIGTERM complete a future the spin waits on (rclpy's own handler would raise KeyboardInterrupt
+inside the 1 kHz timer callback, which the EventsExecutor reports as a FATAL callback exception), so
+Ctrl-C ends the node cleanly with status 0.
+
+A params file's ``plant:`` section applies to the node ``/plant``; in a namespace, write
+``/**/plant:`` (ROS 2's rule, not ours). The node's own ROS clock is never used for stepping, so
+``use_sim_time`` on the plant only changes the stamp of /diagnostics.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import signal
+import sys
+from typing import Any
+
+import rclpy
+import rclpy.executors
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
+from rclpy.utilities import remove_ros_args
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+
+from tdrive_control.parameters import Declaration, ParameterError, build, declarations
+from tdrive_sim.physics.params import PlantParams
+from tdrive_sim.physics.sensors import SensorModel, SensorParams
+from tdrive_sim.physics.simulator import PlantSimulator
+from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
+
+NODE_NAME = 'plant'
+SENSORS_TOPIC = 'tdrive/sensors'
+TRUTH_TOPIC = 'tdrive/sim/truth'
+THRUST_TOPIC = 'tdrive/thrust_cmd'
+CLOCK_TOPIC = '/clock'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+JOINT_NAMES = ('axial', 'wheel', 'arm', 'embedment', 'preload')
+TRUTH_STATUS = 'tdrive/sim/truth'
+TRUTH_KEYS = ('stage', 'position', 'velocity', 'preload', 'normal_force', 'traction', 'mu', 'thrust',
+              'embedment', 'torque_saturated')
+SIM_STATUS = 'plant: simulation'
+COMMAND_STATUS = 'plant: thrust command'
+HARDWARE_ID = 'tdrive_sim'
+
+STREAM_DEPTH = 50
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+DIAGNOSTICS_QOS = 10  # the default profile: reliable, keep-last 10, volatile
+
+DIAGNOSTICS_PERIOD = 1.0
+"""Wall seconds between periodic /diagnostics reports."""
+MIN_TIMER_PERIOD = 5e-4
+"""Shortest stepping-timer period (s); faster stepping takes several steps per tick."""
+MAX_CATCH_UP_S = 0.05
+"""Wall seconds of steps a real-time tick may catch up; more behind than that is dropped."""
+FREE_RUN_STEPS = 1
+"""Steps per call of the free-running timer (1: the executor serves other work between every step)."""
+
+MUTABLE = frozenset({'real_time_factor', 'command_timeout'}
+                    | {SENSOR_PREFIX + name for name in declarations(SensorParams)
+                       if name.endswith('_noise') or name.endswith('_resolution')})
+"""Parameters that may change while the node runs; every other one is read-only."""
+
+ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
+             bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING,
+             tuple: ParameterType.PARAMETER_DOUBLE_ARRAY}
+PARAMETER_TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
+                   str: Parameter.Type.STRING, tuple: Parameter.Type.DOUBLE_ARRAY}
+
+
+# --- parameters ---------------------------------------------------------------------------------
+
+def describe(decl: Declaration, name: str) -> str:
+    unit = f' [{decl.unit}]' if decl.unit and decl.unit != '1' else ''
+    return f'{decl.doc}{unit}; {decl.describe_range()}'
+
+
+def final_descriptor(name: str, decl: Declaration) -> ParameterDescriptor:
+    """The descriptor the parameter keeps: static type, range, choices, read-only."""
+    descriptor = ParameterDescriptor(name=name, type=ROS_TYPES[decl.kind], description=describe(decl, name),
+                                     read_only=name not in MUTABLE)
+    if decl.kind is float:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(decl.low), to_value=float(decl.high),
+                                                              step=0.0)]
+    elif decl.kind is int:
+        descriptor.integer_range = [IntegerRange(from_value=int(decl.low), to_value=int(decl.high), step=1)]
+    if decl.kind in (tuple, str) and (decl.choices or decl.kind is tuple):
+        descriptor.additional_constraints = decl.describe_range()
+    return descriptor
+
+
+def typed_parameter(name: str, decl: Declaration, value: Any) -> Parameter:
+    """A Parameter of the declared type (explicit: rclpy would type an empty list as byte[])."""
+    if decl.kind is tuple:
+        value = [float(v) for v in value]
+    return Parameter(name, PARAMETER_TYPES[decl.kind], value)
+
+
+def parameter_value(parameter: Parameter, decl: Declaration) -> Any:
+    """The Python value of a parameter, None when it has none; for a list parameter, no value is
+    the empty list (rcl reads ``thrust_times: []`` in a params file as a parameter without a value)."""
+    if parameter.type_ == Parameter.Type.NOT_SET:
+        return () if decl.kind is tuple else None
+    return parameter.value
+
+
+def build_params(values: dict[str, Any]) -> tuple[PlantParams, RunParams, SensorParams]:
+    """The parameter dataclasses from flat plant-node values (ParameterError if not valid)."""
+    plant_fields, run_fields = set(declarations(PlantParams)), set(declarations(RunParams))
+    plant = build(PlantParams, {k: v for k, v in values.items() if k in plant_fields})
+    run = build(RunParams, {k: v for k, v in values.items() if k in run_fields})
+    sensors = build(SensorParams, {k[len(SENSOR_PREFIX):]: v for k, v in values.items()
+                                   if k.startswith(SENSOR_PREFIX)}, prefix=SENSOR_PREFIX)
+    if not math.isfinite(run.duration * run.rate) or run.duration * run.rate > 1e8:
+        raise ParameterError('duration: too many control ticks at this rate (at most 1e8)')
+    return plant, run, sensors
+
+
+def stamp_msg(seconds: float) -> Time:
+    nanoseconds = int(round(seconds * 1e9))
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def _f(value: float) -> str:
+    return repr(float(value))
+
+
+# --- the node -----------------------------------------------------------------------------------
+
+class PlantNode(Node):
+    """The plant: steps `PlantSimulator`, publishes its sensors, truth and /clock, takes thrust."""
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._decls = plant_declarations()
+        self._declaring = True
+        self._last_rejection: str | None = None
+        self._pending_rejections: dict[str, str] = {}
+        # Before declaring: declare_parameter runs the on-set callbacks on the override.
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._values = self._declare_parameters()
+        self._declaring = False
+        self.add_pre_set_parameters_callback(self._pre_set_parameters)
+        self.add_post_set_parameters_callback(self._post_set_parameters)
+        self._warn_unknown_overrides()
+
+        self.plant, self.run, self.sensor_params = build_params(self._values)
+        run = self.run
+        self.sim = PlantSimulator(self.plant, self.sensor_params, period=run.period, integrator=run.integrator,
+                                  substeps=run.substeps)
+        self._end_tick = int(round(run.duration * run.rate))
+        self._has_profile = bool(run.thrust_times)
+
+        # command state
+        self._received = self._rejected = self._clamped = 0
+        self._window_rejected = self._window_clamped = 0
+        self._last_bad: str = ''
+        self._last_command: float | None = None   # the last good (applied) command, N
+        self._last_command_time = 0.0              # sim time it arrived
+        self._stale = False
+        self._stale_events = 0
+        self._qos_incompatible = 0
+        if not self._has_profile:
+            self.sim.hold_drive(True)  # no profile: zero thrust, drive stopped until the first command
+
+        # stepping state
+        self._state = 'running'
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._step_timer = None
+        self._anchor_ns = 0
+        self._anchor_tick = 0
+        self._lag_events = 0
+        self._window_start_ns = self._steady.now().nanoseconds
+        self._window_start_tick = 0
+        self._window_start_sim = 0.0
+        self._last_levels: tuple[int, int] | None = None
+
+        # messages reused every step (publish serializes at once)
+        self._joint_msg = JointState(name=list(JOINT_NAMES))
+        self._truth_values = [KeyValue(key=key) for key in TRUTH_KEYS]
+        self._truth_status = DiagnosticStatus(level=DiagnosticStatus.OK, name=TRUTH_STATUS, hardware_id=HARDWARE_ID,
+                                              values=self._truth_values)
+        self._truth_msg = DiagnosticArray(status=[self._truth_status])
+        self._clock_msg = ClockMsg()
+
+        pub_events = PublisherEventCallbacks(incompatible_qos=self._on_incompatible_qos)
+        self._sensors_pub = self.create_publisher(JointState, SENSORS_TOPIC, STREAM_QOS, event_callbacks=pub_events)
+        self._truth_pub = self.create_publisher(DiagnosticArray, TRUTH_TOPIC, STREAM_QOS, event_callbacks=pub_events)
+        self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS, event_callbacks=pub_events)
+                           if run.publish_clock else None)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
+        self._thrust_sub = self.create_subscription(
+            WrenchStamped, THRUST_TOPIC, self._on_thrust, STREAM_QOS,
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos))
+        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=self._steady)
+        wall, step_rate, _ = self._window_rates()
+        self._last_levels = (self._simulation_level(wall, step_rate)[0], self._command_level()[0])
+        self._start_stepping()
+        self.get_logger().info(
+            f'stepping {run.integrator} at {run.rate:g} Hz for {run.duration:g} s of sim time, '
+            f'real_time_factor {run.real_time_factor:g}{" (free run)" if run.real_time_factor == 0 else ""}; '
+            f'thrust before the first command: {"the open-loop profile" if self._has_profile else "0 N, drive held"}')
+
+    # --- parameters -----------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> dict[str, Any]:
+        """Declare every plant parameter and return their validated values (ParameterError if not)."""
+        for name, decl in self._decls.items():
+            default = list(decl.default) if decl.kind is tuple else decl.default
+            # Dynamically typed while declaring, so an integer override for a double reaches our
+            # check instead of rclpy's type error; no range yet, so our check words the rejection.
+            descriptor = ParameterDescriptor(name=name, dynamic_typing=True, description=describe(decl, name))
+            self._last_rejection = None
+            try:
+                self.declare_parameter(name, default, descriptor)
+            except InvalidParameterValueException as error:
+                raise ParameterError(self._last_rejection or str(error)) from None
+        values = {name: decl.validate(parameter_value(self.get_parameter(name), decl))
+                  for name, decl in self._decls.items()}
+        build_params(values)  # relations between parameters (thrust_times against thrust_values, ...)
+        for name, decl in self._decls.items():
+            self.set_descriptor(name, final_descriptor(name, decl),
+                                typed_parameter(name, decl, values[name]).get_parameter_value())
+        return values
+
+    def _warn_unknown_overrides(self) -> None:
+        # rclpy keeps the overrides privately; only used for this warning.
+        overrides = getattr(self, '_parameter_overrides', {}) or {}
+        unknown = sorted(name for name in overrides if not self.has_parameter(name))
+        if unknown:
+            self.get_logger().warning(f'ignoring parameters the plant does not have: {", ".join(unknown)}')
+
+    def _pre_set_parameters(self, parameters: list[Parameter]) -> list[Parameter]:
+        """Convert to the declared type (an int for a double); note a bad value's reason and pass the
+        current value on in its place, so the on-set callback can reject it with our wording."""
+        self._pending_rejections = {}
+        out = []
+        for parameter in parameters:
+            decl = self._decls.get(parameter.name)
+            if decl is None or not self.has_parameter(parameter.name):
+                out.append(parameter)
+                continue
+            try:
+                value = decl.validate(parameter_value(parameter, decl))
+            except ParameterError as error:
+                self._pending_rejections[parameter.name] = str(error)
+                out.append(self.get_parameter(parameter.name))
+                continue
+            out.append(typed_parameter(parameter.name, decl, value))
+        return out
+
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        proposed = {}
+        for parameter in parameters:
+            decl = self._decls.get(parameter.name)
+            if decl is None:
+                continue
+            reason = self._pending_rejections.pop(parameter.name, None)
+            if reason is None:
+                try:
+                    proposed[parameter.name] = decl.validate(parameter_value(parameter, decl))
+                except ParameterError as error:
+                    reason = str(error)
+            if reason is not None:
+                self._last_rejection = reason
+                return SetParametersResult(successful=False, reason=reason)
+        if not self._declaring and proposed:
+            try:
+                build_params({**self._values, **proposed})
+            except ParameterError as error:
+                return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _post_set_parameters(self, parameters: list[Parameter]) -> None:
+        changed = {p.name for p in parameters if p.name in self._decls}
+        if not changed:
+            return
+        for name in changed:
+            decl = self._decls[name]
+            self._values[name] = decl.validate(parameter_value(self.get_parameter(name), decl))
+        self.plant, run, sensors = build_params(self._values)
+        old_run, self.run = self.run, run
+        if sensors != self.sensor_params:
+            self.sensor_params = sensors
+            model = SensorModel(sensors)
+            old = self.sim.sensor_model
+            if model.generator is not None and old.generator is not None:
+                model.generator = old.generator  # the noise stream goes on
+            self.sim.sensor_model = model
+        if run.real_time_factor != old_run.real_time_factor and self._state == 'running':
+            self._start_stepping()
+        self.get_logger().info('set ' + ', '.join(f'{n} = {self._values[n]!r}' for n in sorted(changed)))
+
+    # --- stepping -------------------------------------------------------------------------------
+
+    def _start_stepping(self) -> None:
+        """(Re)make the stepping timer for the current real_time_factor, anchored at now."""
+        if self._step_timer is not None:
+            self.destroy_timer(self._step_timer)
+            self._step_timer = None
+        rtf = self.run.real_time_factor
+        self._anchor_ns = self._steady.now().nanoseconds
+        self._anchor_tick = self.sim.ticks
+        # a new report window too: the achieved rate is measured from here
+        self._window_start_ns, self._window_start_tick, self._window_start_sim = (
+            self._anchor_ns, self.sim.ticks, self.sim.time)
+        if rtf == 0.0:
+            self._step_timer = self.create_timer(0.0, self._free_run_tick, clock=self._steady)
+        else:
+            period = max(1.0 / (self.run.rate * rtf), MIN_TIMER_PERIOD)
+            self._step_timer = self.create_timer(period, self._real_time_tick, clock=self._steady)
+
+    def _stop_stepping(self, state: str) -> None:
+        self._state = state
+        if self._step_timer is not None:
+            self._step_timer.cancel()  # called from its own callback: cancel, not destroy
+        self._publish_diagnostics(periodic=False)
+
+    def _free_run_tick(self) -> None:
+        for _ in range(FREE_RUN_STEPS):
+            if not self._step_once():
+                return
+
+    def _real_time_tick(self) -> None:
+        now = self._steady.now().nanoseconds
+        steps_per_s = self.run.rate * self.run.real_time_factor
+        due = self._anchor_tick + int((now - self._anchor_ns) * 1e-9 * steps_per_s)
+        backlog = due - self.sim.ticks
+        limit = max(2, int(math.ceil(MAX_CATCH_UP_S * steps_per_s)))
+        if backlog > limit:  # too far behind: drop the debt and go on from here
+            self._lag_events += 1
+            backlog = limit
+            self._anchor_ns, self._anchor_tick = now, self.sim.ticks + limit
+        for _ in range(backlog):
+            if not self._step_once():
+                return
+
+    def _thrust_for_step(self) -> float:
+        """The thrust to hold over the next step, and the drive hold for stale commands."""
+        sim = self.sim
+        if self._last_command is None:
+            if self._has_profile:
+                return self.run.open_loop_thrust(sim.time)
+            return 0.0  # drive held since start-up
+        stale = sim.time - self._last_command_time > self.run.command_timeout + 1e-9
+        if stale != self._stale:
+            self._stale = stale
+            sim.hold_drive(stale)
+            if stale:
+                self._stale_events += 1
+                self.get_logger().error(
+                    f'no thrust command for {sim.time - self._last_command_time:.3f} s of sim time '
+                    f'(command_timeout {self.run.command_timeout:g} s): holding {self._last_command:g} N, '
+                    f'drive stopped')
+            else:
+                self.get_logger().info('thrust commands are back: drive resumed')
+            self._publish_diagnostics(periodic=False)
+        return self._last_command
+
+    def _step_once(self) -> bool:
+        """One control period; False once stepping has stopped."""
+        if self._state != 'running':
+            return False
+        if not self.context.ok():
+            return False
+        sim = self.sim
+        sim.step(self._thrust_for_step())
+        if sim.failure is not None:
+            self.get_logger().error(f'plant failed: {sim.failure}; stepping stopped')
+            self._stop_stepping('failed')
+            return False
+        self._publish_sample()
+        if sim.ticks >= self._end_tick:
+            self.get_logger().info(f'duration {self.run.duration:g} s reached: stepping stopped')
+            self._stop_stepping('finished')
+            return False
+        return True
+
+    def _publish_sample(self) -> None:
+        sim = self.sim
+        sample = sim.sensors()
+        truth = sim.truth()
+        stamp = stamp_msg(sample.stamp)
+        nan = math.nan
+        joint = self._joint_msg
+        joint.header.stamp = stamp
+        joint.position = [sample.axial_position, sample.wheel_position, sample.arm_angle, sample.embedment, nan]
+        joint.velocity = [sample.axial_velocity, sample.wheel_velocity, nan, nan, nan]
+        joint.effort = [nan, nan, nan, nan, sample.preload]
+        self._sensors_pub.publish(joint)
+
+        self._truth_msg.header.stamp = stamp
+        self._truth_status.message = truth.regime.value
+        for item, value in zip(self._truth_values, (
+                str(truth.stage), _f(truth.position), _f(truth.velocity), _f(truth.preload),
+                _f(truth.normal_force), _f(truth.traction), _f(truth.mu), _f(truth.thrust), _f(truth.embedment),
+                'true' if truth.torque_saturated else 'false')):
+            item.value = value
+        self._truth_pub.publish(self._truth_msg)
+
+        if self._clock_pub is not None:
+            self._clock_msg.clock = stamp
+            self._clock_pub.publish(self._clock_msg)
+
+    # --- thrust commands ------------------------------------------------------------------------
+
+    def _on_thrust(self, msg: WrenchStamped) -> None:
+        self._received += 1
+        value = msg.wrench.force.x
+        if not math.isfinite(value):
+            self._rejected += 1
+            self._window_rejected += 1
+            self._last_bad = f'rejected {value!r} N (not finite)'
+            self.get_logger().warning(f'thrust command {value!r} N rejected: not finite', throttle_duration_sec=1.0)
+            self._publish_if_levels_changed()
+            return
+        limit = self.plant.thrust_max
+        applied = min(max(value, 0.0), limit)
+        if applied != value:
+            self._clamped += 1
+            self._window_clamped += 1
+            self._last_bad = f'clamped {value:g} N to {applied:g} N (range [0, {limit:g}] N)'
+            self.get_logger().warning(f'thrust command {value:g} N clamped to {applied:g} N',
+                                      throttle_duration_sec=1.0)
+        if self._last_command is None:
+            self.get_logger().info('first thrust command: following the commands'
+                                   + (' (open-loop profile ends)' if self._has_profile else '; drive released'))
+            if not self._has_profile:
+                self.sim.hold_drive(False)
+        self._last_command = applied
+        self._last_command_time = self.sim.time
+        self._publish_if_levels_changed()
+
+    def _on_incompatible_qos(self, event) -> None:
+        self._qos_incompatible += 1
+        self.get_logger().warning(f'incompatible QoS with a peer (policy {event.last_policy_kind}): '
+                                  f'no messages flow on that pairing')
+        self._publish_if_levels_changed()
+
+    # --- diagnostics ----------------------------------------------------------------------------
+
+    def _window_rates(self) -> tuple[float, float, float]:
+        """Wall seconds of the current report window, steps per second and sim over wall speed."""
+        wall = max((self._steady.now().nanoseconds - self._window_start_ns) * 1e-9, 1e-9)
+        return (wall, (self.sim.ticks - self._window_start_tick) / wall,
+                (self.sim.time - self._window_start_sim) / wall)
+
+    def _simulation_level(self, wall: float, step_rate: float) -> tuple[int, str]:
+        sim, run = self.sim, self.run
+        target = run.rate * run.real_time_factor
+        level, message = DiagnosticStatus.OK, 'running'
+        if self._state == 'failed':
+            level, message = DiagnosticStatus.ERROR, f'plant failed: {sim.failure}; stepping stopped'
+        elif self._state == 'finished':
+            message = f'finished: duration {run.duration:g} s reached, stepping stopped'
+        elif run.real_time_factor == 0.0:
+            message = 'running free (real_time_factor 0)'
+        elif wall > 0.5 and step_rate < 0.9 * target:
+            level, message = DiagnosticStatus.WARN, f'behind real time: {step_rate:.0f} of {target:.0f} steps/s'
+        if sim.deployed and self._state != 'failed':
+            message += '; deployed'
+        if self._qos_incompatible:
+            if level == DiagnosticStatus.OK:
+                level = DiagnosticStatus.WARN
+            message += f'; incompatible QoS with {self._qos_incompatible} peer(s)'
+        return level, message
+
+    def _command_level(self) -> tuple[int, str]:
+        if self._stale:
+            age = self.sim.time - self._last_command_time
+            return DiagnosticStatus.ERROR, (
+                f'stale: no good command for {age:.3f} s (command_timeout {self.run.command_timeout:g} s): '
+                f'thrust held at {self._last_command:g} N, drive stopped'
+                + (f'; {self._window_rejected} rejected, {self._window_clamped} clamped (last: {self._last_bad})'
+                   if self._window_rejected or self._window_clamped else ''))
+        if self._window_rejected or self._window_clamped:
+            parts = []
+            if self._window_rejected:
+                parts.append(f'{self._window_rejected} non-finite command(s) rejected')
+            if self._window_clamped:
+                parts.append(f'{self._window_clamped} command(s) clamped to [0, {self.plant.thrust_max:g}] N')
+            return DiagnosticStatus.WARN, '; '.join(parts) + f' (last: {self._last_bad})'
+        if self._last_command is None and not self._has_profile:
+            return DiagnosticStatus.WARN, 'waiting for the first command: zero thrust, drive stopped'
+        if self._last_command is None:
+            return DiagnosticStatus.OK, 'open-loop thrust profile until the first command'
+        return DiagnosticStatus.OK, 'ok'
+
+    def _statuses(self) -> list[DiagnosticStatus]:
+        sim, run = self.sim, self.run
+        wall, step_rate, rtf_achieved = self._window_rates()
+        level, message = self._simulation_level(wall, step_rate)
+        simulation = DiagnosticStatus(level=level, name=SIM_STATUS, message=message, hardware_id=HARDWARE_ID, values=[
+            KeyValue(key='state', value=self._state),
+            KeyValue(key='sim_time_s', value=f'{sim.time:.6f}'),
+            KeyValue(key='ticks', value=str(sim.ticks)),
+            KeyValue(key='rate_hz', value=f'{run.rate:g}'),
+            KeyValue(key='step_rate_hz', value=f'{step_rate:.1f}'),
+            KeyValue(key='real_time_factor', value=f'{run.real_time_factor:g}'),
+            KeyValue(key='real_time_factor_achieved', value=f'{rtf_achieved:.3f}'),
+            KeyValue(key='lag_events', value=str(self._lag_events)),
+            KeyValue(key='deployed', value='true' if sim.deployed else 'false'),
+            KeyValue(key='failure', value=sim.failure or ''),
+            KeyValue(key='incompatible_qos', value=str(self._qos_incompatible)),
+        ])
+        if self._last_command is None:
+            source, age = ('profile' if self._has_profile else 'none'), math.nan
+        else:
+            source, age = 'commands', sim.time - self._last_command_time
+        level, message = self._command_level()
+        command = DiagnosticStatus(level=level, name=COMMAND_STATUS, message=message, hardware_id=HARDWARE_ID, values=[
+            KeyValue(key='source', value=source),
+            KeyValue(key='received', value=str(self._received)),
+            KeyValue(key='rejected', value=str(self._rejected)),
+            KeyValue(key='clamped', value=str(self._clamped)),
+            KeyValue(key='stale', value='true' if self._stale else 'false'),
+            KeyValue(key='stale_events', value=str(self._stale_events)),
+            KeyValue(key='last_command_N', value='' if self._last_command is None else _f(self._last_command)),
+            KeyValue(key='applied_thrust_N', value=_f(sim.thrust_command)),
+            KeyValue(key='command_age_s', value=f'{age:.6f}'),
+            KeyValue(key='command_timeout_s', value=f'{run.command_timeout:g}'),
+            KeyValue(key='drive_held', value='true' if sim.model.drive_held else 'false'),
+        ])
+        return [simulation, command]
+
+    def _publish_if_levels_changed(self) -> None:
+        """Report at once when a status level changes (cheap to check: called on every command)."""
+        if self._last_levels is None:
+            return
+        wall, step_rate, _ = self._window_rates()
+        levels = (self._simulation_level(wall, step_rate)[0], self._command_level()[0])
+        if levels != self._last_levels:
+            self._send_diagnostics(self._statuses())
+
+    def _publish_diagnostics(self, periodic: bool = True) -> None:
+        self._send_diagnostics(self._statuses())
+        if periodic:  # a new window for the rates and the rejected/clamped counts
+            self._window_start_ns = self._steady.now().nanoseconds
+            self._window_start_tick, self._window_start_sim = self.sim.ticks, self.sim.time
+            self._window_rejected = self._window_clamped = 0
+
+    def _send_diagnostics(self, statuses: list[DiagnosticStatus]) -> None:
+        if not self.context.ok():
+            return
+        msg = DiagnosticArray(status=statuses)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._last_levels = tuple(s.level for s in statuses)
+        self._diagnostics_pub.publish(msg)
+
+
+# --- the executable -----------------------------------------------------------------------------
+
+def make_executor(context=None):
+    """EventsExecutor (far cheaper here); SingleThreadedExecutor if it cannot be made."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except Exception:  # noqa: BLE001 - any failure to construct it: fall back
+        return rclpy.executors.SingleThreadedExecutor(context=context)
+
+
+SPIN_SLICE_S = 0.5
+
+
+def spin_in_slices(executor, context, stop: Future | None = None) -> None:
+    """Spin until the context shuts down or `stop` completes, in slices of SPIN_SLICE_S.
+
+    rclpy 7.1.6's EventsExecutor, spun without a timeout (`spin()`, or `spin_until_future_complete`
+    without one), fires a periodic timer once and then not again unless some other event wakes it;
+    spun with a timeout it keeps time. So spin on `stop` with a timeout, again and again.
+    """
+    stop = Future() if stop is None else stop
+    while context.ok() and not stop.done():
+        executor.spin_until_future_complete(stop, timeout_sec=SPIN_SLICE_S)
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(
+        prog='plant',
+        usage='plant [-h] [--ros-args --params-file SCENE.yaml [-p NAME:=VALUE ...]]',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='The tdrive plant node: steps the simulated drive, publishes tdrive/sensors,\n'
+                    'tdrive/sim/truth, /clock and /diagnostics, and takes tdrive/thrust_cmd.',
+        epilog='A scene is a ROS parameter file (section plant: ros__parameters:), e.g.\n'
+               '  ros2 run tdrive plant --ros-args --params-file config/scenes/prototype.yaml\n'
+               '  ros2 run tdrive plant --ros-args --params-file config/scenes/prototype.yaml '
+               '-p real_time_factor:=0.0\n'
+               'Parameters, units and ranges: ros2 param describe /plant NAME, or tdrive sim --list-parameters.\n'
+               'Bad parameters: a one-line reason on stderr and exit status 2.')
+
+
+def _one_line(error: BaseException) -> str:
+    """An rcl error's first line without its source locations (', at /path/file.c:123')."""
+    text = (str(error) or repr(error)).splitlines()[0]
+    return re.sub(r', at [^,]*:\d+', '', text)
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = list(sys.argv if args is None else args)
+    try:
+        cli_args = remove_ros_args(args=argv)[1:]
+    except Exception as error:  # noqa: BLE001 - rcl rejects the ROS arguments (e.g. an unreadable params file)
+        print(f'plant: {_one_line(error)}', file=sys.stderr)
+        return 2
+    build_arg_parser().parse_args(cli_args)
+    try:
+        # rclpy's SIGINT handler raises KeyboardInterrupt inside whichever callback runs (the
+        # stepping timer, at 1 kHz), which the EventsExecutor logs as a FATAL callback exception.
+        # Our own handler completes a future instead, and the spin returns between callbacks.
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as error:  # noqa: BLE001
+        print(f'plant: cannot start ROS: {_one_line(error)}', file=sys.stderr)
+        return 2
+    stop = Future()
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        if not stop.done():
+            stop.set_result(signum)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    try:
+        try:
+            node = PlantNode()
+        except ParameterError as error:
+            print(f'plant: {error}', file=sys.stderr)
+            return 2
+        executor = make_executor()
+        executor.add_node(node)
+        spin_in_slices(executor, node.context, stop)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

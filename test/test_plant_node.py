@@ -1,0 +1,553 @@
+"""The plant node in one process, launch-free, checked through its topics and parameter services.
+
+Each test runs on its own `rclpy.Context` initialised with its own ROS domain id (`ros_domain_id`
+in conftest.py) and its own namespace, with the plant and a probe node in one executor spun on a
+background thread. Every wait is on a condition or a future with a deadline; the only polling is for
+DDS discovery (the graph has no future to wait on). The scenes are short and free-running
+(real_time_factor 0) unless the test is about the pacing, and noise-free where values matter.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from tdrive_control.parameters import ParameterError
+from tdrive_sim.nodes.plant import (COMMAND_STATUS, JOINT_NAMES, SIM_STATUS, STREAM_QOS, TRUTH_KEYS, TRUTH_STATUS,
+                                    PlantNode, make_executor, spin_in_slices)
+from tdrive_sim.scene import load_scene
+
+REPO = Path(__file__).resolve().parents[1]
+PERIOD_NS = 1_000_000  # rate 1000 Hz in every scene here
+WAIT_S = 20.0          # generous bound for any wait (the machine is shared); a pass takes far less
+NOMINAL_ARM = math.radians(30.0)
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def overrides(**values) -> list[Parameter]:
+    """Parameter overrides; an empty list is typed double[] (rclpy would guess byte[])."""
+    out = []
+    for name, value in values.items():
+        name = name.replace('__', '.')
+        if isinstance(value, list) and not value:
+            out.append(Parameter(name, Parameter.Type.DOUBLE_ARRAY, []))
+        else:
+            out.append(Parameter(name, value=value))
+    return out
+
+
+# The prototype scene, free-running and noise-free.
+PROTOTYPE = dict(real_time_factor=0.0, sensors__noise=False, thrust_times=[0.05, 0.25], thrust_values=[0.0, 85.0])
+# No open-loop profile: zero thrust and the drive held until the first command; the drive starts early.
+COMMANDED = dict(real_time_factor=0.0, sensors__noise=False, thrust_times=[], thrust_values=[], drive_start=0.05,
+                 drive_ramp=0.05)
+
+
+def status_of(msg: DiagnosticArray, name: str) -> DiagnosticStatus | None:
+    for status in msg.status:
+        if status.name == name:
+            return status
+    return None
+
+
+def values_of(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def level(status: DiagnosticStatus) -> int:
+    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
+
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+class Graph:
+    """A context, the plant, a probe node recording every topic, and an executor on a thread."""
+
+    def __init__(self, domain_id: int, parameters: dict, *, command_for=None, start: bool = True):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.namespace = f'/plant_test_{domain_id}'
+        self.condition = threading.Condition()
+        self.sensors: list[JointState] = []
+        self.truth: list[DiagnosticArray] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self.clock_best_effort: list[Clock] = []
+        self.clock_reliable: list[Clock] = []
+        self.sent: list[tuple[int, float]] = []  # (stamp of the sample answered, thrust sent)
+        self.command_for = command_for
+        self.spin_error: BaseException | None = None
+        self.executor = None
+        self.thread = None
+        self.plant = None
+        self.probe = Node('probe', namespace=self.namespace, context=self.context)
+        try:
+            probe = self.probe
+            probe.create_subscription(JointState, 'tdrive/sensors', self._on_sensors, STREAM_QOS)
+            probe.create_subscription(DiagnosticArray, 'tdrive/sim/truth', self._recorder(self.truth), STREAM_QOS)
+            probe.create_subscription(DiagnosticArray, '/diagnostics', self._recorder(self.diagnostics), 10)
+            # A time source's subscription (best effort, depth 1) and a recorder's (reliable).
+            probe.create_subscription(Clock, '/clock', self._recorder(self.clock_best_effort),
+                                      QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+            probe.create_subscription(Clock, '/clock', self._recorder(self.clock_reliable), STREAM_QOS)
+            # A default-QoS publisher (reliable, depth 10), as a controller would have.
+            self.thrust_pub = probe.create_publisher(WrenchStamped, 'tdrive/thrust_cmd', 10)
+            self.plant = PlantNode(namespace=self.namespace, context=self.context,
+                                   parameter_overrides=overrides(**parameters))
+            self.executor = make_executor(self.context)
+            if start:
+                self.start()
+        except BaseException:
+            self.close()
+            raise
+
+    def start(self) -> None:
+        """Wait until every pairing has matched (so nothing is published unheard), then spin."""
+        plant = self.plant
+        self.poll_graph(lambda: plant._sensors_pub.get_subscription_count() >= 1
+                        and plant._truth_pub.get_subscription_count() >= 1
+                        and plant._clock_pub.get_subscription_count() >= 2
+                        and plant._diagnostics_pub.get_subscription_count() >= 1
+                        and self.thrust_pub.get_subscription_count() >= 1, 'the topics to match')
+        self.executor.add_node(self.plant)
+        self.executor.add_node(self.probe)
+        self._stop = Future()
+        self.thread = threading.Thread(target=self._spin, name='plant-test-spin', daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            spin_in_slices(self.executor, self.context, self._stop)
+        except BaseException as error:  # a callback raised: the waits fail at once, naming it
+            with self.condition:
+                self.spin_error = error
+                self.condition.notify_all()
+            raise
+
+    def close(self) -> None:
+        if self.thread is not None:
+            self._stop.set_result(True)
+            self.executor.wake()
+            self.thread.join(timeout=10)
+            assert not self.thread.is_alive(), 'the executor thread did not stop'
+        if self.executor is not None:
+            self.executor.shutdown()
+        for node in (self.plant, self.probe):
+            if node is not None:
+                node.destroy_node()
+        rclpy.shutdown(context=self.context)
+        self.context.destroy()
+
+    # --- recording ------------------------------------------------------------------------------
+
+    def _recorder(self, into: list):
+        def record(msg):
+            with self.condition:
+                into.append(msg)
+                self.condition.notify_all()
+        return record
+
+    def _on_sensors(self, msg: JointState) -> None:
+        with self.condition:
+            self.sensors.append(msg)
+            self.condition.notify_all()
+        if self.command_for is not None:
+            stamp = stamp_ns(msg.header.stamp)
+            value = self.command_for(stamp * 1e-9)
+            if value is not None:
+                cmd = WrenchStamped()
+                cmd.header.stamp = msg.header.stamp
+                cmd.wrench.force.x = value
+                self.thrust_pub.publish(cmd)
+                with self.condition:
+                    self.sent.append((stamp, value))
+
+    # --- waiting --------------------------------------------------------------------------------
+
+    def wait_for(self, predicate, what: str, timeout: float = WAIT_S):
+        """Wait (on the condition the callbacks notify) until predicate() is truthy; return it."""
+        with self.condition:
+            result = self.condition.wait_for(lambda: self.spin_error is not None or predicate(), timeout=timeout)
+            assert self.spin_error is None, f'the executor stopped on {self.spin_error!r} waiting for {what}'
+        assert result, f'timed out after {timeout} s waiting for {what}'
+        return result
+
+    def wait_sim_time(self, seconds: float) -> None:
+        target = int(round(seconds * 1e9))
+        self.wait_for(lambda: self.sensors and stamp_ns(self.sensors[-1].header.stamp) >= target,
+                      f'sim time {seconds} s')
+
+    def wait_diagnostics(self, predicate, what: str, timeout: float = WAIT_S) -> DiagnosticArray:
+        """The first /diagnostics message (old or new) for which predicate(msg) holds."""
+        def found():
+            return next((m for m in self.diagnostics if predicate(m)), None)
+        return self.wait_for(found, what, timeout)
+
+    def poll_graph(self, predicate, what: str, timeout: float = WAIT_S) -> None:
+        deadline = time.monotonic() + timeout
+        pause = threading.Event()
+        while not predicate():
+            assert time.monotonic() < deadline, f'timed out after {timeout} s waiting for {what}'
+            pause.wait(0.01)
+
+    def call(self, service_type, name: str, request):
+        client = self.probe.create_client(service_type, f'{self.namespace}/plant/{name}')
+        try:
+            assert client.wait_for_service(timeout_sec=WAIT_S), f'service {name} not available'
+            future = client.call_async(request)
+            done = threading.Event()
+            future.add_done_callback(lambda _: done.set())
+            assert done.wait(WAIT_S), f'no answer from {name} within {WAIT_S} s (spin error: {self.spin_error!r})'
+            return future.result()
+        finally:
+            self.probe.destroy_client(client)
+
+    def set_parameter(self, parameter: Parameter):
+        return self.call(SetParameters, 'set_parameters',
+                         SetParameters.Request(parameters=[parameter.to_parameter_msg()])).results[0]
+
+    def get_parameter(self, name: str):
+        return self.call(GetParameters, 'get_parameters', GetParameters.Request(names=[name])).values[0]
+
+
+def os_threads() -> int:
+    return len(list(Path('/proc/self/task').iterdir()))
+
+
+_os_threads_after_first: list[int] = []
+"""OS threads of this process after the first graph closed: the RMW and logging start a few threads
+once per process; after that, every graph must give back all the threads it started."""
+
+
+@pytest.fixture
+def graphs(ros_domain_id):
+    """Make Graphs on this test's domain; close them all at the end and check nothing is left."""
+    threads_before = set(threading.enumerate())
+    made: list[Graph] = []
+
+    def make(parameters: dict, **kwargs) -> Graph:
+        graph = Graph(ros_domain_id, parameters, **kwargs)
+        made.append(graph)
+        return graph
+
+    yield make
+    for graph in made:
+        graph.close()
+    left = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
+    assert not left, f'Python threads left behind: {left}'
+    if made and Path('/proc/self/task').is_dir():
+        if not _os_threads_after_first:
+            _os_threads_after_first.append(os_threads())
+        else:
+            assert os_threads() <= _os_threads_after_first[0], 'OS threads left behind (executor, DDS)'
+
+
+# --- the sensor stream, /clock and the truth --------------------------------------------------------
+
+def test_sensors_stream_every_sample_with_sim_time_stamps_and_clock(graphs):
+    graph = graphs(dict(PROTOTYPE, duration=1.2))
+    finished = graph.wait_diagnostics(
+        lambda m: (s := status_of(m, SIM_STATUS)) is not None and values_of(s)['state'] == 'finished',
+        'the plant to report that it finished')
+    assert 'finished' in status_of(finished, SIM_STATUS).message
+    assert 'stepping stopped' in status_of(finished, SIM_STATUS).message
+    graph.wait_for(lambda: len(graph.sensors) >= 1200, 'all 1200 samples')
+
+    samples = list(graph.sensors)
+    assert len(samples) == 1200, 'one sample per control period up to duration, none after'
+    stamps = [stamp_ns(m.header.stamp) for m in samples]
+    assert stamps[0] == PERIOD_NS
+    assert all(b - a == PERIOD_NS for a, b in zip(stamps, stamps[1:])), 'stamps step by exactly one period'
+    for msg in samples:
+        assert list(msg.name) == list(JOINT_NAMES)
+        assert len(msg.position) == len(msg.velocity) == len(msg.effort) == 5
+        # NaN where a channel has no such quantity: position of all but preload, velocity of axial
+        # and wheel, effort of preload
+        assert [math.isnan(v) for v in msg.position] == [False, False, False, False, True]
+        assert [math.isnan(v) for v in msg.velocity] == [False, False, True, True, True]
+        assert [math.isnan(v) for v in msg.effort] == [True, True, True, True, False]
+
+    def channel(msg, array, joint):
+        return getattr(msg, array)[JOINT_NAMES.index(joint)]
+
+    early = [m for m in samples if stamp_ns(m.header.stamp) <= 50 * PERIOD_NS]     # no thrust yet
+    late = [m for m in samples if stamp_ns(m.header.stamp) >= 1150 * PERIOD_NS]    # rolling
+    assert all(channel(m, 'position', 'embedment') == 0.0 and channel(m, 'effort', 'preload') == 0.0
+               for m in early), 'no embedment and no preload before contact'
+    assert all(channel(m, 'position', 'embedment') > 1e-4 and channel(m, 'effort', 'preload') > 10.0
+               for m in late), 'embedment (m) and preload (N) after contact'
+    assert all(channel(m, 'position', 'embedment') < 0.02 for m in late), 'embedment in metres, not mm'
+    for m in late:
+        arm = channel(m, 'position', 'arm')
+        assert abs(arm - NOMINAL_ARM) < 0.1, f'arm angle {arm} rad, far from the nominal {NOMINAL_ARM} rad'
+        axial_speed, wheel_speed = channel(m, 'velocity', 'axial'), channel(m, 'velocity', 'wheel')
+        assert 1e-3 < axial_speed < 0.05, f'axial speed {axial_speed} m/s'
+        assert 0.05 < wheel_speed < 1.0, f'wheel speed {wheel_speed} rad/s'
+        surface_speed = wheel_speed * 0.025  # wheel_radius
+        assert abs(axial_speed / surface_speed - 1.0) < 0.3, 'rolling: axial speed ~ wheel surface speed'
+    assert channel(early[-1], 'position', 'arm') < channel(late[-1], 'position', 'arm'), 'the arm swings out'
+
+    # /clock: sim time, increasing, up to the last sample; served to best-effort and reliable readers.
+    for clocks in (graph.clock_best_effort, graph.clock_reliable):
+        assert clocks, 'no /clock received'
+        ticks = [stamp_ns(c.clock) for c in clocks]
+        assert all(b > a for a, b in zip(ticks, ticks[1:]))
+    reliable = [stamp_ns(c.clock) for c in graph.clock_reliable]
+    assert reliable == stamps, 'a reliable /clock reader sees every sample time'
+    assert stamp_ns(graph.clock_best_effort[-1].clock) == stamps[-1]
+
+
+def test_truth_follows_the_regimes_in_order_with_the_sample_stamps(graphs):
+    graph = graphs(dict(PROTOTYPE, duration=1.0))
+    graph.wait_for(lambda: len(graph.truth) >= 1000, 'all 1000 truth samples')
+    truth = list(graph.truth)
+    assert [stamp_ns(m.header.stamp) for m in truth] == [stamp_ns(m.header.stamp) for m in graph.sensors]
+    regimes = []
+    for msg in truth:
+        assert len(msg.status) == 1
+        status = msg.status[0]
+        assert status.name == TRUTH_STATUS
+        values = values_of(status)
+        assert list(values) == list(TRUTH_KEYS)
+        assert values['torque_saturated'] in ('true', 'false')
+        float(values['preload']), float(values['thrust'])  # numbers, written so they read back
+        stage = int(values['stage'])
+        assert {'unloaded': 1, 'static': 2, 'sliding': 3, 'transitional_rolling': 5}.get(
+            status.message, stage) == stage and stage in range(1, 7)
+        if not regimes or regimes[-1] != status.message:
+            regimes.append(status.message)
+    assert regimes[:2] == ['unloaded', 'static'], regimes
+    assert 'unloaded' not in regimes[1:], regimes
+    assert set(regimes) <= {'unloaded', 'static', 'sliding', 'steady_rolling', 'transitional_rolling'}
+    assert regimes[-1] == 'steady_rolling', regimes
+    # the thrust in the truth follows the open-loop profile (85 N from 0.25 s, a 20 ms lag)
+    assert float(values_of(truth[-1].status[0])['thrust']) == pytest.approx(85.0, abs=0.5)
+    assert float(values_of(truth[20].status[0])['thrust']) < 1.0
+
+
+# --- thrust commands ------------------------------------------------------------------------------
+
+def test_bad_thrust_commands_are_rejected_or_clamped_and_reported(graphs):
+    phases = [(0.3, 50.0), (0.45, math.nan), (0.6, math.inf), (0.7, -math.inf), (0.85, 500.0), (0.95, -10.0)]
+
+    def command_for(t):
+        for end, value in phases:
+            if t < end:
+                return value
+        return None  # silent from 0.95 s; command_timeout is longer than the rest of the run
+
+    graph = graphs(dict(COMMANDED, duration=1.0, command_timeout=5.0), command_for=command_for)
+    warned = graph.wait_diagnostics(
+        lambda m: (s := status_of(m, COMMAND_STATUS)) is not None and level(s) == 1 and 'rejected' in s.message,
+        'a WARN about rejected commands')
+    assert 'not finite' in status_of(warned, COMMAND_STATUS).message
+    graph.wait_diagnostics(
+        lambda m: (s := status_of(m, COMMAND_STATUS)) is not None and level(s) == 1 and 'clamped' in s.message,
+        'a WARN about clamped commands')
+    final = graph.wait_diagnostics(
+        lambda m: values_of(status_of(m, SIM_STATUS))['state'] == 'finished', 'the plant to finish')
+    counts = values_of(status_of(final, COMMAND_STATUS))
+    sent = [value for _, value in graph.sent]
+    assert int(counts['received']) == len(sent)
+    assert int(counts['rejected']) == sum(not math.isfinite(v) for v in sent) > 0
+    assert int(counts['clamped']) == sum(math.isfinite(v) and not 0.0 <= v <= 120.0 for v in sent) > 0
+    assert counts['stale'] == 'false'
+
+    def thrust_at(t):
+        target = int(round(t * 1e9))
+        msg = next(m for m in graph.truth if stamp_ns(m.header.stamp) >= target)
+        return float(values_of(msg.status[0])['thrust'])
+
+    assert thrust_at(0.29) == pytest.approx(50.0, abs=0.1)
+    assert thrust_at(0.44) == pytest.approx(50.0, abs=0.1), 'a NaN command must not move the thrust'
+    assert thrust_at(0.69) == pytest.approx(50.0, abs=0.1), '+inf and -inf must not move the thrust'
+    assert thrust_at(0.84) == pytest.approx(120.0, abs=0.5), '500 N is clamped to thrust_max'
+    assert thrust_at(0.99) == pytest.approx(0.0, abs=0.5), '-10 N is clamped to 0'
+
+
+def test_stale_commands_stop_the_drive_and_report_error_until_commands_return(graphs):
+    # no commands before 0.3 s (drive held although drive_start is 0.05 s), commands to 0.7 s,
+    # silence to 0.9 s (stale from 0.8 s at command_timeout 0.1 s), commands again to the end
+    def command_for(t):
+        return 85.0 if 0.3 <= t < 0.7 or t >= 0.9 else None
+
+    graph = graphs(dict(COMMANDED, duration=1.1, command_timeout=0.1), command_for=command_for)
+    error = graph.wait_diagnostics(
+        lambda m: (s := status_of(m, COMMAND_STATUS)) is not None and level(s) == 2, 'an ERROR for stale commands')
+    values = values_of(status_of(error, COMMAND_STATUS))
+    assert values['stale'] == 'true' and values['drive_held'] == 'true'
+    assert 'stale' in status_of(error, COMMAND_STATUS).message
+    last_before_gap = max(stamp for stamp, _ in graph.sent if stamp < 800 * PERIOD_NS) * 1e-9
+    reported_at = float(values_of(status_of(error, SIM_STATUS))['sim_time_s'])
+    # reported as soon as the timeout has passed in sim time (the command itself reaches the plant a
+    # few free-running steps after the sample it answers)
+    assert reported_at <= last_before_gap + 0.1 + 0.01, 'stale is reported within the timeout (sim time)'
+    assert 0.1 < float(values['command_age_s']) <= 0.1 + 0.0015
+    graph.wait_diagnostics(
+        lambda m: float(values_of(status_of(m, SIM_STATUS))['sim_time_s']) > 0.9
+        and level(status_of(m, COMMAND_STATUS)) == 0, 'an OK once commands are back')
+    graph.wait_sim_time(1.1)
+
+    def wheel_speed(t):
+        target = int(round(t * 1e9))
+        msg = next(m for m in graph.sensors if stamp_ns(m.header.stamp) >= target)
+        return msg.velocity[JOINT_NAMES.index('wheel')]
+
+    def thrust(t):
+        target = int(round(t * 1e9))
+        msg = next(m for m in graph.truth if stamp_ns(m.header.stamp) >= target)
+        return float(values_of(msg.status[0])['thrust'])
+
+    assert all(wheel_speed(t) == 0.0 for t in (0.1, 0.2, 0.29)), 'drive held until the first command'
+    assert thrust(0.29) == 0.0, 'zero thrust until the first command'
+    assert wheel_speed(0.69) > 0.1, 'the drive runs while commands arrive'
+    assert abs(wheel_speed(0.89)) < 0.01, 'the drive stops while commands are stale'
+    assert thrust(0.89) == pytest.approx(85.0, abs=0.1), 'the last good thrust is held'
+    assert wheel_speed(1.09) > 0.1, 'the drive resumes when commands return'
+    warned = [m for m in graph.diagnostics if 'waiting for the first command' in status_of(m, COMMAND_STATUS).message]
+    assert all(level(status_of(m, COMMAND_STATUS)) == 1 for m in warned)
+
+
+# --- parameters -----------------------------------------------------------------------------------
+
+def test_parameter_sets_are_validated_and_read_only_parameters_stay(graphs):
+    graph = graphs(dict(PROTOTYPE, duration=0.05))
+    result = graph.set_parameter(Parameter('real_time_factor', value=5000.0))
+    assert not result.successful
+    assert result.reason.startswith('real_time_factor:') and '[0, 1000]' in result.reason, result.reason
+    assert graph.get_parameter('real_time_factor').double_value == 0.0, 'the old value is kept'
+
+    result = graph.set_parameter(Parameter('command_timeout', value='soon'))
+    assert not result.successful and result.reason.startswith('command_timeout:'), result.reason
+    assert graph.get_parameter('command_timeout').double_value == pytest.approx(0.1)
+
+    result = graph.set_parameter(Parameter('command_timeout', value=2))  # an integer for a double
+    assert result.successful, result.reason
+    value = graph.get_parameter('command_timeout')
+    assert value.type == ParameterType.PARAMETER_DOUBLE and value.double_value == 2.0
+
+    result = graph.set_parameter(Parameter('load', value=30.0))
+    assert not result.successful and 'read-only' in result.reason and 'load' in result.reason, result.reason
+    assert graph.get_parameter('load').double_value == 60.0
+
+    described = graph.call(DescribeParameters, 'describe_parameters',
+                           DescribeParameters.Request(names=['load', 'real_time_factor', 'thrust_times',
+                                                             'integrator', 'step_count'])).descriptors
+    load, rtf, times, integrator, steps = described
+    assert load.read_only and not rtf.read_only
+    assert load.type == ParameterType.PARAMETER_DOUBLE and '[N]' in load.description
+    assert (load.floating_point_range[0].from_value, load.floating_point_range[0].to_value) == (0.0, 1e5)
+    assert times.type == ParameterType.PARAMETER_DOUBLE_ARRAY
+    assert integrator.type == ParameterType.PARAMETER_STRING and 'RK45' in integrator.additional_constraints
+    assert (steps.integer_range[0].from_value, steps.integer_range[0].to_value) == (0, 10)
+    assert list(graph.get_parameter('thrust_times').double_array_value) == [0.05, 0.25]
+
+
+def test_start_up_overrides_are_validated_like_a_scene(ros_domain_id):
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        with pytest.raises(ParameterError, match=r'^load: must be in \[0, 100000\] N, got -5.0$'):
+            PlantNode(context=context, parameter_overrides=overrides(load=-5.0))
+        with pytest.raises(ParameterError, match='thrust_values: must have as many entries as thrust_times'):
+            PlantNode(context=context, parameter_overrides=overrides(thrust_times=[0.1], thrust_values=[]))
+        node = PlantNode(context=context, parameter_overrides=overrides(load=60, real_time_factor=0))
+        try:
+            assert node.get_parameter('load').type_ == Parameter.Type.DOUBLE and node.plant.load == 60.0
+            assert node.get_parameter('real_time_factor').value == 0.0
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+        context.destroy()
+
+
+def test_params_file_loads_the_scene_as_tdrive_sim_does(ros_domain_id):
+    path = REPO / 'config' / 'scenes' / 'prototype.yaml'
+    context = rclpy.Context()
+    rclpy.init(args=['plant', '--ros-args', '--params-file', str(path), '-p', 'real_time_factor:=0.0'],
+               context=context, domain_id=ros_domain_id)
+    try:
+        node = PlantNode(context=context)
+        try:
+            scene = load_scene('prototype', ['real_time_factor=0.0'])
+            assert (node.plant, node.run, node.sensor_params) == (scene.plant, scene.run, scene.sensors)
+            assert node.get_parameter('duration').value == 26.0  # the scene's, not the default 30 s
+            assert list(node.get_parameter('thrust_values').value) == [0.0, 85.0]
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+        context.destroy()
+
+
+def test_params_file_with_integers_for_doubles_and_empty_lists(ros_domain_id, tmp_path):
+    path = tmp_path / 'scene.yaml'
+    path.write_text('plant:\n  ros__parameters:\n    duration: 2\n    load: 60\n    thrust_times: [0, 1]\n'
+                    '    thrust_values: [0, 85]\n    sensors:\n      preload_noise: 1\n')
+    empty = tmp_path / 'empty.yaml'
+    empty.write_text('plant:\n  ros__parameters:\n    thrust_times: []\n    thrust_values: []\n')
+    for params_file, expected in ((path, ((0.0, 1.0), (0.0, 85.0))), (empty, ((), ()))):
+        context = rclpy.Context()
+        rclpy.init(args=['plant', '--ros-args', '--params-file', str(params_file)], context=context,
+                   domain_id=ros_domain_id)
+        try:
+            node = PlantNode(context=context)
+            try:
+                assert (node.run.thrust_times, node.run.thrust_values) == expected
+                for name in ('thrust_times', 'thrust_values'):
+                    assert node.get_parameter(name).type_ == Parameter.Type.DOUBLE_ARRAY
+                if params_file == path:
+                    assert node.get_parameter('duration').type_ == Parameter.Type.DOUBLE
+                    assert (node.run.duration, node.plant.load, node.sensor_params.preload_noise) == (2.0, 60.0, 1.0)
+            finally:
+                node.destroy_node()
+        finally:
+            rclpy.shutdown(context=context)
+            context.destroy()
+
+
+def test_executable_help_and_bad_parameters(tmp_path):
+    command = [sys.executable, '-m', 'tdrive_sim.nodes.plant']
+    shown = subprocess.run(command + ['--help'], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert shown.returncode == 0 and '--ros-args --params-file' in shown.stdout
+    bad = subprocess.run(command + ['--ros-args', '--params-file', str(REPO / 'config/scenes/prototype.yaml'),
+                                    '-p', 'load:=-5.0'], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines()[-1] == 'plant: load: must be in [0, 100000] N, got -5.0'
+    assert 'Traceback' not in bad.stderr
+
+
+# --- pacing -----------------------------------------------------------------------------------------
+
+def test_real_time_factor_paces_the_steps_on_the_steady_clock(graphs):
+    graph = graphs(dict(PROTOTYPE, duration=10.0, real_time_factor=1.0, rate=200.0))
+    graph.wait_for(lambda: len(graph.sensors) >= 10, 'the first samples')
+    started, count = time.monotonic(), len(graph.sensors)
+    graph.wait_for(lambda: len(graph.sensors) >= count + 200, '200 samples at 200 Hz')
+    elapsed = time.monotonic() - started
+    assert 0.85 <= elapsed <= 1.35, f'200 steps at 200 Hz and real_time_factor 1 took {elapsed:.2f} s'
+    result = graph.set_parameter(Parameter('real_time_factor', value=0.0))
+    assert result.successful, result.reason
+    count = len(graph.sensors)
+    started = time.monotonic()
+    graph.wait_for(lambda: len(graph.sensors) >= count + 400, 'free running after real_time_factor 0', timeout=10.0)
+    assert time.monotonic() - started < 1.5, 'real_time_factor 0 runs faster than real time'
