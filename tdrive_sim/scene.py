@@ -42,6 +42,15 @@ class RunParams:
     command_timeout: float = param(0.1, 's', 1e-3, 60.0,
                                    'plant node: commands older than this are stale: hold thrust, stop the drive')
     publish_clock: bool = param(True, '', doc='plant node: publish /clock (sim time)')
+    wait_for_subscribers: int = param(0, '1', 0, 100,
+                                      'plant node: start stepping once tdrive/sensors has this many subscribers '
+                                      '(and tdrive/thrust_cmd a publisher, if any is awaited)')
+    graph_timeout: float = param(30.0, 's', 0.0, 3600.0,
+                                 'plant node: wall time to wait for them before stepping anyway (with a warning)')
+    exit_when_done: bool = param(False, '', doc='plant node: exit (status 0) when the duration is reached')
+    lockstep: bool = param(False, '', doc='plant node: step only once the command answering the last sample '
+                                          'has arrived (deterministic closed loop; waits at most command_timeout '
+                                          'of wall time)')
 
     def check(self) -> None:
         if len(self.thrust_times) != len(self.thrust_values):

@@ -152,6 +152,8 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Rel
 DIAGNOSTICS_QOS = 10  # the default profile: reliable, keep-last 10, volatile
 
 DIAGNOSTICS_PERIOD = 1.0
+GRAPH_POLL_PERIOD = 0.02
+"""s (wall): how often the plant checks, before it starts, whether its awaited peers are matched."""
 """Wall seconds between periodic /diagnostics reports."""
 MIN_TIMER_PERIOD = 5e-4
 """Shortest stepping-timer period (s); faster stepping takes several steps per tick."""
@@ -218,6 +220,10 @@ def build_params(values: dict[str, Any]) -> tuple[PlantParams, RunParams, Sensor
     if not math.isfinite(run.duration * run.rate) or run.duration * run.rate > 1e8:
         raise ParameterError('duration: too many control ticks at this rate (at most 1e8)')
     return plant, run, sensors
+
+
+def _seconds(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def stamp_msg(seconds: float) -> Time:
@@ -299,7 +305,18 @@ class PlantNode(Node):
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=self._steady)
         wall, step_rate, _ = self._window_rates()
         self._last_levels = (self._simulation_level(wall, step_rate)[0], self._command_level()[0])
-        self._start_stepping()
+        self.on_done = None
+        """Called once when stepping ends (finished or failed); `main` uses it for exit_when_done."""
+        self._awaiting: float | None = None  # lockstep: stamp of the sample whose answer is awaited
+        self._awaiting_since_ns = 0
+        self._lockstep_timeouts = 0
+        self._graph_timer = None
+        if run.wait_for_subscribers > 0:
+            self._state = 'waiting for the graph'
+            self._graph_deadline_ns = self._steady.now().nanoseconds + int(run.graph_timeout * 1e9)
+            self._graph_timer = self.create_timer(GRAPH_POLL_PERIOD, self._check_graph, clock=self._steady)
+        else:
+            self._start_stepping()
         self.get_logger().info(
             f'stepping {run.integrator} at {run.rate:g} Hz for {run.duration:g} s of sim time, '
             f'real_time_factor {run.real_time_factor:g}{" (free run)" if run.real_time_factor == 0 else ""}; '
@@ -397,8 +414,33 @@ class PlantNode(Node):
 
     # --- stepping -------------------------------------------------------------------------------
 
+    def _check_graph(self) -> None:
+        """Start stepping once the awaited subscribers (and a thrust publisher) are matched."""
+        subscribers = self._sensors_pub.get_subscription_count()
+        commanders = self._thrust_sub.get_publisher_count()
+        ready = subscribers >= self.run.wait_for_subscribers and (self._has_profile or commanders >= 1)
+        late = self._steady.now().nanoseconds >= self._graph_deadline_ns
+        if not (ready or late):
+            return
+        self.destroy_timer(self._graph_timer)
+        self._graph_timer = None
+        if not ready:
+            self.get_logger().warning(
+                f'graph_timeout {self.run.graph_timeout:g} s: {subscribers} of {self.run.wait_for_subscribers} '
+                f'sensor subscribers, {commanders} thrust publishers; stepping anyway')
+        self._state = 'running'
+        self._start_stepping()
+
     def _start_stepping(self) -> None:
         """(Re)make the stepping timer for the current real_time_factor, anchored at now."""
+        if self.run.lockstep:
+            # Event-driven: the sample goes out now, the next step follows its answer (`_on_thrust`),
+            # and a watchdog steps on without it after command_timeout of wall time.
+            if self._step_timer is None:
+                self._publish_sample()
+                self._step_timer = self.create_timer(min(self.run.command_timeout, 0.05), self._lockstep_watchdog,
+                                                     clock=self._steady)
+            return
         if self._step_timer is not None:
             self.destroy_timer(self._step_timer)
             self._step_timer = None
@@ -418,7 +460,17 @@ class PlantNode(Node):
         self._state = state
         if self._step_timer is not None:
             self._step_timer.cancel()  # called from its own callback: cancel, not destroy
+        self._awaiting = None
         self._publish_diagnostics(periodic=False)
+        if self.on_done is not None and self.run.exit_when_done:
+            self.on_done(state)
+
+    def _lockstep_watchdog(self) -> None:
+        waited = (self._steady.now().nanoseconds - self._awaiting_since_ns) * 1e-9
+        if self._awaiting is not None and waited > self.run.command_timeout:
+            self._lockstep_timeouts += 1
+            self._awaiting = None
+            self._step_once()
 
     def _free_run_tick(self) -> None:
         for _ in range(FREE_RUN_STEPS):
@@ -505,6 +557,9 @@ class PlantNode(Node):
         if self._clock_pub is not None:
             self._clock_msg.clock = stamp
             self._clock_pub.publish(self._clock_msg)
+        if self.run.lockstep and self._state == 'running':
+            self._awaiting = sample.stamp
+            self._awaiting_since_ns = self._steady.now().nanoseconds
 
     # --- thrust commands ------------------------------------------------------------------------
 
@@ -534,6 +589,9 @@ class PlantNode(Node):
         self._last_command = applied
         self._last_command_time = self.sim.time
         self._publish_if_levels_changed()
+        if self._awaiting is not None and abs(_seconds(msg.header.stamp) - self._awaiting) < 0.5 * self.run.period:
+            self._awaiting = None  # the answer to the last sample: take the next step now
+            self._step_once()
 
     def _on_incompatible_qos(self, event) -> None:
         self._qos_incompatible += 1
@@ -557,6 +615,10 @@ class PlantNode(Node):
             level, message = DiagnosticStatus.ERROR, f'plant failed: {sim.failure}; stepping stopped'
         elif self._state == 'finished':
             message = f'finished: duration {run.duration:g} s reached, stepping stopped'
+        elif self._state != 'running':
+            message = self._state
+        elif run.lockstep:
+            message = f'lockstep ({self._lockstep_timeouts} answers late past command_timeout)'
         elif run.real_time_factor == 0.0:
             message = 'running free (real_time_factor 0)'
         elif wall > 0.5 and step_rate < 0.9 * target:
@@ -729,6 +791,7 @@ def main(args: list[str] | None = None) -> int:
         except ParameterError as error:
             print(f'plant: {error}', file=sys.stderr)
             return 2
+        node.on_done = lambda state: stop.done() or stop.set_result(state)
         executor = make_executor()
         executor.add_node(node)
         spin_in_slices(executor, node.context, stop)
@@ -740,7 +803,7 @@ def main(args: list[str] | None = None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return 1 if stop.done() and stop.result() == 'failed' else 0
 
 
 if __name__ == '__main__':
