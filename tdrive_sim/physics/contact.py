@@ -58,42 +58,6 @@ class ContactForce:
 NO_CONTACT = ContactForce(0.0, 0.0, 1.0, 0.0, 0.0)
 
 
-def _segment_force(segment: Segment, cx: float, cy: float, radius: float):
-    """(F_out_x, F_out_y, max_penetration) of one segment: the spring-bed force pushing the wall
-    outwards (the wheel gets the opposite); zeros if the segment is out of reach."""
-    nx, ny = segment.nx, segment.ny
-    # distance along the normal from the centre to the segment's line, through a finite end point
-    anchor_x = segment.xa if math.isfinite(segment.xa) else segment.xb
-    h = (anchor_x - cx) * nx + (segment.ya - cy) * ny
-    if h >= radius:
-        return 0.0, 0.0, 0.0
-    # A centre on or past the line would be a wheel crushed flat: keep the window below 90 degrees so the
-    # force stays finite (it is then about 2 k_r R, far beyond any load) and the state can recover.
-    h = max(h, 1e-6 * radius)
-    beta = math.atan2(nx, ny)
-    half_window = math.acos(h / radius)
-    lo, hi = beta - half_window, beta + half_window
-    if math.isfinite(segment.xa):
-        lo = max(lo, math.atan2(segment.xa - cx, segment.ya - cy))
-    if math.isfinite(segment.xb):
-        hi = min(hi, math.atan2(segment.xb - cx, segment.yb - cy))
-    if hi <= lo:
-        return 0.0, 0.0, 0.0
-    a, b = lo - beta, hi - beta
-    along_normal = radius * (math.sin(b) - math.sin(a)) - h * (b - a)
-    along_tangent = -radius * (math.cos(b) - math.cos(a)) + h * (math.log(math.cos(b)) - math.log(math.cos(a)))
-    tx, ty = ny, -nx
-    fx = along_normal * nx + along_tangent * tx
-    fy = along_normal * ny + along_tangent * ty
-    if a <= 0.0 <= b:  # the foot of the perpendicular lies on the segment
-        deepest = radius - h
-    elif a > 0.0:  # the whole segment lies past the foot: its start is nearest
-        deepest = radius - math.hypot(segment.xa - cx, segment.ya - cy)
-    else:
-        deepest = radius - math.hypot(segment.xb - cx, segment.yb - cy)
-    return fx, fy, max(deepest, 0.0)
-
-
 class FlatWallContact:
     """One continuous wall at y = 0: the closed form of a single infinite segment."""
 
@@ -106,7 +70,9 @@ class FlatWallContact:
         if depth <= 0.0:
             return NO_CONTACT
         radius = self.radius
-        h = max(radius - depth, 1e-6 * radius)  # see _segment_force
+        # a centre on or past the wall would be a wheel crushed flat: keep the window below 90 degrees so
+        # the force stays finite (about 2 k_r R, far beyond any load) and the state can recover
+        h = max(radius - depth, 1e-6 * radius)
         window = math.acos(h / radius)
         force = 2.0 * self.spring_density * (radius * math.sin(window) - h * window)
         return ContactForce(force, 0.0, 1.0, depth, 0.0)
@@ -139,10 +105,14 @@ class SteppedWallContact:
         return segments
 
     def evaluate(self, x: float, y: float) -> ContactForce:
-        # `_segment_force` summed over the segments in reach, written out in the loop (this is the
-        # plant's hottest code): the same operations in the same order, so the same result to the
-        # last bit; `b if b > a else a` is max(a, b), `b if b < a else a` is min(a, b). A segment out
-        # of reach adds nothing (its zeros leave every sum and maximum as it is).
+        # Each segment in reach adds the closed-form integral over the rays that hit it first (module
+        # docstring). The profile is ordered along x and its heights fall step by step, so the rays'
+        # angles grow along it - except across a face seen from behind (the centre past the face's
+        # line, below the next stretch): such a face is hidden, and the stretch before it is cut at
+        # the angle of the face's lower corner, beyond which the rays meet the next stretch first.
+        # A centre past a flat stretch's line would be a wheel crushed flat: the window is kept below
+        # 90 degrees there so the force stays finite and the state can recover. This is the plant's
+        # hottest code, written out: `b if b > a else a` is max(a, b), `b if b < a else a` min(a, b).
         radius = self.radius
         cx, cy = x, y - radius
         reach = cx + radius
@@ -150,13 +120,14 @@ class SteppedWallContact:
         atan2, hypot, sin, cos, log = math.atan2, math.hypot, math.sin, math.cos, math.log
         total_x = total_y = deepest = largest_flat = total_magnitude = 0.0
         constants = self._constants
-        for index in range(bisect.bisect_left(self._ends, cx - radius), len(constants)):
+        count = len(constants)
+        for index in range(bisect.bisect_left(self._ends, cx - radius), count):
             xa, ya, xb, yb, nx, ny, is_flat, anchor_x, beta, finite_a, finite_b = constants[index]
             if xa > reach:
                 break
             h = (anchor_x - cx) * nx + (ya - cy) * ny
-            if h >= radius:
-                continue
+            if h >= radius or (h <= 0.0 and not is_flat):
+                continue  # out of reach, or a face seen from behind (hidden)
             if floor > h:
                 h = floor
             half_window = math.acos(h / radius)
@@ -169,6 +140,12 @@ class SteppedWallContact:
                 edge = atan2(xb - cx, yb - cy)
                 if edge < hi:
                     hi = edge
+            if index + 1 < count:
+                _, nya, nxb, nyb, nnx, nny, next_flat, next_anchor = constants[index + 1][:8]
+                if not next_flat and (next_anchor - cx) * nnx + (nya - cy) * nny <= 0.0:
+                    edge = atan2(nxb - cx, nyb - cy)  # the hidden face's lower corner
+                    if edge < hi:
+                        hi = edge
             if hi <= lo:
                 continue
             a, b = lo - beta, hi - beta
