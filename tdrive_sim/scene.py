@@ -51,6 +51,8 @@ class RunParams:
     lockstep: bool = param(False, '', doc='plant node: step only once the command answering the last sample '
                                           'has arrived (deterministic closed loop; waits at most command_timeout '
                                           'of wall time)')
+    metrics_file: str = param('', '', doc='plant node: write the loop figures (samples answered, latency from a '
+                                          'sample to its command, rates) as JSON to this file at exit')
 
     def check(self) -> None:
         if len(self.thrust_times) != len(self.thrust_values):

@@ -102,6 +102,7 @@ import math
 import re
 import signal
 import sys
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -152,6 +153,8 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Rel
 DIAGNOSTICS_QOS = 10  # the default profile: reliable, keep-last 10, volatile
 
 DIAGNOSTICS_PERIOD = 1.0
+PENDING_ANSWERS = 10000
+"""Samples whose answer the loop figures wait for at most (10 s at 1 kHz)."""
 GRAPH_POLL_PERIOD = 0.02
 """s (wall): how often the plant checks, before it starts, whether its awaited peers are matched."""
 """Wall seconds between periodic /diagnostics reports."""
@@ -303,14 +306,19 @@ class PlantNode(Node):
             WrenchStamped, THRUST_TOPIC, self._on_thrust, STREAM_QOS,
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos))
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=self._steady)
-        wall, step_rate, _ = self._window_rates()
-        self._last_levels = (self._simulation_level(wall, step_rate)[0], self._command_level()[0])
         self.on_done = None
         """Called once when stepping ends (finished or failed); `main` uses it for exit_when_done."""
+        # loop figures: when each sample went out (steady clock), and how long its answer took
+        self._published_at: dict[int, int] = {}
+        self._published = 0
+        self._latencies_ns: list[int] = []
+        self._started_ns: int | None = None
         self._awaiting: float | None = None  # lockstep: stamp of the sample whose answer is awaited
         self._awaiting_since_ns = 0
         self._lockstep_timeouts = 0
         self._graph_timer = None
+        wall, step_rate, _ = self._window_rates()
+        self._last_levels = (self._simulation_level(wall, step_rate)[0], self._command_level()[0])
         if run.wait_for_subscribers > 0:
             self._state = 'waiting for the graph'
             self._graph_deadline_ns = self._steady.now().nanoseconds + int(run.graph_timeout * 1e9)
@@ -557,6 +565,13 @@ class PlantNode(Node):
         if self._clock_pub is not None:
             self._clock_msg.clock = stamp
             self._clock_pub.publish(self._clock_msg)
+        now = self._steady.now().nanoseconds
+        if self._started_ns is None:
+            self._started_ns = now
+        self._published += 1
+        self._published_at[round(sample.stamp * 1e9)] = now
+        if len(self._published_at) > PENDING_ANSWERS:  # unanswered for long: forget the oldest
+            del self._published_at[next(iter(self._published_at))]
         if self.run.lockstep and self._state == 'running':
             self._awaiting = sample.stamp
             self._awaiting_since_ns = self._steady.now().nanoseconds
@@ -586,6 +601,9 @@ class PlantNode(Node):
                                    + (' (open-loop profile ends)' if self._has_profile else '; drive released'))
             if not self._has_profile:
                 self.sim.hold_drive(False)
+        sent = self._published_at.pop(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, None)
+        if sent is not None:
+            self._latencies_ns.append(self._steady.now().nanoseconds - sent)
         self._last_command = applied
         self._last_command_time = self.sim.time
         self._publish_if_levels_changed()
@@ -687,7 +705,36 @@ class PlantNode(Node):
             KeyValue(key='command_timeout_s', value=f'{run.command_timeout:g}'),
             KeyValue(key='drive_held', value='true' if sim.model.drive_held else 'false'),
         ])
+        loop = self.loop_metrics()
+        command.values += [KeyValue(key='samples_published', value=str(loop['samples_published'])),
+                           KeyValue(key='samples_answered', value=str(loop['samples_answered'])),
+                           KeyValue(key='latency_p50_ms', value=f"{loop['latency_ms']['p50']:.3f}"),
+                           KeyValue(key='latency_p99_ms', value=f"{loop['latency_ms']['p99']:.3f}")]
         return [simulation, command]
+
+    def loop_metrics(self) -> dict:
+        """The loop's figures: samples out and answered, latency sample -> command (steady clock)."""
+        latencies = sorted(self._latencies_ns)
+
+        def quantile(q: float) -> float:
+            return latencies[min(int(q * len(latencies)), len(latencies) - 1)] * 1e-6 if latencies else math.nan
+
+        elapsed = ((self._steady.now().nanoseconds - self._started_ns) * 1e-9 if self._started_ns is not None
+                   else 0.0)
+        return {'samples_published': self._published, 'samples_answered': len(latencies),
+                'commands_received': self._received, 'commands_rejected': self._rejected,
+                'latency_ms': {'p50': quantile(0.5), 'p99': quantile(0.99), 'max': quantile(1.0),
+                               'count': len(latencies)},
+                'sample_rate_hz': self._published / elapsed if elapsed > 0 else 0.0,
+                'wall_time_s': elapsed, 'sim_time_s': self.sim.time, 'rate_hz': self.run.rate,
+                'lockstep': self.run.lockstep, 'lockstep_timeouts': self._lockstep_timeouts,
+                'stale_events': self._stale_events, 'lag_events': self._lag_events, 'state': self._state}
+
+    def write_metrics(self) -> None:
+        """Write `loop_metrics` to metrics_file, if one is set (at exit)."""
+        if self.run.metrics_file:
+            import json
+            Path(self.run.metrics_file).write_text(json.dumps(self.loop_metrics(), indent=2, allow_nan=True))
 
     def _publish_if_levels_changed(self) -> None:
         """Report at once when a status level changes (cheap to check: called on every command)."""
@@ -801,6 +848,7 @@ def main(args: list[str] | None = None) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         if node is not None:
+            node.write_metrics()
             node.destroy_node()
         rclpy.try_shutdown()
     return 1 if stop.done() and stop.result() == 'failed' else 0
