@@ -22,6 +22,7 @@ def package_version() -> str:
 # Console scripts: the ROS executables (run with `ros2 run tdrive NAME`) and the offline tool.
 CONSOLE_SCRIPTS = [
     'tdrive = tdrive_sim.cli:main',
+    'recorder = tdrive_sim.nodes.recorder:main',
     'plant = tdrive_sim.nodes.plant:main',
 ]
 

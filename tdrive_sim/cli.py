@@ -15,6 +15,7 @@ COMMANDS = {
     'demo': ('tdrive_sim.demo', 'fit the contact law to Table 1 and show what the model computes'),
     'sim': ('tdrive_sim.sim_command', 'run a scene in one process, without ROS'),
     'bench': ('tdrive_sim.bench', 'run a benchmark and write its report'),
+    'report': ('tdrive_sim.report_command', 'tables, plots and a summary from a rosbag2 bag'),
 }
 
 

@@ -1,0 +1,483 @@
+"""The report of a recorded run: tables, plots and the summary (`tdrive report BAG`).
+
+From any rosbag2 bag of the stack (`tdrive_sim.bag.read_bag`) this builds a `RunRecord` - one entry
+per ground-truth sample - and scores it with `tdrive_sim.summary` exactly as `tdrive sim` scores an
+offline run; then it adds what only a recorded run has: the detector matched by stamp, the loop
+latency, the message counts and what was dropped.
+
+Building the record from the bag
+--------------------------------
+* the timeline is tdrive/sim/truth (its header stamps, sim time): position, velocity, preload,
+  embedment, regime, stage and torque saturation are the plant's true values, as offline;
+* the thrust command of a sample is the tdrive/thrust_cmd whose stamp equals the sample's (the
+  command answering it); a sample without an answer holds the previous command (zero before the
+  first). Without tdrive/thrust_cmd the applied thrust from the truth is used, and the report says so;
+* the detected regime of a sample is the tdrive/regime message with the same stamp; the accuracy and
+  the confusion matrix count only the samples that have both (``regime_matched`` says how many);
+* the scene's travel, drive speed and drive start are not in a bag: with ``--scene`` they come from
+  the scene; without it, "deployed" is taken from the plant's /diagnostics (``deployed: true``) and
+  jam events are not counted (they need the drive speed) - the report notes it.
+
+Loop latency: for each thrust command, the bag's log time (the recorder's receive time) minus the
+stamp of the sensor sample it answers, when the log times are on the same clock as the stamps (the
+recorder ran with ``use_sim_time``: the sensor samples' log times then lie within a second of their
+stamps). Otherwise (system-time log times against sim-time stamps) the stamps cannot be compared to
+receive times, and the latency is taken between the receive times of the sensor sample and of the
+thrust command answering it, both on the recorder's clock (``latency_ms.basis`` says which).
+
+Outputs in the output directory: ``timeseries.png`` (speed, preload, embedment and thrust against
+sim time, two bands along the top of each panel: the detected and the true regime), ``friction.png``
+(traction and friction coefficient from the truth against the preload, by true stage),
+``latency.png`` (histogram), ``report.md``; and the summary (DESIGN.md keys) as a dict, which
+`tdrive report --json FILE` writes.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tdrive_control.model.reference import TABLE1
+from tdrive_control.model.regimes import REGIMES
+from tdrive_sim.bag import Bag, match_stamps, read_bag, sample_gaps
+from tdrive_sim.summary import RunRecord, confusion, summarize
+
+PLANT_SIMULATION_STATUS = 'plant: simulation'
+SAME_CLOCK_S = 1.0
+"""Log times within this of the sensor stamps (median) are taken as the same clock."""
+REGIME_COLORS = {
+    'unloaded': '#bdbdbd', 'static': '#4c72b0', 'sliding': '#dd8452',
+    'steady_rolling': '#55a868', 'transitional_rolling': '#c44e52',
+}
+STAGE_COLORS = {1: '#7f7f7f', 2: '#1f77b4', 3: '#ff7f0e', 4: '#2ca02c', 5: '#d62728', 6: '#9467bd'}
+
+
+@dataclass
+class Report:
+    summary: dict
+    notes: list[str] = field(default_factory=list)      # what could not be shown, and why
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+# --- from the bag to the record and the figures of merit -------------------------------------------
+
+def _forward_fill(values: np.ndarray, have: np.ndarray, initial: float = 0.0) -> np.ndarray:
+    idx = np.where(have, np.arange(values.size), -1)
+    np.maximum.accumulate(idx, out=idx)
+    out = np.where(idx >= 0, values[np.maximum(idx, 0)], initial)
+    return out
+
+
+def record_from_bag(bag: Bag, scene=None, notes: list[str] | None = None) -> RunRecord | None:
+    """The run's RunRecord (None without ground truth). Detected regimes are left out (see `detector`)."""
+    notes = notes if notes is not None else []
+    truth = bag.truth
+    if truth is None or len(truth) == 0:
+        return None
+    order = np.argsort(truth.stamp, kind='stable')
+    t = truth.stamp[order]
+    fields = {name: values[order] for name, values in truth.fields.items()}
+    if bag.thrust is not None and len(bag.thrust):
+        idx = match_stamps(t, bag.thrust.stamp)
+        have = idx >= 0
+        thrust = _forward_fill(np.where(have, bag.thrust.force[np.maximum(idx, 0)], 0.0), have)
+    else:
+        thrust = np.nan_to_num(fields['thrust'])
+        notes.append('no tdrive/thrust_cmd: the thrust figures are the applied thrust from the truth')
+    drive_speed, drive_start, travel, failure = 0.0, 0.0, math.inf, None
+    plant = bag.last_diagnostics(PLANT_SIMULATION_STATUS)
+    if plant is not None and plant.values.get('failure'):
+        failure = plant.values['failure']
+    if scene is not None:
+        drive_speed, drive_start, travel = scene.plant.drive_speed, scene.plant.drive_start, scene.plant.travel
+    else:
+        if plant is not None and plant.values.get('deployed') == 'true' and t.size:
+            travel = float(np.nanmax(fields['position']))
+        notes.append('no scene given (--scene): deployment taken from the plant\'s /diagnostics, '
+                     'jam events not counted (they need the drive speed)')
+    return RunRecord(t=t, position=fields['position'], velocity=fields['velocity'], preload=fields['preload'],
+                     embedment=fields['embedment'], thrust_command=thrust, true_regime=truth.regime[order].astype(int),
+                     true_stage=truth.stage[order], torque_saturated=truth.torque_saturated[order],
+                     detected_regime=None, drive_speed=drive_speed, drive_start=drive_start, travel=travel,
+                     failure=failure)
+
+
+def detector(bag: Bag) -> dict | None:
+    """Detected against true regime, matched by stamp: accuracy, confusion, how many matched."""
+    if bag.truth is None or bag.regime is None or not len(bag.truth) or not len(bag.regime):
+        return None
+    idx = match_stamps(bag.truth.stamp, bag.regime.stamp)
+    ok = (idx >= 0) & (bag.truth.regime >= 0)
+    detected = bag.regime.regime[np.maximum(idx, 0)]
+    ok &= detected >= 0
+    true, det = bag.truth.regime[ok].astype(int), detected[ok].astype(int)
+    if true.size == 0:
+        return {'regime_matched': 0, 'truth_samples': int(len(bag.truth))}
+    return {'regime_accuracy': float(np.mean(det == true)),
+            'confusion': {'labels': [r.value for r in REGIMES], 'matrix': confusion(true, det)},
+            'regime_matched': int(true.size), 'truth_samples': int(len(bag.truth))}
+
+
+def latency(bag: Bag) -> tuple[dict | None, np.ndarray]:
+    """Loop latency per thrust command (ms) and its summary; see the module's doc for the basis."""
+    sensors, thrust = bag.sensors, bag.thrust
+    if thrust is None or not len(thrust):
+        return None, np.zeros(0)
+    if sensors is not None and len(sensors):
+        offset = float(np.median(sensors.log_ns * 1e-9 - sensors.stamp))
+        idx = match_stamps(thrust.stamp, sensors.stamp)
+        ok = idx >= 0
+        if abs(offset) < SAME_CLOCK_S:
+            basis = 'log time of the thrust command minus the stamp of the sensor sample it answers'
+            values = (thrust.log_ns[ok] * 1e-9 - thrust.stamp[ok]) * 1e3
+        else:
+            basis = ('receive time of the thrust command minus receive time of the sensor sample it answers '
+                     '(log times are not on the stamps\' clock)')
+            values = (thrust.log_ns[ok] - sensors.log_ns[idx[ok]]) * 1e-6
+    else:
+        offset = float(np.median(thrust.log_ns * 1e-9 - thrust.stamp))
+        if abs(offset) >= SAME_CLOCK_S:
+            return None, np.zeros(0)
+        basis = 'log time of the thrust command minus its stamp (no tdrive/sensors in the bag)'
+        values = (thrust.log_ns * 1e-9 - thrust.stamp) * 1e3
+    if values.size == 0:
+        return None, values
+    return {'p50': float(np.percentile(values, 50)), 'p99': float(np.percentile(values, 99)),
+            'max': float(np.max(values)), 'n': int(values.size), 'basis': basis}, values
+
+
+def dropped(bag: Bag) -> dict:
+    """What the bag shows was lost: sensor samples missing from the stamp sequence, samples the
+    detector or the controller did not answer, and publisher-reported counts (``published:<topic>``
+    in /diagnostics) against the bag's."""
+    out: dict = {}
+    if bag.sensors is not None and len(bag.sensors):
+        stamps = np.rint(bag.sensors.stamp * 1e9).astype(np.int64)
+        gaps = sample_gaps(np.sort(stamps))
+        out['sensors_missing'] = gaps['missing']
+        out['sensors_gaps'] = gaps['gaps']
+        for name, series in (('regime_unanswered', bag.regime), ('thrust_unanswered', bag.thrust)):
+            if series is not None:
+                out[name] = int(np.sum(match_stamps(bag.sensors.stamp, series.stamp) < 0))
+    published = {}
+    for record in bag.diagnostics:
+        for key, value in record.values.items():
+            if key.startswith('published:'):
+                topic = key[len('published:'):].strip().lstrip('/')
+                try:
+                    published[topic] = max(int(value), published.get(topic, 0))
+                except ValueError:
+                    pass
+    counts = {name.lstrip('/'): count for name, count in bag.counts.items()}
+    lost = {topic: max(n - counts.get(topic, 0), 0) for topic, n in published.items()}
+    if lost:
+        out['publisher_reported_lost'] = lost
+    out['total'] = int(out.get('sensors_missing', 0) + sum(lost.values()))
+    return out
+
+
+def _regime_names(indices: np.ndarray) -> list[str]:
+    return [REGIMES[i].value if 0 <= i < len(REGIMES) else 'unknown' for i in indices]
+
+
+def build(bag: Bag, scene=None, scene_name: str | None = None) -> Report:
+    """The summary and notes of a bag (no files written)."""
+    notes: list[str] = []
+    if bag.recovered:
+        notes.append(f'the bag {bag.recovered}')
+    for topic, why in bag.skipped.items():
+        notes.append(f'{topic} not read: {why}')
+    name = scene_name or (scene.name if scene is not None else bag.path.name)
+    record = record_from_bag(bag, scene, notes)
+    if record is not None:
+        summary = summarize(record, name, bag.duration_s)
+        summary['wall_time_s'] = bag.duration_s
+    else:
+        notes.append('no tdrive/sim/truth: no status, transitions, Table 1, events, detector accuracy '
+                     'or friction plot (they are scored against the ground truth)')
+        summary = {'scene': name, 'wall_time_s': bag.duration_s}
+        if bag.sensors is not None and len(bag.sensors):
+            summary['sim_time_s'] = float(np.max(bag.sensors.stamp))
+        if bag.thrust is not None and len(bag.thrust):
+            summary['thrust_mean_N'] = float(np.mean(bag.thrust.force))
+            summary['thrust_max_N'] = float(np.max(bag.thrust.force))
+    found = detector(bag)
+    if found is not None:
+        summary.update(found)
+        if 'regime_accuracy' not in found:
+            notes.append('no tdrive/regime message matches a truth sample by stamp: no detector accuracy')
+    elif bag.regime is None:
+        notes.append('no tdrive/regime: no detector accuracy or confusion matrix')
+    lat, _values = latency(bag)
+    if lat is not None:
+        summary['latency_ms'] = lat
+    else:
+        notes.append('no loop latency (it needs tdrive/thrust_cmd, and tdrive/sensors or sim-time log times)')
+    if bag.sensors is not None and len(bag.sensors) > 1:
+        span = (bag.sensors.log_ns.max() - bag.sensors.log_ns.min()) * 1e-9
+        stamps = bag.sensors.stamp
+        summary['rate_hz'] = float((len(bag.sensors) - 1) / span) if span > 0 else None
+        steps = np.diff(np.sort(stamps))
+        steps = steps[steps > 0]
+        summary['sample_rate_hz'] = float(1.0 / np.median(steps)) if steps.size else None  # nominal, by stamps
+    lost = dropped(bag)
+    summary['dropped'] = lost['total']
+    summary['dropped_detail'] = lost
+    summary['messages'] = bag.counts
+    summary['bag'] = str(bag.path)
+    summary['storage'] = bag.storage
+    summary['missing_topics'] = bag.missing
+    if bag.recovered:
+        summary['recovered'] = bag.recovered
+    summary['notes'] = notes  # the same list as Report.notes
+    return Report(summary=summary, notes=notes)
+
+
+# --- the figures ---------------------------------------------------------------------------------------
+
+def _runs(values: np.ndarray) -> list[tuple[int, int]]:
+    if values.size == 0:
+        return []
+    edges = np.flatnonzero(np.diff(values)) + 1
+    starts = np.concatenate(([0], edges))
+    stops = np.concatenate((edges, [values.size]))
+    return list(zip(starts.tolist(), stops.tolist()))
+
+
+def _bands(ax, t: np.ndarray, regimes: np.ndarray, y0: float, height: float) -> None:
+    if t.size == 0:
+        return
+    order = np.argsort(t, kind='stable')
+    t, regimes = t[order], regimes[order]
+    period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    for a, b in _runs(regimes):
+        name = _regime_names(regimes[a:a + 1])[0]
+        end = t[b] if b < t.size else t[-1] + period
+        ax.broken_barh([(t[a], end - t[a])], (y0, height), transform=ax.get_xaxis_transform(),
+                       facecolors=REGIME_COLORS.get(name, '#ffffff'), edgecolors='none')
+
+
+def plot_timeseries(bag: Bag, path: Path) -> bool:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    sensors, truth, thrust = bag.sensors, bag.truth, bag.thrust
+    if not any(x is not None and len(x) for x in (sensors, truth, thrust)):
+        return False
+    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(10, 9))
+    fig.subplots_adjust(left=0.08, right=0.93, bottom=0.06, top=0.91, hspace=0.12)
+    panels = (('speed (mm/s)', lambda s: s.axial_velocity * 1e3, 'velocity', 1e3),
+              ('preload (N)', lambda s: s.preload, 'preload', 1.0),
+              ('embedment (mm)', lambda s: s.embedment * 1e3, 'embedment', 1e3))
+    for ax, (label, measured, key, scale) in zip(axes, panels):
+        if sensors is not None and len(sensors):
+            ax.plot(sensors.stamp, measured(sensors), lw=0.8, label='measured (tdrive/sensors)')
+        if truth is not None and len(truth):
+            ax.plot(truth.stamp, truth.fields[key] * scale, lw=0.8, ls='--', label='true (tdrive/sim/truth)')
+        ax.set_ylabel(label)
+    ax = axes[3]
+    if thrust is not None and len(thrust):
+        ax.step(thrust.stamp, thrust.force, where='post', lw=0.8, label='command (tdrive/thrust_cmd)')
+    if truth is not None and len(truth):
+        ax.plot(truth.stamp, truth.fields['thrust'], lw=0.8, ls='--', label='applied (truth)')
+    ax.set_ylabel('thrust (N)')
+    ax.set_xlabel('sim time (s)')
+    for ax in axes:
+        ax.margins(y=0.25)
+        if bag.regime is not None and len(bag.regime):
+            _bands(ax, bag.regime.stamp, bag.regime.regime, 0.94, 0.06)
+        if truth is not None and len(truth):
+            _bands(ax, truth.stamp, truth.regime, 0.875, 0.06)
+        for y, text in ((0.97, 'detected'), (0.905, 'true')):
+            ax.text(1.003, y, text, transform=ax.transAxes, fontsize=6, va='center', ha='left')
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc='lower right', fontsize=7)
+    handles = [Patch(color=c, label=n) for n, c in REGIME_COLORS.items()]
+    fig.legend(handles=handles, loc='upper center', ncols=len(handles), fontsize=8,
+               title='regime bands along the top of each panel: upper = detected, lower = true', title_fontsize=8)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def plot_friction(bag: Bag, path: Path) -> bool:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    truth = bag.truth
+    if truth is None or not len(truth):
+        return False
+    preload = truth.fields['preload']
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.13, top=0.9, wspace=0.22)
+    for stage in sorted(set(truth.stage.tolist())):
+        mask = (truth.stage == stage) & np.isfinite(preload)
+        if not np.any(mask):
+            continue
+        label = f'stage {stage}' if stage > 0 else 'stage ?'
+        for ax, key in zip(axes, ('traction', 'mu')):
+            ax.scatter(preload[mask], truth.fields[key][mask], s=4, color=STAGE_COLORS.get(stage, 'k'), label=label)
+    axes[0].set_ylabel('friction force, traction (N)')
+    axes[1].set_ylabel('friction coefficient mu')
+    for ax in axes:
+        ax.set_xlabel('preload (N)')
+        ax.legend(fontsize=7, markerscale=3)
+    fig.suptitle('friction against preload, by true stage (tdrive/sim/truth)')
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def plot_latency(values: np.ndarray, summary: dict | None, path: Path) -> bool:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    if values.size == 0 or summary is None:
+        return False
+    fig, ax = plt.subplots(figsize=(7, 4))
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.13, top=0.9)
+    ax.hist(values, bins=min(60, max(10, values.size // 20)), color='#4c72b0')
+    for key, style in (('p50', '-'), ('p99', '--')):
+        ax.axvline(summary[key], color='k', ls=style, lw=1, label=f"{key} {summary[key]:.3f} ms")
+    ax.set_xlabel('loop latency (ms)')
+    ax.set_ylabel('thrust commands')
+    ax.set_title(summary['basis'], fontsize=8)
+    ax.legend()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+# --- the Markdown -------------------------------------------------------------------------------------
+
+def markdown(bag: Bag, report: Report) -> str:
+    s = report.summary
+    lines = [f'# tdrive report: {bag.path.name}', '',
+             f'- bag: `{bag.path}` ({bag.storage}), {bag.duration_s:.2f} s of log time'
+             + (f'; {bag.recovered}' if bag.recovered else ''),
+             f"- scene: {s.get('scene')}"]
+    if 'status' in s:
+        lines.append(f"- status: **{s['status']}** after {s['sim_time_s']:.3f} s of sim time, progress "
+                     f"{s.get('progress', 0):.0%}; slip events {s['slip_events']}, jam events {s['jam_events']}")
+    if 'thrust_mean_N' in s:
+        lines.append(f"- thrust: mean {s['thrust_mean_N']:.2f} N, max {s['thrust_max_N']:.2f} N")
+    lines += ['', '## Messages', '', '| topic | type | messages |', '|---|---|---:|']
+    for name, info in sorted(bag.topics.items()):
+        lines.append(f'| `{name}` | {info.msgtype} | {info.count} |')
+    if s.get('rate_hz'):
+        sampled = f", sampled at {s['sample_rate_hz']:.1f} Hz by their stamps" if s.get('sample_rate_hz') else ''
+        lines.append(f"\nSensor samples received at {s['rate_hz']:.1f} Hz (log time){sampled}.")
+    d = s.get('dropped_detail', {})
+    lines += ['', '## Dropped', '', f"- total: {s.get('dropped', 0)}"]
+    for key in ('sensors_missing', 'sensors_gaps', 'regime_unanswered', 'thrust_unanswered'):
+        if key in d:
+            lines.append(f'- {key.replace("_", " ")}: {d[key]}')
+    for topic, n in d.get('publisher_reported_lost', {}).items():
+        lines.append(f'- {topic}: {n} published but not in the bag')
+    lines += ['', '## Table 1', '']
+    if 'table1' in s:
+        lines += ['Extreme values per paper stage (as Table 1 reports them): ours, the paper\'s, relative error.', '',
+                  '| stage | speed (mm/s) | paper | err | preload (N) | paper | err | embedment (mm) | paper | err |',
+                  '|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
+        for stage in TABLE1:
+            row = s['table1'].get(str(stage))
+            if row is None:
+                lines.append(f'| {stage} | not reached |  |  |  |  |  |  |  |  |')
+                continue
+            cells = []
+            for key in ('speed_mm_s', 'preload_N', 'embedment_mm'):
+                cell = row[key]
+                cells += [f"{cell['value']:.3f}", f"{cell['paper']:.3f}", f"{cell['relative_error']:+.1%}"]
+            lines.append(f'| {stage} | ' + ' | '.join(cells) + ' |')
+        if s.get('transitions'):
+            lines += ['', 'Transitions (stage 5):', '']
+            for k, tr in enumerate(s['transitions'], 1):
+                lines.append(f"- {k}: {tr['t_s']:.3f} s to {tr['end_s']:.3f} s, "
+                             f"preload peak {tr['preload_peak_N']:.1f} N, "
+                             f"speed {tr['speed_min_mm_s']:.2f} to {tr['speed_max_mm_s']:.2f} mm/s")
+    else:
+        lines.append('Not available: the bag has no ground truth (tdrive/sim/truth).')
+    lines += ['', '## Detector accuracy and confusion matrix', '']
+    if 'regime_accuracy' in s:
+        labels = s['confusion']['labels']
+        lines += [f"Accuracy {s['regime_accuracy']:.2%} over {s['regime_matched']} samples matched by stamp "
+                  f"(of {s['truth_samples']} truth samples). Rows: true regime; columns: detected.", '',
+                  '| true \\ detected | ' + ' | '.join(labels) + ' |', '|---|' + '---:|' * len(labels)]
+        for label, row in zip(labels, s['confusion']['matrix']):
+            lines.append(f'| {label} | ' + ' | '.join(str(v) for v in row) + ' |')
+    else:
+        lines.append('Not available: it needs tdrive/regime and tdrive/sim/truth with matching stamps.')
+    lines += ['', '## Loop latency', '']
+    if 'latency_ms' in s:
+        lat = s['latency_ms']
+        lines.append(f"p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {lat['n']} "
+                     f"thrust commands; {lat['basis']}.")
+    else:
+        lines.append('Not available: it needs tdrive/thrust_cmd and tdrive/sensors (or sim-time log times).')
+    lines += ['', '## Plots', '']
+    for key, title in (('timeseries', 'Speed, preload, embedment and thrust; detected and true regimes'),
+                       ('friction', 'Friction force and coefficient against preload, by stage'),
+                       ('latency', 'Loop latency')):
+        if key in report.files:
+            lines.append(f'![{title}]({report.files[key].name})')
+        else:
+            lines.append(f'- {title}: not drawn (no data for it in the bag)')
+    if report.notes:
+        lines += ['', '## What this report cannot show', ''] + [f'- {note}' for note in report.notes]
+    return '\n'.join(lines) + '\n'
+
+
+# --- all of it -----------------------------------------------------------------------------------------
+
+def write_report(bag_path: str | Path, out_dir: str | Path, scene=None, scene_name: str | None = None) -> Report:
+    """Read the bag, write the plots and report.md into out_dir; the Report (summary, notes, files)."""
+    bag = read_bag(bag_path)
+    report = build(bag, scene, scene_name)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lat, values = latency(bag)
+    for key, draw in (('timeseries', lambda p: plot_timeseries(bag, p)),
+                      ('friction', lambda p: plot_friction(bag, p)),
+                      ('latency', lambda p: plot_latency(values, lat, p))):
+        target = out / f'{key}.png'
+        if draw(target):
+            report.files[key] = target
+    report.files['report'] = out / 'report.md'
+    report.files['report'].write_text(markdown(bag, report), encoding='utf-8')
+    return report
+
+
+def report_bag(bag_path: str | Path, out_dir: str | Path, scene=None, json_path: str | Path | None = None) -> dict:
+    """`write_report` for callers that have a scene name (or a Scene, or nothing): the summary dict.
+
+    A name that does not load as a scene is kept as the summary's scene name (with a note). Raises
+    `tdrive_sim.bag.BagError` (a ValueError) for a path that is not a readable bag."""
+    name = None
+    if isinstance(scene, str):
+        from tdrive_control.parameters import ParameterError
+        from tdrive_sim.scene import load_scene
+
+        name = scene
+        try:
+            scene = load_scene(scene)
+        except (ParameterError, OSError):
+            scene = None
+    report = write_report(bag_path, out_dir, scene, name)
+    if name is not None and scene is None:
+        report.notes.append(f'scene {name!r} could not be loaded: scored without it')
+    report.summary['report_files'] = {key: str(path) for key, path in report.files.items()}
+    if json_path is not None:
+        import json
+
+        Path(json_path).write_text(json.dumps(report.summary, indent=2), encoding='utf-8')
+    return report.summary
+
+
+__all__ = ['Report', 'build', 'detector', 'dropped', 'latency', 'markdown', 'record_from_bag', 'report_bag',
+           'write_report']

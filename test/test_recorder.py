@@ -1,0 +1,453 @@
+"""The recorder: in process (message for message against what was published), its checkpoints and
+recovery without ROS, and the installed executable stopped by SIGINT, SIGTERM and SIGKILL.
+
+Each ROS test has its own `rclpy.Context` on its own domain (`ros_domain_id` in conftest.py); every
+wait is bounded (`WAIT_S`) and spins the executor instead of sleeping; every process is reaped.
+
+What a SIGKILL may lose (the recorder's documented bound): the messages received since its last
+checkpoint - at most `flush_every` seconds of them - plus those DDS had not yet delivered to it. The
+SIGKILL test asserts that bound with one second of slack for a loaded, shared machine, and that what
+the bag holds is a gap-free prefix of what was published.
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosDurability, QosReliability
+from rosbags.rosbag2 import Reader
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from tdrive_sim.bag import read_bag
+from tdrive_sim.nodes import recorder
+from tdrive_sim.nodes.recorder import BagSink, RecorderNode, make_executor
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
+
+WAIT_S = 20.0
+N = 25                                  # messages per topic in the in-process test
+JOINTS = ('axial', 'wheel', 'arm', 'embedment', 'preload')
+NAN = float('nan')
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)   # as the plant offers /clock
+REGIME_NAMES = ('unloaded', 'static', 'sliding', 'steady_rolling', 'transitional_rolling')
+
+
+def stamp(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def sensors_msg(k: int) -> JointState:
+    msg = JointState(name=list(JOINTS))
+    msg.header.stamp = stamp(1_000_000_000 + k * 1_000_000)
+    msg.position = [k * 1e-4, k * 0.01, 0.5 + k * 1e-3, k * 1e-5, NAN]
+    msg.velocity = [0.005 + k * 1e-6, 0.1 + k * 1e-3, NAN, NAN, NAN]
+    msg.effort = [NAN, NAN, NAN, NAN, 30.0 + k]
+    return msg
+
+
+def regime_msg(k: int) -> DiagnosticArray:
+    msg = DiagnosticArray(status=[DiagnosticStatus(name='stage_detector: regime', message=REGIME_NAMES[k % 5],
+                                                   values=[KeyValue(key='stage', value=str(k % 6 + 1)),
+                                                           KeyValue(key='confidence', value=repr(k / N))])])
+    msg.header.stamp = stamp(1_000_000_000 + k * 1_000_000)
+    return msg
+
+
+def thrust_msg(k: int) -> WrenchStamped:
+    msg = WrenchStamped()
+    msg.header.stamp = stamp(1_000_000_000 + k * 1_000_000)
+    msg.wrench.force.x = 40.0 + k * 0.25
+    return msg
+
+
+def truth_msg(k: int) -> DiagnosticArray:
+    keys = ('stage', 'position', 'velocity', 'preload', 'normal_force', 'traction', 'mu', 'thrust', 'embedment',
+            'torque_saturated')
+    values = [str(k % 6 + 1)] + [repr(k * 0.1 + j) for j in range(8)] + ['true' if k % 2 else 'false']
+    msg = DiagnosticArray(status=[DiagnosticStatus(name='tdrive/sim/truth', message=REGIME_NAMES[(k + 1) % 5],
+                                                   values=[KeyValue(key=a, value=b) for a, b in zip(keys, values)])])
+    msg.header.stamp = stamp(1_000_000_000 + k * 1_000_000)
+    return msg
+
+
+def clock_msg(k: int) -> Clock:
+    return Clock(clock=stamp(1_000_000_000 + k * 1_000_000))
+
+
+def diagnostics_msg(k: int) -> DiagnosticArray:
+    return DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.OK, name='probe', message=f'report {k}',
+                                                    values=[KeyValue(key='published:tdrive/sensors', value=str(N))])])
+
+
+TOPICS = {  # topic -> (message class, QoS the probe offers, maker)
+    '/tdrive/sensors': (JointState, STREAM_QOS, sensors_msg),
+    '/tdrive/regime': (DiagnosticArray, STREAM_QOS, regime_msg),
+    '/tdrive/thrust_cmd': (WrenchStamped, STREAM_QOS, thrust_msg),
+    '/tdrive/sim/truth': (DiagnosticArray, STREAM_QOS, truth_msg),
+    '/clock': (Clock, CLOCK_QOS, clock_msg),
+    '/diagnostics': (DiagnosticArray, 10, diagnostics_msg),
+}
+
+
+def spin_until(executor, predicate, what, timeout: float = WAIT_S):
+    deadline = time.monotonic() + timeout
+    while True:
+        result = predicate()
+        if result:
+            return result
+        assert time.monotonic() < deadline, \
+            f'timed out after {timeout} s waiting for {what() if callable(what) else what}'
+        executor.spin_once(timeout_sec=0.01)
+
+
+def assert_same(decoded, sent) -> None:
+    """A rosbags-decoded message equals the rclpy message that was published (field by field)."""
+    for name in sent.get_fields_and_field_types():
+        ours, theirs = getattr(sent, name), getattr(decoded, name)
+        if hasattr(ours, 'get_fields_and_field_types'):
+            assert_same(theirs, ours)
+        elif isinstance(ours, (list, tuple)) and ours and hasattr(ours[0], 'get_fields_and_field_types'):
+            assert len(theirs) == len(ours), name
+            for a, b in zip(theirs, ours):
+                assert_same(a, b)
+        elif isinstance(ours, bytes):  # a `byte` field: bytes in rclpy, an integer in rosbags
+            assert theirs == int.from_bytes(ours, 'little'), name
+        elif isinstance(ours, (list, tuple, np.ndarray)) or hasattr(ours, 'tolist'):
+            np.testing.assert_array_equal(np.asarray(theirs), np.asarray(list(ours)), err_msg=name)
+        else:
+            assert theirs == ours or (isinstance(ours, float) and math.isnan(ours) and math.isnan(theirs)), name
+
+
+def probe_statuses(reader) -> list:
+    conns = [c for c in reader.connections if c.topic == '/diagnostics']
+    out = []
+    for conn, _t, raw in reader.messages(connections=conns):
+        msg = reader.deserialize(raw, conn.msgtype)
+        out += [msg for s in msg.status if s.name == 'probe']
+    return out
+
+
+@pytest.fixture
+def ros_context(ros_domain_id):
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        yield context
+    finally:
+        rclpy.shutdown(context=context)
+        context.destroy()
+
+
+# --- in process ----------------------------------------------------------------------------------
+
+def test_records_every_topic_message_for_message(ros_context, tmp_path):
+    bag = tmp_path / 'bag'
+    rec = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter('bag', value=str(bag)), Parameter('flush_every', value=0.2),
+        Parameter('diagnostics_period', value=0.2)])
+    probe = rclpy.create_node('probe', context=ros_context)
+    executor = make_executor(ros_context)
+    try:
+        executor.add_node(rec)
+        executor.add_node(probe)
+        pubs = {topic: probe.create_publisher(cls, topic, qos) for topic, (cls, qos, _) in TOPICS.items()}
+        spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()),
+                   'the recorder to subscribe')
+        sent = {topic: [] for topic in TOPICS}
+        wall_start = time.time_ns()
+        for k in range(N):
+            for topic, (_cls, _qos, make) in TOPICS.items():
+                msg = make(k)
+                pubs[topic].publish(msg)
+                sent[topic].append(msg)
+            for _ in range(3):
+                executor.spin_once(timeout_sec=0.002)
+        streams = [t for t in TOPICS if t != '/diagnostics']
+        spin_until(executor, lambda: all(rec.topics[t].received >= N for t in streams), 'every message recorded')
+
+        # The bag is complete at a checkpoint, while the recorder is still running.
+        def checkpointed_with_every_probe_report():
+            rec.sink.checkpoint()
+            with AnyReader([bag]) as reader:
+                return len(probe_statuses(reader)) == N
+        spin_until(executor, checkpointed_with_every_probe_report, 'a readable checkpoint holding every message')
+        assert rec.topics['/tdrive/sensors'].published == N
+        assert rec.loss()['/tdrive/sensors']['lost'] == 0
+        assert rec.loss()['/tdrive/sensors']['stamp_missing'] == 0
+        hashes = {topic: {str(i.topic_type_hash) for i in probe.get_publishers_info_by_topic(topic)
+                          if i.node_name == 'probe'} for topic in TOPICS}
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        rec.close()
+        summary = rec.summary_text()
+        rec.destroy_node()
+        probe.destroy_node()
+    wall_end = time.time_ns()
+    assert summary.startswith('recording summary:')
+    assert f'{N} received, {N} published, 0 lost' in summary
+
+    # Read back with rosbags: decoded messages equal what was published, in order.
+    with AnyReader([bag]) as reader:
+        by_topic = {c.topic: c for c in reader.connections}
+        assert set(TOPICS) <= set(by_topic)
+        for topic in TOPICS:
+            conn = by_topic[topic]
+            assert conn.msgtype == f'{TOPICS[topic][0].__module__.split(".")[0]}/msg/{TOPICS[topic][0].__name__}'
+            got = []
+            for _c, t_ns, raw in reader.messages(connections=[conn]):
+                assert wall_start <= t_ns <= wall_end  # receive time on the ROS (system) clock
+                got.append((t_ns, reader.deserialize(raw, conn.msgtype)))
+            log_times = [t for t, _ in got]
+            assert log_times == sorted(log_times)
+            if topic == '/diagnostics':
+                got = [(t, m) for t, m in got if m.status and m.status[0].name == 'probe']
+            assert len(got) == N, topic
+            for (_t, decoded), msg in zip(got, sent[topic]):
+                assert_same(decoded, msg)
+            # metadata: the publishers' offered QoS and rclpy's type hash
+            qos = conn.ext.offered_qos_profiles
+            assert qos, topic
+            assert all(q.reliability == QosReliability.RELIABLE and q.durability == QosDurability.VOLATILE for q in qos)
+            assert conn.digest in hashes[topic], (topic, conn.digest, hashes[topic])
+        assert reader.message_count >= 6 * N
+
+    metadata = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert metadata['storage_identifier'] == 'mcap' and metadata['version'] == 9
+    topics = {t['topic_metadata']['name']: t for t in metadata['topics_with_message_count']}
+    assert topics['/tdrive/sensors']['message_count'] == N
+    assert topics['/tdrive/sensors']['topic_metadata']['offered_qos_profiles'][0]['reliability'] == 'reliable'
+    assert topics['/clock']['topic_metadata']['type_description_hash'].startswith('RIHS01_')
+    # the message definitions are in the storage file (rosbags' reader gets them from the MCAP schemas)
+    with Reader(bag) as plain:
+        assert all(c.msgdef.data for c in plain.connections)
+    # the report's reader sees the same
+    loaded = read_bag(bag)
+    np.testing.assert_array_equal(loaded.sensors.preload, [30.0 + k for k in range(N)])
+    assert loaded.recovered is None
+
+
+# --- checkpoints and recovery, without ROS ----------------------------------------------------------
+
+def _cdr(msg) -> bytes:
+    from rclpy.serialization import serialize_message
+    return serialize_message(msg)
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_checkpoints_leave_a_complete_bag_and_torn_files_are_recovered(tmp_path, storage):
+    bag = tmp_path / 'bag'
+    sink = BagSink(bag, storage)
+    sink.open()
+    conn = sink.add_connection('/tdrive/sensors', 'sensor_msgs/msg/JointState')
+    for round_ in range(3):
+        for k in range(round_ * 40, round_ * 40 + 40):
+            sink.write(conn, 1_000 + k, _cdr(sensors_msg(k)))
+        assert sink.checkpoint()
+        copy = tmp_path / f'copy{round_}'
+        shutil.copytree(bag, copy)  # what a SIGKILL right now would leave
+        with Reader(copy) as reader:
+            assert reader.message_count == 40 * (round_ + 1)
+            assert [t for _, t, _ in reader.messages()] == [1_000 + k for k in range(40 * (round_ + 1))]
+    checkpoint_meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    for k in range(120, 150):  # written, never checkpointed: lost in a crash now
+        sink.write(conn, 1_000 + k, _cdr(sensors_msg(k)))
+    crashed = tmp_path / 'crashed'
+    if storage == 'mcap':
+        sink.writer.storage.real.bio.flush()
+    shutil.copytree(bag, crashed)
+    sink.close()
+    final_meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    # the checkpoint's metadata.yaml is rosbags' own, with the counts of its time
+    checkpoint_meta['rosbag2_bagfile_information']['message_count'] = 150
+    assert set(checkpoint_meta['rosbag2_bagfile_information']) == set(final_meta['rosbag2_bagfile_information'])
+    assert final_meta['rosbag2_bagfile_information']['topics_with_message_count'][0]['message_count'] == 150
+    with Reader(crashed) as reader:
+        assert reader.message_count == 120
+    with Reader(bag) as reader:
+        assert reader.message_count == 150
+
+    if storage == 'mcap':  # a write torn inside the last chunk: the complete chunks are recovered
+        torn = tmp_path / 'torn'
+        shutil.copytree(copy, torn)
+        mcap = torn / 'bag.mcap'
+        data = mcap.read_bytes()
+        mcap.write_bytes(data[:int(len(data) * 0.8)])  # footer and summary gone, the last chunk cut short
+        loaded = read_bag(torn)
+        assert loaded.recovered and 'recovered' in loaded.recovered
+        assert len(loaded.sensors) == 80  # the two complete chunks (one per checkpoint)
+        np.testing.assert_array_equal(loaded.sensors.preload, [30.0 + k for k in range(len(loaded.sensors))])
+        # no metadata.yaml at all (a killed `ros2 bag record`): the storage file alone is read
+        (copy / 'metadata.yaml').unlink()
+        assert len(read_bag(copy).sensors) == 120
+
+
+# --- the executable --------------------------------------------------------------------------------
+
+def recorder_command() -> list[str]:
+    installed = Path(sys.executable).parent / 'recorder'
+    return [str(installed)] if installed.exists() else [sys.executable, '-m', 'tdrive_sim.nodes.recorder']
+
+
+class RecorderProcess:
+    """The recorder executable in its own process and session, on the test's domain; always reaped."""
+
+    def __init__(self, bag: Path, domain: int, *params: str) -> None:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
+        argv = recorder_command() + ['--ros-args', '-p', f'bag:={bag}', '-p', 'topics:=[tdrive/sensors]',
+                                     '-p', 'diagnostics_period:=0.1']
+        for param in params:
+            argv += ['-p', param]
+        self.process = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                        start_new_session=True)
+
+    def stop(self, sig: int, timeout: float = WAIT_S) -> tuple[int, str, str]:
+        self.process.send_signal(sig)
+        out, err = self.process.communicate(timeout=timeout)
+        return self.process.returncode, out, err
+
+    def reap(self) -> None:
+        if self.process.poll() is None:
+            self.process.kill()
+        try:
+            self.process.communicate(timeout=WAIT_S)
+        except (subprocess.TimeoutExpired, ValueError):
+            pass
+
+
+class Probe:
+    """A sensors publisher and a /diagnostics listener for the recorder's reports."""
+
+    def __init__(self, context) -> None:
+        self.node = rclpy.create_node('probe', context=context)
+        self.pub = self.node.create_publisher(JointState, 'tdrive/sensors', STREAM_QOS)
+        self.reports: list[dict] = []
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
+        self.executor = make_executor(context)
+        self.executor.add_node(self.node)
+        self.sent = 0
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            if status.name == 'recorder':
+                self.reports.append({kv.key: kv.value for kv in status.values})
+
+    def wait_until_matched(self) -> None:
+        """Both ends matched: our publisher sees the recorder's subscription, and the recorder's
+        /diagnostics counts our publisher (until its participant has discovered our writer, a reader
+        drops what the writer sends, and a reliable writer of depth 50 may push it out unacknowledged)."""
+        spin_until(self.executor, lambda: self.pub.get_subscription_count() and self.reports
+                   and int(self.reports[-1].get('publishers:/tdrive/sensors', 0)) >= 1,
+                   'the recorder process to subscribe and to see our publisher')
+
+    def received(self) -> int:
+        return int(self.reports[-1].get('received:/tdrive/sensors', 0)) if self.reports else 0
+
+    def publish(self, count: int, rate: float = 1000.0) -> None:
+        start = time.monotonic()
+        for i in range(count):
+            self.pub.publish(sensors_msg(self.sent))
+            self.sent += 1
+            ahead = start + (i + 1) / rate - time.monotonic()
+            if ahead > 0:
+                self.executor.spin_once(timeout_sec=ahead)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+
+
+def sensor_positions(bag: Path) -> np.ndarray:
+    with AnyReader([bag]) as reader:  # rosbags' standard reader: no recovery needed
+        conns = [c for c in reader.connections if c.topic == '/tdrive/sensors']
+        return np.array([reader.deserialize(raw, c.msgtype).position[0] for c, _t, raw in reader.messages(conns)])
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_executable_closes_the_bag_on_sigint_and_sigterm(ros_context, ros_domain_id, tmp_path, sig):
+    bag = tmp_path / 'bag'
+    proc = RecorderProcess(bag, ros_domain_id)
+    probe = Probe(ros_context)
+    try:
+        probe.wait_until_matched()
+        probe.publish(300)
+        spin_until(probe.executor, lambda: probe.received() >= 300, lambda: 'the recorder to report every sample '
+                   f'(last report: {probe.reports[-1] if probe.reports else None})')
+        code, out, err = proc.stop(sig)
+    finally:
+        proc.reap()
+        probe.close()
+    assert code == 0, err
+    assert 'recording summary' in out and '300 received' in out, out
+    np.testing.assert_allclose(sensor_positions(bag), [k * 1e-4 for k in range(300)])
+    with Reader(bag) as reader:  # closed normally: rosbags' own metadata and summary
+        assert reader.message_count == 300
+
+
+def test_executable_sigkill_leaves_a_readable_bag(ros_context, ros_domain_id, tmp_path):
+    flush_every, rate, burst = 0.25, 1000.0, 2000
+    bag = tmp_path / 'bag'
+    proc = RecorderProcess(bag, ros_domain_id, f'flush_every:={flush_every}')
+    probe = Probe(ros_context)
+    try:
+        probe.wait_until_matched()
+        probe.publish(200)
+        first = spin_until(probe.executor, lambda: probe.received() >= 200 and probe.reports[-1], 'the first 200')
+        # a checkpoint after all of them were received: they are in the bag whatever happens next
+        spin_until(probe.executor, lambda: int(probe.reports[-1]['checkpoints']) > int(first['checkpoints']),
+                   'a checkpoint after the first 200')
+        probe.publish(burst, rate)
+        last_report = probe.received()  # at most diagnostics_period (0.1 s) old
+        proc.process.kill()
+        proc.process.wait(timeout=WAIT_S)
+    finally:
+        proc.reap()
+        probe.close()
+    positions = sensor_positions(bag)
+    saved = positions.size
+    lost = 200 + burst - saved
+    print(f'SIGKILL after {200 + burst} samples at {rate:g} Hz, flush_every {flush_every} s: {saved} in the bag, '
+          f'{lost} lost; the recorder had reported {last_report} received shortly before')
+    np.testing.assert_allclose(positions, [k * 1e-4 for k in range(saved)])  # a prefix, no holes
+    assert saved >= 200
+    # the bound: flush_every seconds of messages, plus what DDS had not delivered (1 s of slack here)
+    assert lost <= rate * (flush_every + 1.0)
+    assert read_bag(bag).recovered is None
+
+
+def test_executable_help_and_refusals(tmp_path, monkeypatch, ros_domain_id, capsys):
+    result = subprocess.run(recorder_command() + ['--help'], capture_output=True, text=True, timeout=WAIT_S)
+    assert result.returncode == 0 and 'usage: recorder' in result.stdout
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(ros_domain_id))
+    existing = tmp_path / 'existing'
+    existing.mkdir()
+    (existing / 'keep.txt').write_text('mine')
+    for params, needle in (([f'bag:={existing}'], 'exists already'),
+                           ([f'bag:={tmp_path / "new"}', 'flush_every:=0'], 'flush_every'),
+                           ([f'bag:={tmp_path / "new"}', 'storage:=rosbag1'], 'storage'),
+                           ([f'bag:={tmp_path / "new"}', 'topics:=[nope]'], 'unknown topic')):
+        argv = ['recorder', '--ros-args'] + [x for p in params for x in ('-p', p)]
+        assert recorder.main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith('recorder: ') and needle in err and '\n' not in err, err
+    assert [p.name for p in existing.iterdir()] == ['keep.txt']
+    assert not (tmp_path / 'new').exists()
