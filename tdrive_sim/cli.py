@@ -14,6 +14,7 @@ import sys
 COMMANDS = {
     'demo': ('tdrive_sim.demo', 'fit the contact law to Table 1 and show what the model computes'),
     'sim': ('tdrive_sim.sim_command', 'run a scene in one process, without ROS'),
+    'run': ('tdrive_sim.run_command', 'run a scene through the whole stack over ROS 2 topics, with a bag and a report'),
     'bench': ('tdrive_sim.bench', 'run a benchmark and write its report'),
     'report': ('tdrive_sim.report_command', 'tables, plots and a summary from a rosbag2 bag'),
 }

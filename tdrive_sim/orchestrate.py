@@ -1,0 +1,169 @@
+"""Running the stack as separate processes, launch-free: what `tdrive run` and the process tests use.
+
+The installed executables (`plant`, `stage_detector`, `preload_controller`, `recorder`) are found
+where `ros2 run tdrive NAME` finds them: under the package prefix's `lib/tdrive/` from the ament index
+of a sourced workspace, else under this Python environment's `lib/tdrive/` (the virtual environment
+installs them there too). Each run gets its own ROS domain id, reserved with a lock file so that
+concurrent runs on one machine never share one, and DDS discovery kept on this machine.
+
+Stopping is ordered and escalates: SIGINT, then SIGTERM, then SIGKILL, each after a grace period; every
+child is started in its own session (the terminal's Ctrl-C reaches only the orchestrator, which stops
+the children in order: the recorder last, so it keeps what the others said) and is asked by the
+kernel to terminate should the orchestrator itself die (PR_SET_PDEATHSIG), so no process is left
+behind.
+"""
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import fcntl
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+PACKAGE = 'tdrive'
+EXECUTABLES = ('plant', 'stage_detector', 'preload_controller', 'recorder')
+DOMAIN_IDS = range(1, 102)
+"""Domain ids whose DDS ports stay clear of ephemeral ports on Linux (ROS 2 docs: 0-101)."""
+_PR_SET_PDEATHSIG = 1
+
+
+def executable(name: str) -> Path:
+    """Path of an installed tdrive executable, as `ros2 run tdrive NAME` would resolve it."""
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_prefix
+        candidates.append(Path(get_package_prefix(PACKAGE)) / 'lib' / PACKAGE / name)
+    except (ImportError, LookupError, OSError):
+        pass
+    candidates.append(Path(sys.prefix) / 'lib' / PACKAGE / name)
+    for path in candidates:
+        if path.is_file() and os.access(path, os.X_OK):
+            return path
+    raise FileNotFoundError(f'executable {name!r} of package {PACKAGE!r} not found in '
+                            f'{", ".join(str(c.parent) for c in candidates)}')
+
+
+@contextlib.contextmanager
+def reserved_domain_id(preferred: int | None = None):
+    """A ROS domain id no other tdrive run on this machine holds while the context is open."""
+    ids = [preferred] if preferred is not None else random.sample(list(DOMAIN_IDS), len(DOMAIN_IDS))
+    lock_dir = Path(tempfile.gettempdir())
+    for domain in ids:
+        handle = open(lock_dir / f'tdrive-domain-{domain}.lock', 'w')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        try:
+            yield domain
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+            handle.close()
+        return
+    raise RuntimeError('no free ROS domain id: every id from 1 to 101 is held by another run')
+
+
+def ros_environment(domain_id: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    return env
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: a session of its own, and SIGTERM when the orchestrator dies."""
+    os.setsid()
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+@dataclass
+class Child:
+    name: str
+    process: subprocess.Popen
+    log_path: Path
+    stop_signals: list[str] = field(default_factory=list)
+
+    @property
+    def returncode(self) -> int | None:
+        return self.process.poll()
+
+    def log_tail(self, lines: int = 20) -> str:
+        try:
+            return '\n'.join(self.log_path.read_text(errors='replace').splitlines()[-lines:])
+        except OSError:
+            return ''
+
+
+class Stack:
+    """The stack's processes: start them, watch them, stop them in order."""
+
+    def __init__(self, domain_id: int, log_dir: Path):
+        self.domain_id = domain_id
+        self.log_dir = log_dir
+        self.children: dict[str, Child] = {}
+
+    def start(self, name: str, ros_args: list[str]) -> Child:
+        log_dir = self.log_dir
+        log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = log_dir / f'{name}.log'
+        log = open(log_path, 'wb')
+        try:
+            process = subprocess.Popen([str(executable(name)), '--ros-args', *ros_args], stdin=subprocess.DEVNULL,
+                                       stdout=log, stderr=subprocess.STDOUT, env=ros_environment(self.domain_id),
+                                       preexec_fn=_die_with_parent)
+        finally:
+            log.close()
+        child = self.children[name] = Child(name, process, log_path)
+        return child
+
+    def failed(self) -> list[Child]:
+        return [c for c in self.children.values() if c.returncode not in (None, 0)]
+
+    def stop(self, name: str, grace: float = 5.0) -> int | None:
+        """Stop one child: SIGINT, then SIGTERM, then SIGKILL, each after `grace` seconds."""
+        child = self.children.get(name)
+        if child is None:
+            return None
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, grace / 2), (signal.SIGKILL, grace)):
+            if child.process.poll() is not None:
+                break
+            child.stop_signals.append(sig.name)
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(child.process.pid, sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                child.process.wait(timeout=wait)
+        return child.process.poll()
+
+    def stop_all(self, order: tuple[str, ...] = ('plant', 'preload_controller', 'stage_detector', 'recorder'),
+                 grace: float = 5.0) -> dict[str, int | None]:
+        codes = {}
+        for name in list(order) + [n for n in self.children if n not in order]:
+            if name in self.children:
+                codes[name] = self.stop(name, grace)
+        return codes
+
+    def __enter__(self) -> Stack:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.stop_all()
+
+
+def wait_for(predicate, timeout: float, poll: float = 0.05) -> bool:
+    """Poll `predicate` on the monotonic clock until it is true or `timeout` seconds pass."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll)
+    return bool(predicate())
