@@ -582,6 +582,29 @@ def sample_gaps(stamps_ns) -> dict:
             'out_of_order': int(np.sum(diffs <= 0)), 'period_s': period * 1e-9}
 
 
+PUBLISHED_PREFIX = 'published:'
+PUBLISHED_ALIASES = {('plant: thrust command', 'samples_published'): SENSORS}
+"""Counts of published messages that nodes report under other names: the plant's sensor samples."""
+
+
+def published_counts(status_name: str, values: dict[str, str]) -> dict[str, int]:
+    """What a /diagnostics status says its node published, by topic (without a leading slash):
+    KeyValues ``published:<topic>`` = count, and the aliases of PUBLISHED_ALIASES."""
+    out = {}
+    for key, value in values.items():
+        if key.startswith(PUBLISHED_PREFIX):
+            topic = key[len(PUBLISHED_PREFIX):].strip()
+        elif (status_name, key) in PUBLISHED_ALIASES:
+            topic = PUBLISHED_ALIASES[status_name, key]
+        else:
+            continue
+        try:
+            out[_key(topic)] = int(value)
+        except ValueError:
+            pass
+    return out
+
+
 def match_stamps(reference: np.ndarray, stamps: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
     """For each reference stamp, the index of the entry of `stamps` with the same stamp (within
     `tolerance` s), or -1. The last of duplicate stamps wins."""
@@ -599,4 +622,5 @@ def match_stamps(reference: np.ndarray, stamps: np.ndarray, tolerance: float = 1
 
 
 __all__ = ['Bag', 'BagError', 'Clock', 'DiagnosticRecord', 'JOINTS', 'Joint', 'Regimes', 'Sensors', 'TOPIC_TYPES',
-           'Thrust', 'TopicInfo', 'Truth', 'match_stamps', 'read_bag', 'recover_mcap', 'sample_gaps']
+           'Thrust', 'TopicInfo', 'Truth', 'match_stamps', 'published_counts', 'read_bag',
+           'recover_mcap', 'sample_gaps']

@@ -24,6 +24,10 @@ recorder ran with ``use_sim_time``: the sensor samples' log times then lie withi
 stamps). Otherwise (system-time log times against sim-time stamps) the stamps cannot be compared to
 receive times, and the latency is taken between the receive times of the sensor sample and of the
 thrust command answering it, both on the recorder's clock (``latency_ms.basis`` says which).
+Sim-time log times advance in steps of the /clock period (1 ms at 1 kHz), so with them the figures
+have that resolution (``latency_ms.resolution_ms``, and a note). Where the plant reports the latency
+it measured itself (sample published to command received, steady clock: DESIGN.md's loop latency)
+in its /diagnostics, the report adds it as ``latency_plant_ms``.
 
 Outputs in the output directory: ``timeseries.png`` (speed, preload, embedment and thrust against
 sim time, two bands along the top of each panel: the detected and the true regime), ``friction.png``
@@ -41,7 +45,7 @@ import numpy as np
 
 from tdrive_control.model.reference import TABLE1
 from tdrive_control.model.regimes import REGIMES
-from tdrive_sim.bag import Bag, match_stamps, read_bag, sample_gaps
+from tdrive_sim.bag import Bag, match_stamps, published_counts, read_bag, sample_gaps
 from tdrive_sim.summary import RunRecord, confusion, summarize
 
 PLANT_SIMULATION_STATUS = 'plant: simulation'
@@ -144,14 +148,41 @@ def latency(bag: Bag) -> tuple[dict | None, np.ndarray]:
         values = (thrust.log_ns * 1e-9 - thrust.stamp) * 1e3
     if values.size == 0:
         return None, values
-    return {'p50': float(np.percentile(values, 50)), 'p99': float(np.percentile(values, 99)),
-            'max': float(np.max(values)), 'n': int(values.size), 'basis': basis}, values
+    out = {'p50': float(np.percentile(values, 50)), 'p99': float(np.percentile(values, 99)),
+           'max': float(np.max(values)), 'n': int(values.size), 'basis': basis}
+    if bag.clock is not None and len(bag.clock) > 1 and abs(offset) < SAME_CLOCK_S:
+        # sim-time log times advance in steps of the /clock period: the resolution of these figures
+        steps = np.diff(np.sort(bag.clock.t))
+        steps = steps[steps > 0]
+        if steps.size:
+            out['resolution_ms'] = float(np.median(steps)) * 1e3
+    return out, values
+
+
+def plant_latency(bag: Bag) -> dict | None:
+    """The loop latency the plant measured itself (sample published -> its command received, steady
+    clock), from its last 'plant: thrust command' status in the bag, if it reports one."""
+    record = bag.last_diagnostics('plant: thrust command')
+    if record is None or 'latency_p50_ms' not in record.values:
+        return None
+    try:
+        p50, p99 = float(record.values['latency_p50_ms']), float(record.values['latency_p99_ms'])
+    except (KeyError, ValueError):
+        return None
+    if not (math.isfinite(p50) and math.isfinite(p99)):
+        return None
+    out = {'p50': p50, 'p99': p99, 'basis': 'measured by the plant: sample published to its command received '
+                                            '(steady clock), from its last /diagnostics in the bag'}
+    if record.values.get('samples_answered', '').isdigit():
+        out['n'] = int(record.values['samples_answered'])
+    return out
 
 
 def dropped(bag: Bag) -> dict:
     """What the bag shows was lost: sensor samples missing from the stamp sequence, samples the
-    detector or the controller did not answer, and publisher-reported counts (``published:<topic>``
-    in /diagnostics) against the bag's."""
+    detector or the controller did not answer, and publisher-reported counts
+    (`tdrive_sim.bag.published_counts` of the /diagnostics in the bag) against the bag's. The total
+    counts what the recorder lost: missing sensor samples, or publisher counts above the bag's."""
     out: dict = {}
     if bag.sensors is not None and len(bag.sensors):
         stamps = np.rint(bag.sensors.stamp * 1e9).astype(np.int64)
@@ -161,20 +192,19 @@ def dropped(bag: Bag) -> dict:
         for name, series in (('regime_unanswered', bag.regime), ('thrust_unanswered', bag.thrust)):
             if series is not None:
                 out[name] = int(np.sum(match_stamps(bag.sensors.stamp, series.stamp) < 0))
-    published = {}
+    published: dict[str, int] = {}
     for record in bag.diagnostics:
-        for key, value in record.values.items():
-            if key.startswith('published:'):
-                topic = key[len('published:'):].strip().lstrip('/')
-                try:
-                    published[topic] = max(int(value), published.get(topic, 0))
-                except ValueError:
-                    pass
+        if record.name.startswith('recorder'):
+            continue
+        for topic, n in published_counts(record.name, record.values).items():
+            published[topic] = max(n, published.get(topic, 0))
     counts = {name.lstrip('/'): count for name, count in bag.counts.items()}
     lost = {topic: max(n - counts.get(topic, 0), 0) for topic, n in published.items()}
     if lost:
         out['publisher_reported_lost'] = lost
-    out['total'] = int(out.get('sensors_missing', 0) + sum(lost.values()))
+    # the publisher's count of sensor samples covers the gaps in their stamps: count them once
+    sensors = lost.get('tdrive/sensors', out.get('sensors_missing', 0))
+    out['total'] = int(sensors + sum(n for topic, n in lost.items() if topic != 'tdrive/sensors'))
     return out
 
 
@@ -213,8 +243,15 @@ def build(bag: Bag, scene=None, scene_name: str | None = None) -> Report:
     lat, _values = latency(bag)
     if lat is not None:
         summary['latency_ms'] = lat
+        if lat.get('resolution_ms', 0.0) >= 0.1:
+            notes.append(f"the log times are sim time, which advances in {lat['resolution_ms']:.3g} ms steps of "
+                         '/clock: the bag\'s latency figures have that resolution (record with system time for '
+                         'finer ones)')
     else:
         notes.append('no loop latency (it needs tdrive/thrust_cmd, and tdrive/sensors or sim-time log times)')
+    measured = plant_latency(bag)
+    if measured is not None:
+        summary['latency_plant_ms'] = measured
     if bag.sensors is not None and len(bag.sensors) > 1:
         span = (bag.sensors.log_ns.max() - bag.sensors.log_ns.min()) * 1e-9
         stamps = bag.sensors.stamp
@@ -416,10 +453,15 @@ def markdown(bag: Bag, report: Report) -> str:
     lines += ['', '## Loop latency', '']
     if 'latency_ms' in s:
         lat = s['latency_ms']
+        resolution = f" (resolution {lat['resolution_ms']:.3g} ms)" if 'resolution_ms' in lat else ''
         lines.append(f"p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {lat['n']} "
-                     f"thrust commands; {lat['basis']}.")
+                     f"thrust commands{resolution}; {lat['basis']}.")
     else:
         lines.append('Not available: it needs tdrive/thrust_cmd and tdrive/sensors (or sim-time log times).')
+    if 'latency_plant_ms' in s:
+        lat = s['latency_plant_ms']
+        lines.append(f"\nAs the plant measured it: p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms"
+                     + (f" over {lat['n']} samples" if 'n' in lat else '') + f"; {lat['basis']}.")
     lines += ['', '## Plots', '']
     for key, title in (('timeseries', 'Speed, preload, embedment and thrust; detected and true regimes'),
                        ('friction', 'Friction force and coefficient against preload, by stage'),
@@ -479,5 +521,6 @@ def report_bag(bag_path: str | Path, out_dir: str | Path, scene=None, json_path:
     return report.summary
 
 
-__all__ = ['Report', 'build', 'detector', 'dropped', 'latency', 'markdown', 'record_from_bag', 'report_bag',
+__all__ = ['Report', 'build', 'detector', 'dropped', 'latency', 'markdown', 'plant_latency', 'record_from_bag',
+           'report_bag',
            'write_report']

@@ -125,7 +125,9 @@ def write_run(path, storage=StoragePlugin.SQLITE3, topics=('sensors', 'regime', 
         end = stamp_ns(N - 1) + 2_000_000
         put('diagnostics', end, _array(end, [
             _status('plant: simulation', 'finished', {'deployed': 'true', 'failure': ''}),
-            _status('stage_detector', 'ok', {'published:tdrive/regime': str(N - len(UNDETECTED))})]),
+            _status('stage_detector', 'ok', {'published:tdrive/regime': str(N - len(UNDETECTED))}),
+            _status('plant: thrust command', 'ok', {'samples_published': str(N), 'samples_answered': '95',
+                                                    'latency_p50_ms': '0.250', 'latency_p99_ms': '0.900'})]),
             'diagnostic_msgs/msg/DiagnosticArray')
 
 
@@ -180,7 +182,9 @@ def test_report_of_a_known_run(tmp_path, capsys):
     assert s['messages']['/tdrive/sensors'] == N - 1 and s['messages']['/tdrive/regime'] == 95
     assert s['dropped_detail']['sensors_missing'] == 1 and s['dropped'] == 1
     assert s['dropped_detail']['thrust_unanswered'] == len(UNANSWERED)
-    assert s['dropped_detail']['publisher_reported_lost'] == {'tdrive/regime': 0}
+    # the plant published N samples, one is not in the bag: counted once with the stamp gap
+    assert s['dropped_detail']['publisher_reported_lost'] == {'tdrive/regime': 0, 'tdrive/sensors': 1}
+    assert s['latency_plant_ms']['p50'] == 0.25 and s['latency_plant_ms']['p99'] == 0.9
     assert s['sample_rate_hz'] == pytest.approx(1 / PERIOD)
     assert s['sim_time_s'] == pytest.approx(t_of(N - 1))
 

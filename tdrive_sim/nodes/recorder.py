@@ -108,7 +108,9 @@ Loss accounting
 Per topic: messages received and bytes; for tdrive/sensors the gaps in the header stamps (a gap is
 an interval longer than 1.5 sampling periods; ``missing`` counts the samples that fit in it) and
 stamps out of order. Publishers may report what they published in their /diagnostics as a KeyValue
-``published:<topic>`` (an integer count since start); the recorder then reports
+``published:<topic>`` (an integer count since start; the plant's ``samples_published`` of its
+``plant: thrust command`` status counts for tdrive/sensors, `tdrive_sim.bag.published_counts`);
+the recorder then reports
 ``lost = published - received`` (from the last report; messages in flight make it approximate).
 All of it goes to /diagnostics (status ``recorder``, WARN when anything is lost) every
 ``diagnostics_period`` and to the ``recording summary`` printed at exit.
@@ -144,7 +146,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
-from tdrive_sim.bag import sample_gaps
+from tdrive_sim.bag import published_counts, sample_gaps
 
 NODE_NAME = 'recorder'
 
@@ -163,7 +165,6 @@ a busy core) without DDS overwriting samples it has not taken yet."""
 STAMP_TOPICS = ('tdrive/sensors',)
 """Topics whose header stamps are checked for gaps (constant-rate samples)."""
 STORAGES = ('mcap', 'sqlite3')
-PUBLISHED_PREFIX = 'published:'
 ROSBAG2_VERSION = 9
 
 
@@ -612,15 +613,9 @@ class RecorderNode(Node):
         for status in msg.status:
             if status.name.startswith(NODE_NAME):
                 continue
-            for item in status.values:
-                if not item.key.startswith(PUBLISHED_PREFIX):
-                    continue
-                topic = item.key[len(PUBLISHED_PREFIX):].strip()
-                state = self.topics.get(topic) or self.topics.get(self.resolve_topic_name(topic))
-                try:
-                    count = int(item.value)
-                except ValueError:
-                    continue
+            counts = published_counts(status.name, {item.key: item.value for item in status.values})
+            for topic, count in counts.items():
+                state = self.topics.get('/' + topic) or self.topics.get(self.resolve_topic_name(topic))
                 if state is not None:
                     state.published = max(state.published or 0, count)
 
