@@ -24,6 +24,8 @@ CONSOLE_SCRIPTS = [
     'tdrive = tdrive_sim.cli:main',
     'recorder = tdrive_sim.nodes.recorder:main',
     'plant = tdrive_sim.nodes.plant:main',
+    'stage_detector = tdrive_control.nodes.stage_detector:main',
+    'preload_controller = tdrive_control.nodes.preload_controller:main',
 ]
 
 setup(

@@ -1,0 +1,707 @@
+"""The `stage_detector` node: a thin rclpy shell over `tdrive_control.detector.StageDetector`.
+
+Run it the standard way::
+
+    ros2 run tdrive stage_detector --ros-args -p use_sim_time:=true [--params-file FILE]
+
+Each sensor sample is turned into a `Reading`, classified, and answered with one regime message of
+the same stamp. No physics and no classification logic here: that is the pure detector's.
+
+This module also holds the shell that both control nodes share (`ControlNode`, `ParameterBinding`,
+`read_joints`, `run_node`, the QoS profiles); `preload_controller` imports them from here.
+
+Topics (QoS chosen on purpose)
+------------------------------
+* ``tdrive/sensors`` (sensor_msgs/JointState, subscribed) and ``tdrive/regime``
+  (diagnostic_msgs/DiagnosticArray, published): reliable, keep-last `STREAM_DEPTH` (50), volatile -
+  the plant's stream profile. Reliable, because every sample must be classified and every regime
+  recorded (the report scores the detector per sample and counts drops); depth 50 is 50 ms at 1 kHz,
+  so a subscriber (this node, the controller, a recorder) that stalls for a moment - a GC pause, a
+  bag flush - catches up instead of losing samples; volatile, because a late joiner has no use for
+  old samples. Default-QoS peers (reliable, depth 10) match; a best-effort publisher of sensors
+  does not match this reliable subscription: that is reported as incompatible QoS (log and
+  /diagnostics) instead of failing silently. Samples lost in the middleware are counted
+  (``message_lost`` event) where the RMW reports them.
+* ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): default QoS (reliable, depth 10), as
+  diagnostic_aggregator expects; every `DIAGNOSTICS_PERIOD` s of wall time and at once whenever a
+  status level changes (first skipped sample, stale input, input back).
+
+The sensor sample: joints are looked up by NAME (`read_joints`), never by index: ``axial``
+velocity (m/s), ``wheel`` velocity (rad/s), ``arm`` position (rad), ``embedment`` position (m),
+``preload`` effort (N). A sample that lacks one of these joints or fields, names a joint twice, or
+has a non-finite value in one of them is skipped (no regime is published for it, the detector's
+state is untouched - its filters would stay NaN for good), counted, and reported on /diagnostics
+(WARN for the reporting window, with the reason).
+
+The regime (``tdrive/regime``): header.stamp = the classified sample's stamp (copied, not
+re-computed); one DiagnosticStatus named ``tdrive/regime``, hardware_id ``tdrive``, message = the
+regime's name, level OK, or WARN when the confidence is below `LOW_CONFIDENCE` (0.6); values:
+``stage`` (the paper's stage number), ``confidence``, then every feature of the detection in the
+detector's order (preload, rolling_speed, creep_used, embedment, flat_depth, residual, ratio), each
+float written with repr, so it reads back exactly.
+
+Stale input
+-----------
+``stale_timeout`` (a node parameter, s) is measured on the STEADY (wall) clock since the last
+sensor sample arrived, checked by a steady-clock watchdog timer. Not ROS time: with sim time the
+node's clock follows the plant's /clock, which stops with the plant - a ROS-time watchdog would
+never see the one failure it is for. It reports ERROR on /diagnostics until samples arrive again.
+Before the first sample the input is WARN ("waiting for the first sensor sample"), not stale.
+
+Parameters
+----------
+Every field of `DetectorParams` and of `DetectorNodeParams` (``stale_timeout``) is a ROS parameter
+with a descriptor: description = doc, unit and range; ``floating_point_range`` / ``integer_range``
+from the declaration. Validation is `tdrive_control.parameters` (each value with
+`Declaration.validate`, then `build`, so the cross-field `check()` - e.g. an off-threshold above its
+on-threshold - applies too), at start-up and at run time alike (`ParameterBinding`):
+
+* the on-set callback is registered before declaring, so a start-up override is checked by it;
+* an integer for a double (``-p filter_time:=0``, ``filter_time: 0`` in YAML) is accepted and stored
+  as a double: parameters are declared dynamically typed, checked, then given their final static
+  type and range (`Node.set_descriptor`); at run time a pre-set callback converts;
+* a rejected value returns ``SetParametersResult(successful=False, reason=...)`` with the one-line
+  `ParameterError` message naming the parameter and its range, and the old value stays. (rclpy
+  checks a descriptor's type and range before any on-set callback, in its own words; the pre-set
+  callback validates first and, for a bad value, passes the current value on and keeps the reason
+  for the on-set callback to return);
+* every parameter may change while running: an accepted set builds a new `DetectorParams` and the
+  detector continues with its state (filters, learned embedment ratio, step state machine, regime
+  and dwell) - only what the detector derives from its parameters (its Hertz contact and rubber
+  model) is rebuilt (`with_params`);
+* bad parameters at start-up: one line on stderr, exit status 2.
+
+Executor: `rclpy.experimental.EventsExecutor` (measured here: about 12x the throughput of the
+SingleThreadedExecutor and a third of its CPU at 1 kHz), SingleThreadedExecutor if it cannot be made;
+spun in slices with a timeout (`spin_in_slices`), because rclpy 7.1.6's EventsExecutor spun without
+one does not fire timers (the diagnostics and the stale watchdog are timers).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Sequence
+
+import rclpy
+import rclpy.executors
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from rclpy.utilities import remove_ros_args
+from sensor_msgs.msg import JointState
+
+from tdrive_control.detector import Detection, DetectorParams, Reading, StageDetector
+from tdrive_control.parameters import Declaration, ParameterError, build, declarations, param
+
+NODE_NAME = 'stage_detector'
+SENSORS_TOPIC = 'tdrive/sensors'
+REGIME_TOPIC = 'tdrive/regime'
+THRUST_TOPIC = 'tdrive/thrust_cmd'
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+REGIME_STATUS = 'tdrive/regime'
+HARDWARE_ID = 'tdrive'
+LOW_CONFIDENCE = 0.6
+"""Below this confidence a regime message has level WARN."""
+
+STREAM_DEPTH = 50
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+"""Sensors, regime and thrust: reliable keep-last 50 volatile (see the module docstring)."""
+DIAGNOSTICS_QOS = 10  # the default profile: reliable, keep-last 10, volatile
+
+DIAGNOSTICS_PERIOD = 1.0
+"""Wall seconds between periodic /diagnostics reports."""
+WATCHDOG_PERIOD_RANGE = (0.005, 0.5)
+"""The stale-input watchdog checks every stale_timeout / 2 wall seconds, within these bounds."""
+
+DETECTOR_NEEDS = (('axial', 'velocity'), ('wheel', 'velocity'), ('arm', 'position'), ('embedment', 'position'),
+                  ('preload', 'effort'))
+"""The (joint, field) pairs a `Reading` is made of, in its field order after the stamp."""
+
+DETECTOR_DERIVED = frozenset({'params', 'contact', 'rubber'})
+"""What `StageDetector.__init__` derives from its parameters; everything else is state (`reset`)."""
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+@dataclass(frozen=True)
+class DetectorNodeParams:
+    """The node's own parameters (the detector's are `DetectorParams`)."""
+
+    stale_timeout: float = param(0.1, 's', 1e-3, 60.0,
+                                 'sensor input is stale after this long without a sample (steady wall-clock '
+                                 'time, which runs on when sim time stops with the plant)')
+
+
+# --- shared by both control nodes: messages -------------------------------------------------------
+
+def stamp_ns(stamp) -> int:
+    """A builtin_interfaces/Time as integer nanoseconds (exact: the key that pairs messages)."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def stamp_seconds(stamp) -> float:
+    """A builtin_interfaces/Time as float seconds (what the pure code takes)."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def read_joints(msg: JointState, needs: Sequence[tuple[str, str]]) -> tuple[list[float], str | None]:
+    """The values of the (joint, field) pairs `needs` in `msg`, looked up by joint NAME.
+
+    Returns the values (NaN where one is missing) and None, or a one-line description of every
+    problem: a joint missing or named twice, a field array too short, a non-finite value.
+    """
+    index: dict[str, int] = {}
+    twice: set[str] = set()
+    for i, name in enumerate(msg.name):
+        if name in index:
+            twice.add(name)
+        else:
+            index[name] = i
+    values: list[float] = []
+    problems: list[str] = []
+    for joint, field in needs:
+        i = index.get(joint)
+        if i is None:
+            values.append(math.nan)
+            problem = f"no joint '{joint}'"
+            if problem not in problems:
+                problems.append(problem)
+            continue
+        if joint in twice:
+            values.append(math.nan)
+            problem = f"joint '{joint}' named more than once"
+            if problem not in problems:
+                problems.append(problem)
+            continue
+        array = getattr(msg, field)
+        if i >= len(array):
+            values.append(math.nan)
+            problems.append(f"no {field} for joint '{joint}' ({len(array)} {field} values, {len(msg.name)} names)")
+            continue
+        value = float(array[i])
+        values.append(value)
+        if not math.isfinite(value):
+            problems.append(f'{joint} {field} is {value!r}')
+    return values, ('; '.join(problems) if problems else None)
+
+
+def fmt(value: Any) -> str:
+    """A value for a KeyValue: floats with repr (they read back exactly), the rest with str."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    try:
+        return repr(float(value))  # numpy scalars
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def with_params(old, params, derived: Iterable[str]):
+    """A new pure object (detector or controller) built for `params` that carries on with `old`'s
+    state: every attribute of `old` except the ones its constructor derives from its parameters."""
+    derived = frozenset(derived)
+    fresh = type(old)(params)
+    for name, value in vars(old).items():
+        if name not in derived:
+            setattr(fresh, name, value)
+    return fresh
+
+
+# --- shared: parameters ---------------------------------------------------------------------------
+
+ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
+             bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING,
+             tuple: ParameterType.PARAMETER_DOUBLE_ARRAY}
+PARAMETER_TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
+                   str: Parameter.Type.STRING, tuple: Parameter.Type.DOUBLE_ARRAY}
+
+
+def describe(decl: Declaration) -> str:
+    """A parameter's description: its doc, unit and allowed range (the plant's wording)."""
+    unit = f' [{decl.unit}]' if decl.unit and decl.unit != '1' else ''
+    return f'{decl.doc}{unit}; {decl.describe_range()}'
+
+
+def final_descriptor(name: str, decl: Declaration, read_only: bool = False) -> ParameterDescriptor:
+    """The descriptor a parameter keeps: static type, description, range."""
+    descriptor = ParameterDescriptor(name=name, type=ROS_TYPES[decl.kind], description=describe(decl),
+                                     read_only=read_only)
+    if decl.kind is float:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(decl.low), to_value=float(decl.high),
+                                                              step=0.0)]
+    elif decl.kind is int:
+        descriptor.integer_range = [IntegerRange(from_value=int(decl.low), to_value=int(decl.high), step=1)]
+    if decl.kind in (tuple, str) and (decl.choices or decl.kind is tuple):
+        descriptor.additional_constraints = decl.describe_range()
+    return descriptor
+
+
+def typed_parameter(name: str, decl: Declaration, value: Any) -> Parameter:
+    """A Parameter of the declared type (an int given for a double becomes a double)."""
+    if decl.kind is tuple:
+        value = [float(v) for v in value]
+    return Parameter(name, PARAMETER_TYPES[decl.kind], value)
+
+
+def parameter_value(parameter: Parameter) -> Any:
+    return None if parameter.type_ == Parameter.Type.NOT_SET else parameter.value
+
+
+class ParameterBinding:
+    """The fields of parameter dataclasses declared as ROS parameters of `node` and kept valid.
+
+    `objects` maps each dataclass to its current instance. After an accepted set at run time,
+    `on_change(objects, changed_names)` is called with the new instances (post-set callback).
+    Raises ParameterError at construction when the start-up values are not valid.
+    """
+
+    def __init__(self, node: Node, classes: Sequence[type], on_change: Callable[[dict, set], None]):
+        self._node = node
+        self._on_change = on_change
+        self.decls: dict[str, Declaration] = {}
+        self._owner: dict[str, type] = {}
+        for cls in classes:
+            for name, decl in declarations(cls).items():
+                if name in self.decls:
+                    raise ValueError(f'parameter {name} declared by both {self._owner[name].__name__} and {cls.__name__}')
+                self.decls[name], self._owner[name] = decl, cls
+        self._classes = tuple(classes)
+        self._declaring = True
+        self._last_rejection: str | None = None
+        self._pending_rejections: dict[str, str] = {}
+        # Before declaring: declare_parameter runs the on-set callbacks on the override (ROS-NOTES).
+        node.add_on_set_parameters_callback(self._on_set)
+        self.values = self._declare()
+        self.objects = self.build(self.values)
+        for name, decl in self.decls.items():
+            node.set_descriptor(name, final_descriptor(name, decl),
+                                typed_parameter(name, decl, self.values[name]).get_parameter_value())
+        self._declaring = False
+        node.add_pre_set_parameters_callback(self._pre_set)
+        node.add_post_set_parameters_callback(self._post_set)
+        self._warn_unknown_overrides()
+
+    def build(self, values: dict[str, Any]) -> dict[type, Any]:
+        """The dataclass instances for flat values (ParameterError naming the parameter if not valid)."""
+        return {cls: build(cls, {n: v for n, v in values.items() if self._owner.get(n) is cls})
+                for cls in self._classes}
+
+    def _declare(self) -> dict[str, Any]:
+        for name, decl in self.decls.items():
+            default = list(decl.default) if decl.kind is tuple else decl.default
+            # Dynamically typed while declaring, so an integer override for a double reaches our
+            # check instead of rclpy's type error; no range yet, so our check words any rejection.
+            descriptor = ParameterDescriptor(name=name, dynamic_typing=True, description=describe(decl))
+            self._last_rejection = None
+            try:
+                self._node.declare_parameter(name, default, descriptor)
+            except InvalidParameterValueException as error:
+                raise ParameterError(self._last_rejection or str(error)) from None
+        return {name: decl.validate(parameter_value(self._node.get_parameter(name)))
+                for name, decl in self.decls.items()}
+
+    def _warn_unknown_overrides(self) -> None:
+        overrides = getattr(self._node, '_parameter_overrides', {}) or {}  # rclpy keeps them privately
+        unknown = sorted(name for name in overrides if not self._node.has_parameter(name))
+        if unknown:
+            self._node.get_logger().warning(f'ignoring parameters this node does not have: {", ".join(unknown)}')
+
+    def _pre_set(self, parameters: list[Parameter]) -> list[Parameter]:
+        """Convert to the declared type; for a bad value note the reason and pass the current value
+        on in its place, so that the on-set callback rejects it in our words (not rclpy's)."""
+        self._pending_rejections = {}
+        out = []
+        for parameter in parameters:
+            decl = self.decls.get(parameter.name)
+            if decl is None or not self._node.has_parameter(parameter.name):
+                out.append(parameter)
+                continue
+            try:
+                value = decl.validate(parameter_value(parameter))
+            except ParameterError as error:
+                self._pending_rejections[parameter.name] = str(error)
+                out.append(self._node.get_parameter(parameter.name))
+                continue
+            out.append(typed_parameter(parameter.name, decl, value))
+        return out
+
+    def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
+        proposed = {}
+        for parameter in parameters:
+            decl = self.decls.get(parameter.name)
+            if decl is None:
+                continue
+            reason = self._pending_rejections.pop(parameter.name, None)
+            if reason is None:
+                try:
+                    proposed[parameter.name] = decl.validate(parameter_value(parameter))
+                except ParameterError as error:
+                    reason = str(error)
+            if reason is not None:
+                self._last_rejection = reason
+                self._pending_rejections = {}
+                return SetParametersResult(successful=False, reason=reason)
+        if not self._declaring and proposed:
+            try:  # the cross-field rules (check()) with the other current values
+                self.build({**self.values, **proposed})
+            except ParameterError as error:
+                return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, parameters: list[Parameter]) -> None:
+        changed = {p.name for p in parameters if p.name in self.decls}
+        if not changed:
+            return
+        for name in changed:
+            self.values[name] = self.decls[name].validate(parameter_value(self._node.get_parameter(name)))
+        self.objects = self.build(self.values)
+        self._node.get_logger().info('set ' + ', '.join(f'{n} = {self.values[n]!r}' for n in sorted(changed)))
+        self._on_change(self.objects, changed)
+
+
+# --- shared: the node shell -----------------------------------------------------------------------
+
+def subscription_events(node: 'ControlNode') -> SubscriptionEventCallbacks:
+    return SubscriptionEventCallbacks(incompatible_qos=node._on_incompatible_qos, message_lost=node._on_message_lost)
+
+
+class ControlNode(Node):
+    """What both control nodes share: parameters (`ParameterBinding`), /diagnostics (periodic and on
+    level changes), the sensor-input bookkeeping and its steady-clock stale watchdog, QoS events.
+
+    A subclass sets `stale_timeout` (s) before calling `_start_watchdog`, implements `_statuses()`
+    (its DiagnosticStatus list; `_input_status` makes the shared one) and `_on_parameters`.
+    """
+
+    def __init__(self, node_name: str, classes: Sequence[type], **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.parameters = ParameterBinding(self, classes, self._on_parameters)
+        self.stale_timeout = 0.0
+        self.received = 0
+        self.lost = 0
+        self._qos_incompatible = 0
+        self._last_arrival_ns: int | None = None
+        self._stale = False
+        self._stale_events = 0
+        self._watchdog = None
+        self._window_start_ns = self._steady.now().nanoseconds
+        self._window_received = 0
+        self._last_levels: tuple | None = None
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
+        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=self._steady)
+
+    # to be provided by the node
+    def _on_parameters(self, objects: dict, changed: set) -> None:
+        raise NotImplementedError
+
+    def _statuses(self) -> list[DiagnosticStatus]:
+        raise NotImplementedError
+
+    def _levels(self) -> tuple:
+        return tuple(status.level for status in self._statuses())
+
+    def _reset_window(self) -> None:
+        """Start a new reporting window (counts 'in the window' restart)."""
+
+    # sensor input
+    def _note_arrival(self) -> None:
+        self.received += 1
+        self._window_received += 1
+        self._last_arrival_ns = self._steady.now().nanoseconds
+        if self._stale:
+            self._stale = False
+            self.get_logger().info('sensor samples are back')
+            self._publish_if_levels_changed()
+
+    def _start_watchdog(self) -> None:
+        if self._watchdog is not None:
+            self.destroy_timer(self._watchdog)
+        low, high = WATCHDOG_PERIOD_RANGE
+        period = min(max(self.stale_timeout / 2.0, low), high)
+        self._watchdog = self.create_timer(period, self._check_stale, clock=self._steady)
+
+    def _input_age(self) -> float:
+        """Wall seconds since the last sensor sample arrived (NaN before the first)."""
+        if self._last_arrival_ns is None:
+            return math.nan
+        return (self._steady.now().nanoseconds - self._last_arrival_ns) * 1e-9
+
+    def _check_stale(self) -> None:
+        age = self._input_age()
+        stale = age > self.stale_timeout  # False before the first sample (NaN)
+        if stale and not self._stale:
+            self._stale = True
+            self._stale_events += 1
+            self.get_logger().error(f'no sensor sample for {age:.3f} s (stale_timeout {self.stale_timeout:g} s, '
+                                    f'wall clock)')
+            self._publish_if_levels_changed()
+
+    def _input_status(self, extra_values: list[KeyValue], problem: tuple[int, str] | None) -> DiagnosticStatus:
+        """The sensor-input status; `problem` (level, message) from the node, if any."""
+        wall = max((self._steady.now().nanoseconds - self._window_start_ns) * 1e-9, 1e-9)
+        rate = self._window_received / wall
+        age = self._input_age()
+        if self._stale:
+            level, message = ERROR, (f'stale: no sensor sample for {age:.3f} s '
+                                     f'(stale_timeout {self.stale_timeout:g} s, wall clock)')
+        elif self._last_arrival_ns is None:
+            level, message = WARN, 'waiting for the first sensor sample'
+        else:
+            level, message = OK, f'{rate:.0f} samples/s'
+        if problem is not None:
+            level = max(level, problem[0])
+            message = f'{message}; {problem[1]}'
+        if self._qos_incompatible:
+            level = max(level, WARN)
+            message += f'; incompatible QoS with {self._qos_incompatible} peer(s)'
+        return DiagnosticStatus(level=level, name=f'{self.get_name()}: sensors', message=message,
+                                hardware_id=HARDWARE_ID, values=[
+            KeyValue(key='received', value=str(self.received)),
+            KeyValue(key='input_rate_hz', value=f'{rate:.1f}'),
+            KeyValue(key='input_age_s', value=f'{age:.6f}'),
+            KeyValue(key='stale', value='true' if self._stale else 'false'),
+            KeyValue(key='stale_events', value=str(self._stale_events)),
+            KeyValue(key='stale_timeout_s', value=f'{self.stale_timeout:g}'),
+            KeyValue(key='lost', value=str(self.lost)),
+            KeyValue(key='incompatible_qos', value=str(self._qos_incompatible)),
+            *extra_values,
+        ])
+
+    # QoS events
+    def _on_incompatible_qos(self, event) -> None:
+        self._qos_incompatible += 1
+        self.get_logger().warning(f'incompatible QoS with a peer (policy {event.last_policy_kind}): '
+                                  f'no messages flow on that pairing')
+        self._publish_if_levels_changed()
+
+    def _on_message_lost(self, event) -> None:
+        self.lost = event.total_count
+        self.get_logger().warning(f'{event.total_count_change} message(s) lost in the middleware '
+                                  f'({event.total_count} in all)', throttle_duration_sec=1.0)
+
+    # diagnostics
+    def _publish_if_levels_changed(self) -> None:
+        if self._levels() != self._last_levels:
+            self._send_diagnostics(self._statuses())
+
+    def _publish_diagnostics(self, periodic: bool = True) -> None:
+        self._send_diagnostics(self._statuses())
+        if periodic:
+            self._window_start_ns = self._steady.now().nanoseconds
+            self._window_received = 0
+            self._reset_window()
+
+    def _send_diagnostics(self, statuses: list[DiagnosticStatus]) -> None:
+        if not self.context.ok():
+            return
+        msg = DiagnosticArray(status=statuses)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._last_levels = tuple(s.level for s in statuses)
+        self._diagnostics_pub.publish(msg)
+
+
+# --- shared: the executable -----------------------------------------------------------------------
+
+def make_executor(context=None):
+    """EventsExecutor (far cheaper here); SingleThreadedExecutor if it cannot be made."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except Exception:  # noqa: BLE001 - any failure to construct it: fall back
+        return rclpy.executors.SingleThreadedExecutor(context=context)
+
+
+SPIN_SLICE_S = 0.5
+
+
+def spin_in_slices(executor, context, stop: Future | None = None) -> None:
+    """Spin until the context shuts down (or `stop` completes), in slices of SPIN_SLICE_S.
+
+    rclpy 7.1.6's EventsExecutor spun without a timeout (`spin()`) does not fire timers (measured
+    here: a 10 Hz timer never ran in a second, and a shutdown from another thread then hung); spun
+    with a timeout it keeps time. So: spin with a timeout, again and again (as the plant does).
+    """
+    stop = Future() if stop is None else stop
+    while context.ok() and not stop.done():
+        executor.spin_until_future_complete(stop, timeout_sec=SPIN_SLICE_S)
+
+
+def _one_line(error: BaseException) -> str:
+    """An rcl error's first line without its source locations (', at /path/file.c:123')."""
+    text = (str(error) or repr(error)).splitlines()[0]
+    return re.sub(r', at [^,]*:\d+', '', text)
+
+
+def run_node(node_class: Callable[[], Node], parser: argparse.ArgumentParser, args: list[str] | None) -> int:
+    """The body of a node's main(): --help from the non-ROS arguments, start-up errors as one line
+    on stderr and exit status 2, spin, clean shutdown on Ctrl-C or an external shutdown."""
+    prog = parser.prog
+    argv = list(sys.argv if args is None else args)
+    try:
+        cli_args = remove_ros_args(args=argv)[1:]
+    except Exception as error:  # noqa: BLE001 - rcl rejects the ROS arguments
+        print(f'{prog}: {_one_line(error)}', file=sys.stderr)
+        return 2
+    parser.parse_args(cli_args)  # --help exits 0; an unknown argument exits 2 with the usage
+    try:
+        rclpy.init(args=argv)
+    except Exception as error:  # noqa: BLE001
+        print(f'{prog}: cannot start ROS: {_one_line(error)}', file=sys.stderr)
+        return 2
+    node = executor = None
+    try:
+        try:
+            node = node_class()
+        except ParameterError as error:
+            print(f'{prog}: {error}', file=sys.stderr)
+            return 2
+        executor = make_executor()
+        executor.add_node(node)
+        spin_in_slices(executor, node.context)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+# --- the stage detector ---------------------------------------------------------------------------
+
+class StageDetectorNode(ControlNode):
+    """Classifies every sensor sample; publishes tdrive/regime and /diagnostics."""
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, (DetectorParams, DetectorNodeParams), **kwargs)
+        objects = self.parameters.objects
+        self.detector = StageDetector(objects[DetectorParams])
+        self.node_params: DetectorNodeParams = objects[DetectorNodeParams]
+        self.stale_timeout = self.node_params.stale_timeout
+        self.classified = 0
+        self.skipped = 0
+        self._window_skipped = 0
+        self._last_skip = ''
+        self.last_detection: Detection | None = None
+
+        self._values: list[KeyValue] = []
+        self._keys: tuple[str, ...] = ()
+        self._status = DiagnosticStatus(name=REGIME_STATUS, hardware_id=HARDWARE_ID)
+        self._regime_msg = DiagnosticArray(status=[self._status])
+
+        self._regime_pub = self.create_publisher(
+            DiagnosticArray, REGIME_TOPIC, STREAM_QOS,
+            event_callbacks=PublisherEventCallbacks(incompatible_qos=self._on_incompatible_qos))
+        self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self._on_sensors, STREAM_QOS,
+                                                     event_callbacks=subscription_events(self))
+        self._start_watchdog()
+        self.get_logger().info(f'classifying {SENSORS_TOPIC} into {REGIME_TOPIC}; stale after '
+                               f'{self.stale_timeout:g} s without a sample (wall clock)')
+
+    def _on_parameters(self, objects: dict, changed: set) -> None:
+        new = objects[DetectorParams]
+        if new != self.detector.params:
+            self.detector = with_params(self.detector, new, DETECTOR_DERIVED)
+        self.node_params = objects[DetectorNodeParams]
+        if self.node_params.stale_timeout != self.stale_timeout:
+            self.stale_timeout = self.node_params.stale_timeout
+            self._start_watchdog()
+
+    def _on_sensors(self, msg: JointState) -> None:
+        self._note_arrival()
+        values, problem = read_joints(msg, DETECTOR_NEEDS)
+        if problem is not None:
+            self._skip(problem)
+            return
+        stamp = msg.header.stamp
+        detection = self.detector.update(Reading(stamp_seconds(stamp), *values))
+        self.classified += 1
+        self.last_detection = detection
+        self._publish_regime(stamp, detection)
+
+    def _skip(self, reason: str) -> None:
+        self.skipped += 1
+        self._window_skipped += 1
+        self._last_skip = reason
+        self.get_logger().warning(f'sensor sample skipped: {reason}', throttle_duration_sec=1.0)
+        if self._window_skipped == 1:
+            self._publish_if_levels_changed()
+
+    def _publish_regime(self, stamp, detection: Detection) -> None:
+        status = self._status
+        confidence = float(detection.confidence)
+        status.level = WARN if confidence < LOW_CONFIDENCE else OK
+        status.message = detection.regime.value
+        keys = ('stage', 'confidence', *detection.features)
+        if keys != self._keys:  # the same keys every sample: the KeyValues are reused
+            self._keys = keys
+            self._values = [KeyValue(key=key) for key in keys]
+            status.values = self._values
+        values = self._values
+        values[0].value = str(int(detection.stage))
+        values[1].value = repr(confidence)
+        for item, value in zip(values[2:], detection.features.values()):
+            item.value = fmt(value)
+        self._regime_msg.header.stamp = stamp
+        self._regime_pub.publish(self._regime_msg)
+
+    def _reset_window(self) -> None:
+        self._window_skipped = 0
+
+    def _statuses(self) -> list[DiagnosticStatus]:
+        problem = None
+        if self._window_skipped:
+            problem = (WARN, f'{self._window_skipped} sample(s) skipped (last: {self._last_skip})')
+        detection = self.last_detection
+        values = [
+            KeyValue(key='classified', value=str(self.classified)),
+            KeyValue(key='skipped', value=str(self.skipped)),
+            KeyValue(key='skipped_window', value=str(self._window_skipped)),
+            KeyValue(key='last_skip', value=self._last_skip),
+            KeyValue(key='regime', value=detection.regime.value if detection else ''),
+            KeyValue(key='stage', value=str(detection.stage) if detection else ''),
+            KeyValue(key='confidence', value=fmt(float(detection.confidence)) if detection else ''),
+            KeyValue(key='last_stamp_s', value=f'{detection.stamp:.9f}' if detection else ''),
+            KeyValue(key='steps_crossed', value=str(self.detector.steps_crossed)),
+        ]
+        return [self._input_status(values, problem)]
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    return argparse.ArgumentParser(
+        prog=NODE_NAME,
+        usage=f'{NODE_NAME} [-h] [--ros-args [--params-file FILE] [-p NAME:=VALUE ...]]',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description='The tdrive stage detector: classifies every tdrive/sensors sample into a friction\n'
+                    'regime (MODEL.md section 2) and publishes it on tdrive/regime, with /diagnostics.',
+        epilog='Examples:\n'
+               f'  ros2 run tdrive {NODE_NAME} --ros-args -p use_sim_time:=true\n'
+               f'  ros2 run tdrive {NODE_NAME} --ros-args -p dwell_time:=0.005 -p stale_timeout:=0.5\n'
+               f'Parameters, units and ranges: ros2 param describe /{NODE_NAME} NAME.\n'
+               'Bad parameters: a one-line reason on stderr and exit status 2.')
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(StageDetectorNode, build_arg_parser(), args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,644 @@
+"""The stage detector and the preload controller nodes in one process, launch-free.
+
+Each test has its own `rclpy.Context` on its own ROS domain (`ros_domain_id` in conftest.py) and
+namespace, and one executor (the nodes' own: EventsExecutor) holding the node under test and a
+probe node that publishes JointState samples and records what comes back. The executor is spun in
+the test's thread until a condition holds or a deadline passes (`Graph.spin_until`); there are no
+sleeps. Outputs are checked against the pure code fed the same inputs, so a node that misreads a
+joint, drops or duplicates a sample, loses state or ignores a parameter fails.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import threading
+import time
+
+import pytest
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from tdrive_control.controller import ControlInput, ControllerParams, PreloadController
+from tdrive_control.detector import DetectorParams, Reading, StageDetector
+from tdrive_control.model.contact import HertzContact
+from tdrive_control.model.regimes import Regime
+from tdrive_control.nodes import preload_controller, stage_detector
+from tdrive_control.nodes.preload_controller import PreloadControllerNode
+from tdrive_control.nodes.stage_detector import (DETECTOR_DERIVED, STREAM_QOS, DetectorNodeParams,
+                                                 StageDetectorNode, make_executor, stamp_seconds, with_params)
+from tdrive_control.parameters import ParameterError, declarations
+
+pytestmark = pytest.mark.timeout(60)
+
+WAIT_S = 20.0            # bound of any wait (the machine is shared); a pass takes far less
+CHUNK = 25               # samples published before waiting for their answers (< the depth of 50)
+PERIOD_NS = 1_000_000    # 1 kHz sample stamps
+START_NS = 1_000_000_000
+JOINTS = ('axial', 'wheel', 'arm', 'embedment', 'preload')
+NOMINAL_ARM = math.radians(30.0)
+R = DetectorParams().wheel_radius
+CONTACT = HertzContact(e_star=DetectorParams().contact_modulus, radius=R)
+
+
+# --- samples ----------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Sample:
+    """One sensor sample, as the plant would publish it (SI units)."""
+
+    stamp_ns: int
+    x: float = 0.0
+    v: float = 0.0
+    omega: float = 0.0
+    arm: float = NOMINAL_ARM
+    preload: float = 0.0
+    embedment: float | None = None
+    order: tuple[str, ...] = JOINTS
+
+    def __post_init__(self):
+        if self.embedment is None:
+            self.embedment = float(CONTACT.depth(self.preload)) if self.preload > 0 else 0.0
+
+    @property
+    def stamp(self) -> Time:
+        return Time(sec=self.stamp_ns // 1_000_000_000, nanosec=self.stamp_ns % 1_000_000_000)
+
+    @property
+    def seconds(self) -> float:
+        return stamp_seconds(self.stamp)
+
+    def msg(self) -> JointState:
+        nan = math.nan
+        channels = {  # (position, velocity, effort), NaN where a joint has no such quantity
+            'axial': (self.x, self.v, nan), 'wheel': (0.0, self.omega, nan), 'arm': (self.arm, nan, nan),
+            'embedment': (self.embedment, nan, nan), 'preload': (nan, nan, self.preload)}
+        msg = JointState(name=list(self.order))
+        msg.header.stamp = self.stamp
+        msg.position = [channels[n][0] for n in self.order]
+        msg.velocity = [channels[n][1] for n in self.order]
+        msg.effort = [channels[n][2] for n in self.order]
+        return msg
+
+    def reading(self) -> Reading:
+        return Reading(self.seconds, self.v, self.omega, self.arm, self.embedment, self.preload)
+
+    def control_input(self, regime: Regime) -> ControlInput:
+        return ControlInput(self.seconds, regime, self.x, self.v, self.arm, self.embedment, self.preload)
+
+
+def phase(start: int, count: int, **kwargs) -> list[Sample]:
+    """`count` samples at 1 kHz from sample index `start`; the axial position follows the speed."""
+    v = kwargs.get('v', 0.0)
+    return [Sample(START_NS + (start + i) * PERIOD_NS, x=v * (start + i) * 1e-3, **kwargs) for i in range(count)]
+
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def values_of(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def level(status: DiagnosticStatus) -> int:
+    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
+
+
+OK, WARN, ERROR = 0, 1, 2
+
+
+def regime_msg(stamp_ns_: int, regime: Regime) -> DiagnosticArray:
+    msg = DiagnosticArray(status=[DiagnosticStatus(name='tdrive/regime', message=regime.value, hardware_id='tdrive',
+                                                   values=[KeyValue(key='stage', value=str(regime.paper_stages[0]))])])
+    msg.header.stamp = Time(sec=stamp_ns_ // 1_000_000_000, nanosec=stamp_ns_ % 1_000_000_000)
+    return msg
+
+
+# --- the graph --------------------------------------------------------------------------------------
+
+class Graph:
+    """A context on its own domain, a probe node, the nodes under test and one executor."""
+
+    def __init__(self, domain_id: int):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.namespace = f'/control_test_{domain_id}'
+        self.nodes: list[Node] = []
+        self.regimes: list[DiagnosticArray] = []
+        self.thrusts: list[WrenchStamped] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self.executor = make_executor(self.context)
+        self.probe = Node('probe', namespace=self.namespace, context=self.context)
+        self.executor.add_node(self.probe)
+        probe = self.probe
+        self.sensors_pub = probe.create_publisher(JointState, 'tdrive/sensors', STREAM_QOS)
+        self.regime_pub = None
+        self.clock_pub = None
+        probe.create_subscription(WrenchStamped, 'tdrive/thrust_cmd', self.thrusts.append, STREAM_QOS)
+        probe.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 10)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        for node in [*self.nodes, self.probe]:
+            node.destroy_node()
+        rclpy.shutdown(context=self.context)
+        self.context.destroy()
+
+    # nodes under test
+    def detector(self, **overrides) -> StageDetectorNode:
+        node = StageDetectorNode(namespace=self.namespace, context=self.context,
+                                 parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+        self._add(node)
+        self.probe.create_subscription(DiagnosticArray, 'tdrive/regime', self.regimes.append, STREAM_QOS)
+        self.spin_until(lambda: self.sensors_pub.get_subscription_count() >= 1
+                        and node._regime_pub.get_subscription_count() >= 1, 'the topics to match')
+        return node
+
+    def controller(self, *, feed_regimes: bool = True, **overrides) -> PreloadControllerNode:
+        overrides.setdefault('use_sim_time', True)  # no /clock yet: ROS time 0, so nothing is stale
+        node = PreloadControllerNode(namespace=self.namespace, context=self.context,
+                                     parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+        self._add(node)
+        if feed_regimes:
+            self.regime_pub = self.probe.create_publisher(DiagnosticArray, 'tdrive/regime', STREAM_QOS)
+        self.clock_pub = self.probe.create_publisher(Clock, '/clock', 1)
+        self.spin_until(lambda: self.sensors_pub.get_subscription_count() >= 1
+                        and node._thrust_pub.get_subscription_count() >= 1
+                        and (self.regime_pub is None or self.regime_pub.get_subscription_count() >= 1)
+                        and self.clock_pub.get_subscription_count() >= 1, 'the topics to match')
+        return node
+
+    def _add(self, node: Node) -> None:
+        self.nodes.append(node)
+        self.executor.add_node(node)
+
+    # waiting
+    def spin_until(self, predicate, what: str, timeout: float = WAIT_S):
+        """Spin the executor until predicate() is truthy (return it) or fail after `timeout` s."""
+        deadline = time.monotonic() + timeout
+        while True:
+            result = predicate()
+            if result:
+                return result
+            assert time.monotonic() < deadline, f'timed out after {timeout} s waiting for {what}'
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def diagnostic(self, name: str, predicate, what: str, timeout: float = WAIT_S) -> DiagnosticStatus:
+        """The first status named `name` on /diagnostics (received so far or later) that satisfies predicate."""
+        def found():
+            for msg in self.diagnostics:
+                for status in msg.status:
+                    if status.name == name and predicate(status):
+                        return status
+            return None
+        return self.spin_until(found, what, timeout)
+
+    # feeding
+    def send(self, samples: list[Sample], outputs: list) -> None:
+        """Publish samples in chunks; after each, wait until `outputs` has grown by one per sample."""
+        start = len(outputs)
+        for i in range(0, len(samples), CHUNK):
+            for sample in samples[i:i + CHUNK]:
+                self.sensors_pub.publish(sample.msg())
+            target = start + min(i + CHUNK, len(samples))
+            self.spin_until(lambda: len(outputs) >= target, f'{target - start} answers')
+
+    def send_regimes(self, node: PreloadControllerNode, items: list[tuple[int, Regime]]) -> None:
+        """Publish regimes and wait until the controller has taken them all."""
+        target = node.regimes_received + len(items)
+        for i in range(0, len(items), CHUNK):
+            for stamp, regime in items[i:i + CHUNK]:
+                self.regime_pub.publish(regime_msg(stamp, regime))
+            done = node.regimes_received + len(items[i:i + CHUNK])
+            self.spin_until(lambda: node.regimes_received >= min(done, target), 'the regimes to arrive')
+
+    # parameter services
+    def call(self, node: Node, service_type, service: str, request):
+        client = self.probe.create_client(service_type, f'{node.get_fully_qualified_name()}/{service}')
+        try:
+            self.spin_until(lambda: client.service_is_ready(), f'service {service}')
+            future = client.call_async(request)
+            self.spin_until(future.done, f'the answer of {service}')
+            return future.result()
+        finally:
+            self.probe.destroy_client(client)
+
+    def set_parameter(self, node: Node, name: str, value) -> object:
+        msg = Parameter(name, value=value).to_parameter_msg()
+        return self.call(node, SetParameters, 'set_parameters', SetParameters.Request(parameters=[msg])).results[0]
+
+    def get_parameter(self, node: Node, name: str):
+        return self.call(node, GetParameters, 'get_parameters', GetParameters.Request(names=[name])).values[0]
+
+
+@pytest.fixture
+def graph(ros_domain_id):
+    """A Graph for this test; closed at the end, and nothing may be left running."""
+    threads_before = set(threading.enumerate())
+    made = Graph(ros_domain_id)
+    yield made
+    made.close()
+    left = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
+    assert not left, f'threads left behind: {left}'
+
+
+# --- the stage detector -------------------------------------------------------------------------------
+
+DETECTOR_STATUS = 'stage_detector: sensors'
+CONTROLLER_INPUT = 'preload_controller: sensors'
+CONTROLLER_STATUS = 'preload_controller: thrust command'
+
+
+def check_regime_messages(received: list[DiagnosticArray], samples: list[Sample]) -> None:
+    """One message per sample, with its stamp, as the pure detector classifies the same readings."""
+    reference = StageDetector(DetectorParams())
+    check_regime_messages_against(received, samples, [reference.update(s.reading()) for s in samples])
+
+
+def check_regime_messages_against(received: list[DiagnosticArray], samples: list[Sample], detections) -> None:
+    assert [stamp_ns(m.header.stamp) for m in received] == [s.stamp_ns for s in samples]
+    for msg, expected in zip(received, detections):
+        assert len(msg.status) == 1
+        status = msg.status[0]
+        assert (status.name, status.hardware_id) == ('tdrive/regime', 'tdrive')
+        assert status.message == expected.regime.value
+        values = values_of(status)
+        assert list(values) == ['stage', 'confidence', *expected.features]
+        assert int(values['stage']) == expected.stage
+        assert float(values['confidence']) == expected.confidence
+        assert level(status) == (WARN if expected.confidence < 0.6 else OK)
+        for key, value in expected.features.items():
+            assert float(values[key]) == value, key  # repr: reads back exactly
+
+
+def test_detector_classifies_every_sample_with_its_stamp(graph):
+    graph.detector()
+    shuffled = ('preload', 'embedment', 'wheel', 'arm', 'axial')  # by name, not by index
+    unloaded = phase(0, 40)
+    static = phase(40, 40, preload=30.0)
+    rolling = phase(80, 60, v=0.01, omega=0.01 / R, preload=30.0, order=shuffled)
+    slip = phase(140, 60, omega=0.2 / R, preload=30.0)   # the wheel spins, the tube stands
+    samples = unloaded + static + rolling + slip
+    graph.send(samples, graph.regimes)
+    # a sentinel: anything extra for the samples above would have arrived before its answer
+    sentinel = phase(200, 1, omega=0.2 / R, preload=30.0)
+    graph.send(sentinel, graph.regimes)
+    assert len(graph.regimes) == len(samples) + 1, 'exactly one regime per sample'
+    check_regime_messages(graph.regimes, samples + sentinel)
+
+    def last(of: list[Sample]) -> tuple[str, str]:
+        msg = graph.regimes[samples.index(of[-1])]
+        return msg.status[0].message, values_of(msg.status[0])['stage']
+
+    # the clear-cut cases, by name and paper stage
+    assert last(unloaded) == ('unloaded', '1')
+    assert last(static) == ('static', '2')
+    assert last(rolling) == ('steady_rolling', '4')
+    assert last(slip) == ('sliding', '3')
+
+
+def test_detector_skips_malformed_samples_and_reports_them(graph):
+    node = graph.detector()
+    good = phase(0, 30, v=0.01, omega=0.01 / R, preload=30.0)
+    no_preload = Sample(good[9].stamp_ns + 1, preload=30.0, order=('axial', 'wheel', 'arm', 'embedment'))
+    nan_wheel = Sample(good[14].stamp_ns + 1, omega=math.nan, preload=30.0)
+    short = Sample(good[19].stamp_ns + 1, preload=30.0).msg()
+    short.effort = list(short.effort)[:4]   # five names, four efforts: the preload has none
+    inf_preload = Sample(good[24].stamp_ns + 1, preload=math.inf)
+    twice = Sample(good[27].stamp_ns + 1, preload=30.0).msg()
+    twice.name = ['axial', 'wheel', 'arm', 'embedment', 'axial']
+
+    def publish(item) -> None:
+        graph.sensors_pub.publish(item if isinstance(item, JointState) else item.msg())
+
+    sequence = (good[:10] + [no_preload] + good[10:15] + [nan_wheel] + good[15:20] + [short] + good[20:25]
+                + [inf_preload] + good[25:28] + [twice] + good[28:])
+    for i in range(0, len(sequence), CHUNK):
+        for item in sequence[i:i + CHUNK]:
+            publish(item)
+        answered = sum(1 for item in sequence[:i + CHUNK] if item in good)
+        graph.spin_until(lambda: len(graph.regimes) >= answered, f'{answered} regimes')
+    graph.send(phase(30, 1, v=0.01, omega=0.01 / R, preload=30.0), graph.regimes)  # sentinel
+    # no regime for the malformed samples, and the detector's state is untouched by them
+    check_regime_messages(graph.regimes, good + phase(30, 1, v=0.01, omega=0.01 / R, preload=30.0))
+    assert (node.skipped, node.classified) == (5, 31)
+
+    first = graph.diagnostic(DETECTOR_STATUS, lambda s: values_of(s)['skipped'] == '1',
+                             'the first skip reported at once')
+    assert level(first) == WARN and "no joint 'preload'" in first.message
+    final = graph.diagnostic(DETECTOR_STATUS, lambda s: values_of(s)['skipped'] == '5', 'all 5 skips reported')
+    assert level(final) >= WARN
+    assert 'named more than once' in values_of(final)['last_skip']
+    assert values_of(final)['classified'] == '31'
+    reasons = {values_of(s)['last_skip'] for m in graph.diagnostics for s in m.status if s.name == DETECTOR_STATUS}
+    assert any("no joint 'preload'" in r for r in reasons)
+
+    # input stale on the wall clock once samples stop (stale_timeout 0.1 s), and back with the next
+    stale = graph.diagnostic(DETECTOR_STATUS, lambda s: values_of(s)['stale'] == 'true' and
+                             values_of(s)['received'] == '36', 'stale input reported')
+    assert level(stale) == ERROR and 'stale' in stale.message
+    graph.send(phase(31, 1, v=0.01, omega=0.01 / R, preload=30.0), graph.regimes)
+    back = graph.diagnostic(DETECTOR_STATUS, lambda s: values_of(s)['stale'] == 'false' and
+                            values_of(s)['received'] == '37', 'input back, reported at once')
+    assert level(back) != ERROR
+
+
+def test_detector_reports_an_incompatible_sensor_publisher(graph):
+    graph.detector()
+    best_effort = graph.probe.create_publisher(JointState, 'tdrive/sensors',
+                                               QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    status = graph.diagnostic(DETECTOR_STATUS, lambda s: values_of(s)['incompatible_qos'] != '0',
+                              'the QoS mismatch reported')
+    assert level(status) >= WARN and 'incompatible QoS' in status.message
+    graph.probe.destroy_publisher(best_effort)
+
+
+# --- the preload controller ---------------------------------------------------------------------------
+
+def check_thrusts(received: list[WrenchStamped], samples: list[Sample], expected: list[float], thrust_max: float):
+    assert [stamp_ns(m.header.stamp) for m in received] == [s.stamp_ns for s in samples]
+    for msg, want in zip(received, expected):
+        assert msg.header.frame_id == 'tdrive_preload'
+        force, torque = msg.wrench.force, msg.wrench.torque
+        assert math.isfinite(force.x) and 0.0 <= force.x <= thrust_max
+        assert (force.y, force.z, torque.x, torque.y, torque.z) == (0.0,) * 5
+        assert force.x == want
+
+
+def test_controller_answers_every_sample_with_the_regime_of_its_stamp(graph):
+    node = graph.controller()
+    samples = phase(0, 60, preload=0.0)   # static, loaded by nothing yet: preload below target
+    graph.send_regimes(node, [(s.stamp_ns, Regime.STATIC) for s in samples])
+    graph.send(samples, graph.thrusts)
+
+    reference = PreloadController(ControllerParams())
+    expected = [reference.update(s.control_input(Regime.STATIC)).thrust for s in samples]
+    check_thrusts(graph.thrusts, samples, expected, ControllerParams().thrust_max)
+    thrusts = [m.wrench.force.x for m in graph.thrusts]
+    assert all(b > a for a, b in zip(thrusts, thrusts[1:])), 'thrust rises while the preload is below target'
+    assert node.regime_matched == len(samples) and node.regime_latest == 0
+
+    # Samples whose regime has not arrived: the latest regime at or before their stamp is used
+    # (unloaded here, not the newer 'sliding' published for a later stamp), and counted.
+    later = phase(60, 10, preload=0.0)
+    graph.send_regimes(node, [(later[0].stamp_ns - 500_000, Regime.UNLOADED),
+                              (later[-1].stamp_ns + 10 * PERIOD_NS, Regime.SLIDING)])
+    graph.send(later, graph.thrusts)
+    expected += [reference.update(s.control_input(Regime.UNLOADED)).thrust for s in later]
+    check_thrusts(graph.thrusts, samples + later, expected, ControllerParams().thrust_max)
+    assert node.regime_latest == len(later)
+    status = graph.diagnostic(CONTROLLER_STATUS, lambda s: values_of(s)['regime_latest'] == '10',
+                              'the fallback counted on /diagnostics')
+    assert values_of(status)['regime_matched'] == '60'
+
+
+def test_controller_holds_the_last_thrust_on_bad_input_and_reports_it(graph):
+    node = graph.controller(feed_regimes=False)   # no detector: controls as 'unloaded' (engaging)
+    samples = phase(0, 10, preload=5.0)
+    graph.send(samples, graph.thrusts)
+    held = graph.thrusts[-1].wrench.force.x
+    assert held > 0.0
+
+    # a NaN preload: the held thrust, published for that very sample, reported with the reason
+    nan = Sample(samples[-1].stamp_ns + PERIOD_NS, preload=math.nan)
+    graph.send([nan], graph.thrusts)
+    assert stamp_ns(graph.thrusts[-1].header.stamp) == nan.stamp_ns
+    assert graph.thrusts[-1].wrench.force.x == held
+    status = graph.diagnostic(CONTROLLER_STATUS, lambda s: 'held' in s.message, 'the hold reported')
+    assert level(status) == WARN and 'non-finite' in status.message
+    inputs = graph.diagnostic(CONTROLLER_INPUT, lambda s: values_of(s)['bad_samples'] == '1', 'the bad sample')
+    assert level(inputs) >= WARN and 'preload effort is nan' in inputs.message
+
+    # a sample without the arm joint, and an arm angle the model cannot invert (alpha < 0: the pure
+    # controller raises ValueError): both held, never a crash or a NaN
+    no_arm = Sample(nan.stamp_ns + PERIOD_NS, preload=5.0, order=('axial', 'wheel', 'embedment', 'preload'))
+    bad_arm = Sample(no_arm.stamp_ns + PERIOD_NS, preload=5.0, arm=0.2)
+    graph.send([no_arm, bad_arm], graph.thrusts)
+    assert [m.wrench.force.x for m in graph.thrusts[-2:]] == [held, held]
+    error = graph.diagnostic(CONTROLLER_STATUS, lambda s: 'controller error' in s.message, 'the error reported')
+    assert level(error) == ERROR
+
+    # good input again: control resumes where the pure controller, fed the same, is
+    resumed = Sample(bad_arm.stamp_ns + PERIOD_NS, preload=15.0)
+    graph.send([resumed], graph.thrusts)
+    assert not node.last_command.status.startswith('held')
+    reference = PreloadController(ControllerParams())
+    expected = []
+    for sample in samples + [nan, no_arm, bad_arm, resumed]:
+        regime_input = sample.control_input(Regime.UNLOADED)
+        if sample is no_arm:
+            regime_input = dataclasses.replace(regime_input, arm_angle=math.nan)
+        try:
+            expected.append(reference.update(regime_input).thrust)
+        except ValueError:
+            expected.append(reference.thrust)
+    check_thrusts(graph.thrusts, samples + [nan, no_arm, bad_arm, resumed], expected, 120.0)
+    assert expected[-1] != held
+
+    # a stale reading, in ROS time (sim time from /clock): held, ERROR
+    clock = Clock()
+    clock.clock = Time(sec=100)
+    graph.clock_pub.publish(clock)
+    graph.spin_until(lambda: node.get_clock().now().nanoseconds >= 100 * 1_000_000_000, 'sim time 100 s')
+    thrust = graph.thrusts[-1].wrench.force.x
+    old = Sample(resumed.stamp_ns + PERIOD_NS, preload=5.0)
+    graph.send([old], graph.thrusts)
+    assert graph.thrusts[-1].wrench.force.x == thrust
+    assert node.last_command.status.startswith('held: stale reading')
+    stale = graph.diagnostic(CONTROLLER_STATUS, lambda s: 'stale reading' in s.message, 'the stale reading')
+    assert level(stale) == ERROR
+
+    # no samples for stale_timeout (0.05 s) of wall time: the watchdog reports stale input
+    watchdog = graph.diagnostic(CONTROLLER_INPUT, lambda s: values_of(s)['stale'] == 'true', 'the watchdog')
+    assert level(watchdog) == ERROR
+    assert len(graph.thrusts) == 15, 'one command per sample, bad ones included'
+
+
+# --- parameters ---------------------------------------------------------------------------------------
+
+def test_parameters_are_declared_with_their_descriptors(graph):
+    detector, controller = graph.detector(), graph.controller(feed_regimes=False)
+    for node, classes in ((detector, (DetectorParams, DetectorNodeParams)), (controller, (ControllerParams,))):
+        for cls in classes:
+            for name, decl in declarations(cls).items():
+                descriptor = node.describe_parameter(name)
+                assert descriptor.type == ParameterType.PARAMETER_DOUBLE, name
+                assert not descriptor.dynamic_typing and not descriptor.read_only, name
+                assert len(descriptor.floating_point_range) == 1, name
+                span = descriptor.floating_point_range[0]
+                assert (span.from_value, span.to_value) == (decl.low, decl.high), name
+                assert decl.doc in descriptor.description and decl.describe_range() in descriptor.description
+                assert node.get_parameter(name).value == decl.default, name
+    # and through the service, as `ros2 param describe` sees it
+    described = graph.call(detector, DescribeParameters, 'describe_parameters',
+                           DescribeParameters.Request(names=['contact_on'])).descriptors[0]
+    assert 'preload above which the wheel is loaded [N]' in described.description
+    assert described.floating_point_range[0].to_value == 1e3
+
+
+def test_parameter_out_of_range_is_rejected_with_its_reason_and_the_old_value_kept(graph):
+    detector, controller = graph.detector(), graph.controller(feed_regimes=False)
+    cases = [
+        (detector, 'contact_on', -1.0, 'contact_on: must be in [0, 1000] N'),
+        (detector, 'contact_off', 0.9, 'contact_off: must not exceed contact_on'),   # check(): cross-field
+        (detector, 'filter_time', 'fast', 'filter_time: must be a number'),
+        (detector, 'stale_timeout', 0.0, 'stale_timeout: must be in'),
+        (controller, 'feedback_gain', 1000.0, 'feedback_gain: must be in [0, 100]'),
+        (controller, 'slip_boost', 2.0, 'slip_boost: must not exceed slip_boost_max'),
+        (controller, 'thrust_max', -5, 'thrust_max: must be in'),
+    ]
+    for node, name, value, reason in cases:
+        before = node.get_parameter(name).value
+        result = graph.set_parameter(node, name, value)
+        assert not result.successful, (name, value)
+        assert result.reason.startswith(reason), result.reason
+        assert '\n' not in result.reason
+        assert node.get_parameter(name).value == before
+        assert graph.get_parameter(node, name).double_value == before
+    assert detector.detector.params == DetectorParams()
+    assert controller.controller.params == ControllerParams()
+
+    # an integer for a double is accepted and stored as a double
+    result = graph.set_parameter(detector, 'filter_time', 0)
+    assert result.successful, result.reason
+    stored = graph.get_parameter(detector, 'filter_time')
+    assert (stored.type, stored.double_value) == (ParameterType.PARAMETER_DOUBLE, 0.0)
+    assert detector.detector.params.filter_time == 0.0
+
+
+def test_bad_start_up_parameters_raise_a_one_line_reason(graph):
+    with pytest.raises(ParameterError, match=r'^dwell_time: must be in \[0, 1\] s, got 5\.0$'):
+        StageDetectorNode(namespace=graph.namespace, context=graph.context,
+                          parameter_overrides=[Parameter('dwell_time', value=5.0)])
+    with pytest.raises(ParameterError, match=r'^slip_boost: must not exceed slip_boost_max'):
+        PreloadControllerNode(namespace=graph.namespace, context=graph.context,
+                              parameter_overrides=[Parameter('slip_boost', value=5.0)])
+    node = graph.detector(dwell_time=0, stale_timeout=2)   # integers for doubles: accepted
+    assert node.get_parameter('dwell_time').type_ == Parameter.Type.DOUBLE
+    assert (node.detector.params.dwell_time, node.stale_timeout) == (0.0, 2.0)
+
+
+def test_a_gain_change_takes_effect_at_run_time_and_the_controller_keeps_its_state(graph):
+    node = graph.controller(thrust_rate_max=1000000)   # int for a double; the rate limit out of the way
+    params = ControllerParams(thrust_rate_max=1e6)
+    before, after = phase(0, 30, preload=20.0), phase(30, 30, preload=20.0)
+    graph.send_regimes(node, [(s.stamp_ns, Regime.STATIC) for s in before + after])
+    graph.send(before, graph.thrusts)
+    result = graph.set_parameter(node, 'feedback_gain', 3)   # int for a double
+    assert result.successful, result.reason
+    graph.send(after, graph.thrusts)
+
+    changed = PreloadController(params)
+    expected = [changed.update(s.control_input(Regime.STATIC)).thrust for s in before]
+    changed.set_params(dataclasses.replace(params, feedback_gain=3.0))
+    expected += [changed.update(s.control_input(Regime.STATIC)).thrust for s in after]
+    check_thrusts(graph.thrusts, before + after, expected, params.thrust_max)
+
+    unchanged = PreloadController(params)
+    no_change = [unchanged.update(s.control_input(Regime.STATIC)).thrust for s in before + after]
+    restarted = PreloadController(dataclasses.replace(params, feedback_gain=3.0))
+    fresh = [restarted.update(s.control_input(Regime.STATIC)).thrust for s in after]
+    received = [m.wrench.force.x for m in graph.thrusts[len(before):]]
+    assert received != no_change[len(before):], 'the new gain shows in the output'
+    assert received != fresh, 'the controller went on with its state (integral, thrust, last stamp)'
+
+
+def test_a_threshold_change_takes_effect_in_the_detector_at_run_time(graph):
+    node = graph.detector()
+    # the preload steps from 30 N to 35 N with the change: the filtered features show whether the
+    # detector went on with its state or started afresh
+    before, after = phase(0, 20, preload=30.0), phase(20, 20, preload=35.0)
+    graph.send(before, graph.regimes)
+    assert graph.regimes[-1].status[0].message == 'static'
+    assert graph.set_parameter(node, 'contact_on', 50.0).successful
+    assert graph.set_parameter(node, 'contact_off', 40.0).successful   # 35 N is now below contact
+    graph.send(after, graph.regimes)
+
+    reference = StageDetector(DetectorParams())
+    expected = [reference.update(s.reading()) for s in before]
+    reference.params = dataclasses.replace(reference.params, contact_on=50.0, contact_off=40.0)
+    expected += [reference.update(s.reading()) for s in after]
+    check_regime_messages_against(graph.regimes, before + after, expected)
+    assert graph.regimes[-1].status[0].message == 'unloaded'
+    afresh = StageDetector(reference.params)
+    restarted = [afresh.update(s.reading()).features['preload'] for s in after]
+    assert [float(values_of(m.status[0])['preload']) for m in graph.regimes[len(before):]] != restarted
+
+
+def test_with_params_rebuilds_only_what_the_detector_derives():
+    blank = object.__new__(StageDetector)
+    blank.reset()
+    assert set(vars(StageDetector())) - set(vars(blank)) == DETECTOR_DERIVED
+    old = StageDetector()
+    for i in range(5):
+        old.update(Reading(i * 1e-3, 0.01, 0.4, 0.5, 0.003, 30.0))
+    new = with_params(old, DetectorParams(wheel_radius=0.03), DETECTOR_DERIVED)
+    assert new.contact.radius == 0.03 and new.params.wheel_radius == 0.03
+    assert all(getattr(new, k) is v for k, v in vars(old).items() if k not in DETECTOR_DERIVED)
+
+
+# --- the executables ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('module', [stage_detector, preload_controller])
+def test_main_help_and_bad_parameters(module, capsys, monkeypatch, ros_domain_id):
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(ros_domain_id))
+    name = module.NODE_NAME
+    with pytest.raises(SystemExit) as exit_info:
+        module.main([name, '--help', '--ros-args', '-p', 'use_sim_time:=true'])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.startswith(f'usage: {name}')
+
+    bad = 'contact_on:=-1' if module is stage_detector else 'feedback_gain:=1000.0'
+    assert module.main([name, '--ros-args', '-p', bad]) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'Traceback' not in err, err
+    assert err.startswith(f'{name}: {bad.split(":=")[0]}: must be in'), err
+    assert not rclpy.ok(), 'the default context is shut down again'
+
+
+def test_main_spins_and_stops_on_an_external_shutdown(monkeypatch, ros_domain_id):
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(ros_domain_id))
+    namespace = f'/control_test_main_{ros_domain_id}_{os.getpid()}'
+    outcome: list = []
+    # A daemon: should main() never spin properly, the test fails instead of hanging on it (a
+    # shutdown from another thread hangs an EventsExecutor that is in a plain spin()).
+    runner = threading.Thread(target=lambda: outcome.append(stage_detector.main(
+        ['stage_detector', '--ros-args', '-r', f'__ns:={namespace}'])), name='main', daemon=True)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    watcher = Node('watcher', namespace=namespace, context=context)
+    diagnostics: list = []
+    watcher.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+    executor = make_executor(context)
+    executor.add_node(watcher)
+    spinning = False
+    try:
+        runner.start()
+        deadline = time.monotonic() + WAIT_S
+        # the periodic /diagnostics (a timer) proves the node spins with its timers alive
+        while not any(s.name == DETECTOR_STATUS for m in diagnostics for s in m.status):
+            assert time.monotonic() < deadline, 'no /diagnostics from the running node: its timers do not fire'
+            executor.spin_once(timeout_sec=0.05)
+        spinning = True
+        rclpy.shutdown()   # the default context main() runs on, as a signal handler would
+        runner.join(WAIT_S)
+        assert not runner.is_alive(), 'main() did not return after the shutdown'
+        assert outcome == [0]
+    finally:
+        if runner.is_alive() and spinning:
+            rclpy.try_shutdown()
+            runner.join(5)
+        executor.shutdown()
+        watcher.destroy_node()
+        rclpy.shutdown(context=context)
+        context.destroy()
