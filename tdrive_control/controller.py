@@ -244,7 +244,8 @@ class PreloadController:
             return self.hold(sample.stamp, 'non-finite reading')
         if now is not None and now - sample.stamp > p.stale_timeout:
             return self.hold(sample.stamp, f'stale reading ({now - sample.stamp:.3f} s old)')
-        dt = 0.0 if self.last_stamp is None else max(sample.stamp - self.last_stamp, 0.0)
+        first = self.last_stamp is None
+        dt = 0.0 if first else max(sample.stamp - self.last_stamp, 0.0)
         self.last_stamp = sample.stamp
         speed = sample.axial_velocity
         beta, gamma = self._track(sample, dt)
@@ -254,6 +255,8 @@ class PreloadController:
             feedforward = self.thrust_for(target, sample.arm_angle, law, speed, beta, gamma)
         except InfeasibleEquilibrium as error:
             return self.hold(sample.stamp, f'infeasible equilibrium: {error}')
+        except ValueError as error:  # the arm angle puts alpha outside the model's [0, 90) deg
+            return self.hold(sample.stamp, f'outside the model: {error}')
         error = target - sample.preload
         if sample.regime is not Regime.UNLOADED:
             self.integral += error * dt / p.integral_time
@@ -261,10 +264,11 @@ class PreloadController:
             self.integral = 0.0
         wanted = feedforward + p.feedback_gain * (error + self.integral)
         step = p.thrust_rate_max * dt
-        limited = min(max(wanted, self.thrust - step), self.thrust + step) if dt > 0.0 else wanted
+        # the rate limit holds from the second sample on (a repeated stamp allows no change at all)
+        limited = wanted if first else min(max(wanted, self.thrust - step), self.thrust + step)
         command = min(max(limited, 0.0), p.thrust_max)
-        if command != wanted and not note:
-            note = 'limited: thrust rate or range'
+        if command != wanted:
+            note = note or 'limited: thrust rate or range'
             # anti-windup: do not integrate an error the actuator cannot act on
             self.integral -= error * dt / p.integral_time
         self.thrust = command

@@ -420,13 +420,13 @@ def test_controller_holds_the_last_thrust_on_bad_input_and_reports_it(graph):
     assert level(inputs) >= WARN and 'preload effort is nan' in inputs.message
 
     # a sample without the arm joint, and an arm angle the model cannot invert (alpha < 0: the pure
-    # controller raises ValueError): both held, never a crash or a NaN
+    # controller holds with the reason): both held, never a crash or a NaN
     no_arm = Sample(nan.stamp_ns + PERIOD_NS, preload=5.0, order=('axial', 'wheel', 'embedment', 'preload'))
     bad_arm = Sample(no_arm.stamp_ns + PERIOD_NS, preload=5.0, arm=0.2)
     graph.send([no_arm, bad_arm], graph.thrusts)
     assert [m.wrench.force.x for m in graph.thrusts[-2:]] == [held, held]
-    error = graph.diagnostic(CONTROLLER_STATUS, lambda s: 'controller error' in s.message, 'the error reported')
-    assert level(error) == ERROR
+    outside = graph.diagnostic(CONTROLLER_STATUS, lambda s: 'outside the model' in s.message, 'the hold reported')
+    assert level(outside) >= WARN and 'alpha' in outside.message
 
     # good input again: control resumes where the pure controller, fed the same, is
     resumed = Sample(bad_arm.stamp_ns + PERIOD_NS, preload=15.0)

@@ -1,0 +1,144 @@
+"""The preload control law (pure): targets from the model, the inverse equilibrium, limits, safety."""
+import dataclasses
+import math
+
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from tdrive_control.controller import ControlInput, ControllerParams, PreloadController
+from tdrive_control.model.equilibrium import radial_preload
+from tdrive_control.model.regimes import Regime
+
+NOMINAL_ARM = ControllerParams().arm_angle_nominal + 0.02
+
+
+def sample(t, regime=Regime.STEADY_ROLLING, preload=30.0, x=0.0, v=5.5e-3, arm=NOMINAL_ARM, d=3e-3):
+    return ControlInput(t, regime, x, v, arm, d, preload)
+
+
+def test_steady_target_carries_the_demand_with_the_margin():
+    c = PreloadController()
+    target, _ = c.preload_target(Regime.STEADY_ROLLING, 5.5e-3, 0.0)
+    demand = c.demand(target, 5.5e-3)
+    available = c.mu(Regime.STEADY_ROLLING, target, 5.5e-3) * target
+    assert available == pytest.approx(c.params.traction_margin * demand, rel=1e-5)
+
+
+def test_a_step_needs_more_preload_than_a_flat_and_a_steeper_reaction_more_still():
+    c = PreloadController()
+    flat, _ = c.preload_target(Regime.STEADY_ROLLING, 5.5e-3, 0.0)
+    gentle, _ = c.preload_target(Regime.TRANSITIONAL_ROLLING, 5.5e-3, math.radians(4.0))
+    steep, _ = c.preload_target(Regime.TRANSITIONAL_ROLLING, 5.5e-3, math.radians(12.0))
+    assert flat < gentle < steep
+
+
+def test_jam_limit_caps_the_step_target_by_the_drive_torque():
+    params = dataclasses.replace(ControllerParams(), motor_torque_max=0.7)
+    c = PreloadController(params)
+    beta = math.radians(14.0)
+    target, note = c.preload_target(Regime.TRANSITIONAL_ROLLING, 5.5e-3, beta)
+    assert note.startswith('limited: drive torque')
+    torque = (c.demand(target, 5.5e-3) + target * math.sin(beta)) / math.cos(beta) * params.wheel_radius
+    assert torque == pytest.approx(params.motor_torque_max / params.jam_margin, rel=1e-6)
+
+
+def test_demand_falls_by_the_stage_load_ratio_after_each_transition():
+    c = PreloadController()
+    before = c.demand(30.0, 0.0)
+    c.update(sample(0.000, Regime.TRANSITIONAL_ROLLING))
+    c.update(sample(0.001, Regime.STEADY_ROLLING))
+    assert c.stage_index == 1
+    p = c.params
+    assert before - c.demand(30.0, 0.0) == pytest.approx(p.load * p.load_share * (1 - p.stage_load_ratio))
+
+
+def test_the_feedforward_thrust_gives_the_target_through_the_models_equilibrium():
+    c = PreloadController(dataclasses.replace(ControllerParams(), feedback_gain=0.0))
+    out = c.update(sample(0.0, preload=float('nan')))
+    assert out.status.startswith('held')
+    out = c.update(sample(0.001))
+    p = c.params
+    alpha = p.thrust_angle + NOMINAL_ARM - p.arm_angle_nominal
+    hub = c.pivot_height + p.arm_length * math.sin(NOMINAL_ARM)
+    f_t = p.return_preload + p.return_stiffness * (hub - p.hub_retracted)
+    mobilised = c.demand(out.preload_target, 5.5e-3) / out.preload_target
+    back = radial_preload(thrust=out.thrust, alpha=alpha, mu=mobilised, f_t=f_t, f_gz=p.arm_mass * p.gravity)
+    assert back == pytest.approx(out.preload_target, rel=1e-9)
+
+
+def test_non_finite_and_stale_readings_hold_the_last_thrust():
+    c = PreloadController()
+    first = c.update(sample(0.0)).thrust
+    for bad in (sample(0.001, preload=float('nan')), sample(0.001, v=float('inf'))):
+        out = c.update(bad)
+        assert out.thrust == first and out.status.startswith('held: non-finite')
+    stale = c.update(sample(0.002), now=0.002 + 2 * c.params.stale_timeout)
+    assert stale.thrust == first and stale.status.startswith('held: stale')
+
+
+def test_an_arm_angle_outside_the_model_holds_instead_of_raising():
+    c = PreloadController()
+    first = c.update(sample(0.0)).thrust
+    out = c.update(sample(0.001, arm=0.2))  # alpha = 15 deg + 0.2 rad - 30 deg < 0
+    assert out.thrust == first and 'alpha' in out.status
+
+
+def test_rate_limit_holds_for_a_repeated_stamp():
+    c = PreloadController()
+    c.update(sample(0.0, preload=30.0))
+    before = c.thrust
+    out = c.update(sample(0.0, preload=0.0))  # same stamp, a large error: no time to change
+    assert out.thrust == before
+
+
+def test_integral_does_not_wind_up_while_the_thrust_is_pinned():
+    c = PreloadController()
+    for k in range(500):  # the rate limit reaches thrust_max within 0.3 s; the error stays
+        c.update(sample(k * 1e-3, preload=1.0, d=1e-3))
+    pinned = c.integral
+    for k in range(500, 700):
+        c.update(sample(k * 1e-3, preload=1.0, d=1e-3))
+    assert c.thrust == c.params.thrust_max
+    assert abs(c.integral - pinned) < 1e-9
+
+
+def test_a_slip_after_rolling_raises_every_target_and_it_relaxes_back():
+    c = PreloadController()
+    c.update(sample(0.000))
+    base = c.update(sample(0.001)).preload_target
+    c.update(sample(0.002, Regime.SLIDING))
+    assert c.boost == pytest.approx(c.params.slip_boost)
+    boosted = c.update(sample(0.003)).preload_target
+    assert boosted == pytest.approx(base * c.params.slip_boost, rel=1e-4)  # less 1 ms of relaxation
+    c.update(sample(0.003 + 5 * c.params.slip_boost_decay))
+    assert c.boost < 1.0 + 0.01 * (c.params.slip_boost - 1.0)
+
+
+def test_break_away_is_not_a_slip():
+    c = PreloadController()
+    c.update(sample(0.0, Regime.STATIC, v=0.0))
+    c.update(sample(0.001, Regime.SLIDING))
+    assert c.boost == 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(regime=st.sampled_from(list(Regime)), preload=st.floats(-100.0, 500.0), speed=st.floats(-1.0, 1.0),
+       arm=st.floats(0.3, 1.2), embedment=st.floats(-0.01, 0.05), x=st.floats(-1.0, 1.0))
+def test_every_command_is_finite_and_within_the_thrust_range(regime, preload, speed, arm, embedment, x):
+    c = PreloadController()
+    for k in range(3):
+        out = c.update(ControlInput(k * 1e-3, regime, x, speed, arm, embedment, preload))
+        assert math.isfinite(out.thrust) and 0.0 <= out.thrust <= c.params.thrust_max
+
+
+def test_run_time_parameter_change_keeps_the_loop_state():
+    c = PreloadController()
+    for k in range(5):
+        c.update(sample(k * 1e-3))
+    thrust, integral = c.thrust, c.integral
+    c.set_params(dataclasses.replace(c.params, traction_margin=3.0))
+    assert (c.thrust, c.integral) == (thrust, integral)
+    higher, _ = c.preload_target(Regime.STEADY_ROLLING, 5.5e-3, 0.0)
+    c.set_params(dataclasses.replace(c.params, traction_margin=2.0))
+    lower, _ = c.preload_target(Regime.STEADY_ROLLING, 5.5e-3, 0.0)
+    assert higher > lower  # the remembered roots were dropped with the old parameters
