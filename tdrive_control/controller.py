@@ -172,9 +172,12 @@ class PreloadController:
             target = max(target, p.engage_preload)
         target = min(target * self.boost, high)
         if transitional and beta > 0.0:
-            torque_room = (p.motor_torque_max / p.wheel_radius / p.jam_margin * math.cos(beta)
-                           - self.demand(target, speed))
-            jam_limit = torque_room / math.sin(beta)
+            # the drive must roll the wheel over the step: (D(F) + F sin b) / cos b <= torque / R / jam_margin,
+            # with D(F) = D0 + rho F linear in the preload (rho: the rolling resistance of eq. 40)
+            base = self.demand(0.0, speed)
+            rho = self.demand(1.0, speed) - base
+            torque_room = p.motor_torque_max / p.wheel_radius / p.jam_margin * math.cos(beta) - base
+            jam_limit = torque_room / (math.sin(beta) + rho)
             if target > jam_limit:
                 target, note = max(jam_limit, p.preload_min), 'limited: drive torque (jam) at the step'
         return target, note

@@ -92,7 +92,7 @@ def test_rate_limit_holds_for_a_repeated_stamp():
 
 
 def test_integral_does_not_wind_up_while_the_thrust_is_pinned():
-    c = PreloadController()
+    c = PreloadController(dataclasses.replace(ControllerParams(), thrust_max=30.0))
     for k in range(500):  # the rate limit reaches thrust_max within 0.3 s; the error stays
         c.update(sample(k * 1e-3, preload=1.0, d=1e-3))
     pinned = c.integral
