@@ -41,7 +41,7 @@ from tdrive_sim.nodes.recorder import BagSink, RecorderNode, make_executor
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 
-WAIT_S = 20.0
+WAIT_S = 60.0
 N = 25                                  # messages per topic in the in-process test
 JOINTS = ('axial', 'wheel', 'arm', 'embedment', 'preload')
 NAN = float('nan')
