@@ -85,6 +85,9 @@ class ControllerParams:
     integral_time: float = param(0.2, 's', 1e-3, 100.0, 'integral time of the preload correction')
     thrust_rate_max: float = param(400.0, 'N/s', 1.0, 1e6, 'largest rate of change of the command')
     stale_timeout: float = param(0.05, 's', 1e-3, 10.0, 'a reading older than this is stale')
+    regime_wait: float = param(0.0, 's', 0.0, 1.0,
+                               "node: wait up to this long (wall time) for the regime of a sample's own stamp "
+                               'before using the latest one (0: never wait; lockstep runs wait, to be deterministic)')
 
     def check(self) -> None:
         if self.slip_boost > self.slip_boost_max:

@@ -70,6 +70,8 @@ def run(args: argparse.Namespace) -> int:
         section = document.setdefault(node, {'ros__parameters': {}})['ros__parameters']
         section['use_sim_time'] = bool(scene.run.publish_clock)
     document['recorder']['ros__parameters']['bag'] = str(bag.resolve())
+    if scene.run.lockstep:  # deterministic: every command from its own sample's regime
+        document['preload_controller']['ros__parameters'].setdefault('regime_wait', 0.1)
     params_file = run_dir / 'params.yaml'
     params_file.write_text(yaml.safe_dump(document, sort_keys=False))
 

@@ -36,6 +36,9 @@ Regimes are kept in a stamp-keyed buffer (`REGIME_BUFFER` entries, by exact inte
 stamp). A sample is processed the moment it arrives, with the regime of its own stamp when that
 has arrived, else with the latest regime at or before its stamp (else the newest one), and the
 fallback is counted (``regime_matched`` / ``regime_latest`` / ``regime_none`` on /diagnostics).
+With ``regime_wait > 0`` a sample whose regime has not arrived waits for it (at most regime_wait of
+wall time, then the fallback): each command then depends only on its own sample and regime, which
+makes a lockstep run deterministic (`tdrive run --lockstep` sets it).
 Before any regime has arrived the controller runs with ``unloaded`` (the detector's own initial
 state: the controller then engages at ``engage_preload``) and says so (WARN).
 
@@ -81,6 +84,7 @@ from collections import OrderedDict
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
+import rclpy.clock
 from rclpy.event_handler import PublisherEventCallbacks
 from sensor_msgs.msg import JointState
 
@@ -122,6 +126,10 @@ class PreloadControllerNode(ControlNode):
         self.bad_regimes = 0
         self.regime_matched = self.regime_latest = self.regime_none = 0
         self._regime_used = DEFAULT_REGIME
+        self._pending: OrderedDict[int, tuple[JointState, int]] = OrderedDict()
+        """Samples waiting for the regime of their own stamp (regime_wait > 0), with their arrival (ns)."""
+        self._steady_clock = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
+        self._pending_timer = self.create_timer(0.005, self._flush_pending, clock=self._steady_clock)
         self._regime_age = math.nan  # sample stamp - stamp of the regime used (s)
 
         # commands
@@ -179,6 +187,9 @@ class PreloadControllerNode(ControlNode):
         if len(regimes) > REGIME_BUFFER:
             regimes.popitem(last=False)
         self.regimes_received += 1
+        waiting = self._pending.pop(key, None)
+        if waiting is not None:
+            self._answer(waiting[0])
 
     def _regime_for(self, key: int) -> Regime:
         """The regime of stamp `key`, else the latest at or before it, else the newest, else the default."""
@@ -205,6 +216,24 @@ class PreloadControllerNode(ControlNode):
 
     def _on_sensors(self, msg: JointState) -> None:
         self._note_arrival()
+        key = stamp_ns(msg.header.stamp)
+        if self.controller.params.regime_wait > 0.0 and key not in self._regimes:
+            self._pending[key] = (msg, self._steady_clock.now().nanoseconds)  # answered when its regime comes
+            return
+        self._answer(msg)
+
+    def _flush_pending(self) -> None:
+        """Answer the samples whose regime did not come within regime_wait, with the latest regime."""
+        limit = self._steady_clock.now().nanoseconds - int(self.controller.params.regime_wait * 1e9)
+        while self._pending:
+            key, (msg, arrived) = next(iter(self._pending.items()))
+            if arrived > limit and self.controller.params.regime_wait > 0.0:
+                break
+            del self._pending[key]
+            self._answer(msg)
+
+    def _answer(self, msg: JointState) -> None:
+        """The thrust command answering one sensor sample."""
         values, problem = read_joints(msg, CONTROLLER_NEEDS)
         stamp = msg.header.stamp
         t = stamp_seconds(stamp)
