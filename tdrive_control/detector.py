@@ -1,27 +1,151 @@
 """Friction-regime detection from the prototype's sensors alone (MODEL.md section 2).
 
-Features, each from readings only (first-order low-pass filtered over `filter_time`):
+`StageDetector.update(reading)` classifies every sensor sample into one of the five regimes, with the
+paper's stage number and a confidence. It knows the device's model (the Hertz law with the model's
+E*, the friction laws, the relaxation length, the rubber's Zener constants), never where the steps
+are. `ThresholdClassifier` is the plain alternative it is benchmarked against (`tdrive bench
+detector`, docs/bench/detector.md).
 
-- contact: the measured radial preload F;
-- motion: the rolling speed ``(|Omega R| + |v|) / 2`` from wheel spin and axial speed;
-- gross slip: the contact's creep estimated from the slip history with the model's relaxation-length
-  law, ``dq/dt = (Omega R - v) - v_roll q / sigma``, against the creep at which eq. 32 says the
-  adhesion zone vanishes, ``s_sat = 3 (4 - 3 nu) mu F / (32 G a^2)`` (mu the model's rolling
-  coefficient at the measured preload): the contact slides when |q| / sigma reaches s_sat. The
-  kinematic slip ratio alone would call every spin-up a slide, since the contact's elastic
-  deflection takes up the first slip;
-- the step: the embedment residual ``r = d - c d_flat(F)``, where d_flat(F) is the Hertz depth the
-  model gives for the measured preload on a flat wall and c a ratio learned online while rolling
-  steadily (it absorbs a device whose rubber differs from the model's). On a flat wall r is noise. As
-  the wheel meets a step its load spreads onto the step and the deepest compression falls below the
-  flat-wall value (r < 0); as it rolls over the edge the compression swings above it (r > 0) and
-  decays as the wheel settles on the next stage's wall. A step crossing is that sequence, followed
-  by a state machine: approach (r below -step_enter d_flat), leaving (r above +step_exit d_flat after
-  an approach), done when r falls back below +step_exit d_flat.
+Features
+--------
+Every channel is first low-pass filtered (first order, `filter_time`). The step features (preload,
+embedment and the embedment's rate) are smoothed once more, all three alike (`rate_filter_time`):
+the rate needs it, and the same smoothing on the three keeps them in step, so that a quick preload
+change does not read as a step while the rate lags it. From the filtered readings:
 
-Decisions go through hysteresis (separate on and off thresholds) and a dwell time (a new regime must
-persist before it is published), so the output does not chatter on noise. `ThresholdClassifier`
-is the plain alternative: the same features, raw readings, on-thresholds only, no state.
+contact
+    the measured radial preload F. The wheel is loaded above `contact_on`, unloaded again below
+    `contact_off` (the plant's truth: normal force 0.5 N).
+motion
+    the rolling speed ``v_roll = (|Omega R| + |v|) / 2`` and the axial speed; the wheel moves when
+    either exceeds `moving_on` (back below `moving_off`) - the truth's own definition (0.5 mm/s).
+elastic force (Kelvin-Voigt correction)
+    the rubber is viscoelastic: while the embedment changes, the contact force carries a damping
+    part ``tau_c K(F) d_dot`` (K = dF/dd = 3F/(2d), the Hertz stiffness; tau_c the Kelvin-Voigt time
+    of the rubber's Zener model, (G_0/G_inf - 1) tau). The elastic part is
+    ``F_el = F / (1 + 3/2 tau_c d_dot / d)``, with d_dot the rate of the filtered embedment
+    (smoothed over `rate_filter_time`, because differentiation amplifies the sensor's noise).
+    Without it every preload change the controller makes (loading: 20 mm/s of embedment rate, a
+    30 % force error) reads as a step. tau_c is identified (below), not assumed: the stiff rubber's
+    is 100 times shorter than the model's.
+embedment ratio
+    ``rho = d / (c d_flat(F_el))``: the measured embedment over the depth the model's flat-wall
+    Hertz law gives for the elastic force, with c the device's learned ratio (it absorbs a rubber
+    stiffer or softer than the model's: c = (E*_model / E*_device)^(2/3)). On one flat stretch of
+    wall rho is 1 within the noise (about 0.15 % after the filter at 35 N). Its complement in force,
+    ``share = 1 - rho^(3/2)``, is the part of the force the deepest (flat) contact does not explain:
+    as the wheel meets a step the face takes load, the flat contact carries less than the whole, and
+    ``share`` estimates the share off the flat - the quantity the truth thresholds
+    (`TruthThresholds.step_fraction`, 3 %). Later in the crossing the wheel's deepest compression
+    is at the step's edge and rho rises far above 1 (1.3 to 1.5); as the wheel rolls off the edge,
+    onto the next stage's wall, the contact window is still cut by the edge (less force than a full
+    window of that depth: rho > 1) and rho falls back to 1 as the edge leaves the window.
+creep (relaxation length)
+    the contact's tangential deflection q, estimated from the slip speed ``Omega R - v`` with the
+    model's relaxation-length law, ``dq/dt = s - v_roll q / sigma - |s| q (|q|/q_sat)^4 / q_sat``
+    (s the slip speed less a noise dead band `slip_deadband`), against the deflection at which eq. 32
+    says the adhesion zone vanishes, ``q_sat = sigma s_sat``,
+    ``s_sat = 3 (4 - 3 nu) mu F / (32 G a^2)``. The device's stiffness enters s_sat twice (G, and
+    a^2 = R c d_flat(F)), so it uses the learned E*_device = E*_model c^(-3/2); mu is the model's
+    combined coefficient (eq. 44-46) at the device's contact pressure, moving from the static to the
+    steady-rolling law with the rolling speed (half-way at `still_speed`) and to the sliding law with
+    the slip ratio |s| / v_roll (half-way at `sliding_slip_ratio`): a wheel that turns while the
+    carriage stands has lost its grip. The contact slides when |q| / q_sat reaches `slip_on`. The
+    kinematic slip ratio alone would call every spin-up a slide: the contact's elastic deflection
+    takes up the first slip.
+
+Calibration (learned online, from the readings only)
+----------------------------------------------------
+- While the wheel is loaded and not yet rolling (the preload comes up against the wall at rest), a
+  least-squares fit of ``F = A d^(3/2) + B (3/2) d^(1/2) d_dot`` (ordinary least squares: the load
+  cell's noise is absolute) gives the device's Hertz coefficient A (so c = (k_model / A)^(2/3)) and
+  its damping time tau_c = B / A (on the shipped scenes: c to 0.1 %, tau_c = 0.0995 s for the
+  plant's 0.1 s; 4 ms for the stiff rubber's 1 ms, where the correction hardly matters). tau_c also
+  gives the rubber's relaxation time for the sliding law, tau_c / (G_0/G_inf - 1). The fit is
+  used once its samples span enough embedment (`identification_depth`); without it (a detector
+  started rolling) c starts at 1 and tau_c at the model's value.
+- While rolling steadily, c follows d / d_flat(F_el): freely over the first `calibration_time` of
+  steady rolling (time constant a fifth of it), then only where rho is within `learn_band` of 1 and
+  no step is being crossed (time constant `calibration_time` times 2), so that an approaching step
+  is not learned away. The step state machine is armed only after the free period.
+
+The step state machine
+----------------------
+Only while rolling (the ratio is meaningless at rest or sliding; a standstill inside a step keeps
+the state):
+
+- idle -> approach: ``share`` above `step_share_on` (the truth's 3 %), i.e. rho below 0.980, unless
+  the damping correction exceeds `step_correction_limit` (30 % of the force): a linear Kelvin-Voigt
+  term describes the slow changes of rolling and of the controller's preload (at most 17 % on the
+  training runs), not an impact (a wheel landing back on the wall after losing contact: 0.15 m/s
+  of embedment rate), where the ratio means nothing; and after a loss of contact or a slide, only
+  once the ratio has read a flat wall again (|share| below `step_share_off`), so that a wheel that
+  slid back and lands on the wall is not taken for one meeting a step;
+- approach -> leaving: rho above `step_leave_ratio` (the edge under the wheel);
+- leaving -> idle, one step crossed: rho back below `step_exit_ratio`, 1.12: about where the
+  truth's share falls below 3 % as the wheel rolls off the edge. From the radial-spring geometry at
+  rest that is rho = 1.13 to 1.18, depending on the depth (the window cut by the edge); rolling,
+  the traction leans the force back and adds ``F_x sin(beta)`` to the preload sensor's reading, and
+  the hub's descent over the edge makes the damping correction large (an embedment rate of
+  -1.5 mm/s: 6 % of the force), so the value is taken from the training runs (seeds 1-3, nominal
+  parameters, closed loop): the truth's exits came at rho = 1.119 to 1.130, and 1.12 gave the
+  fewest errors of 1.115 to 1.13 on them (the entry's threshold is the truth's own 3 %).
+- an approach that is not followed by the edge is abandoned (it was not a step): in a step rho
+  passes through 1 on its way to the edge in about 0.1 mm of travel (the radial-spring geometry:
+  rho rises by about 0.13 per mm there); an approach that spends `step_abort_travel` of travel
+  with |share| below `step_share_off` has returned to the flat wall.
+
+Thresholds and why
+------------------
+=========================  ==========  =========================================================
+parameter                  default     why
+=========================  ==========  =========================================================
+filter_time                3 ms        cuts the channels' noise by 2.4 (load cell 0.2 N, wheel rim
+                                       speed 50 um/s); its lag is small in the 20 ms delay budget
+rate_filter_time           15 ms       the embedment rate from the displacement sensor's 2 um
+                                       noise: its damping correction then adds about 0.15 % to rho
+dwell_time                 2 ms        two samples: one outlier never publishes a regime (the
+                                       hysteresis below does the rest)
+contact_on / off           0.8 / 0.4   around the truth's 0.5 N, each at least 4 times the
+                           N           filtered load cell noise (0.08 N) away from its neighbour
+moving_on / off            0.55 / 0.45 the truth's 0.5 mm/s +- 4 times the filtered rolling
+                           mm/s        speed's noise (12 um/s)
+slip_on / off              0.9 / 0.8   the truth's 0.9 of the saturation creep, off 0.1 lower
+slip_deadband              60 um/s     3 times the filtered slip speed's noise (22 um/s): at rest
+                                       the deflection estimate does not random-walk
+still_speed,               0.2 mm/s,   where the friction law passes from static to rolling, and
+sliding_slip_ratio         0.5         from rolling to sliding: the plant's documented blend
+                                       points; a real device would fit them
+step_share_on / off        0.03 / 0.01 on: the truth's own 3 %; off: 1 %, 7 times the share's
+                                       noise, for the abandon rule
+step_leave_ratio           1.16        the edge lifts rho to 1.3-1.5; 1.16 is well below that
+                                       and 0.04 (25 times rho's noise) above the exit
+step_exit_ratio            1.12        fitted on the training runs (above)
+step_abort_travel          1 mm        ten times the 0.1 mm a real crossing spends near flat
+step_correction_limit      0.3         1.8 times the largest correction rolling on training runs
+learn_band                 0.6 %       4 times rho's noise, under a third of the entry's 2 %
+identification_depth       0.5         the loading fit needs depths over a range, not one point
+calibration_time           1 s         the prototype rolls 2 s on the first stage before a step
+=========================  ==========  =========================================================
+
+`Detection.features` carries every feature by name: preload, rolling_speed, creep_used,
+embedment, flat_depth, residual, ratio (the learned c), then axial_speed, slip_speed,
+elastic_force, smoothed_embedment, smoothed_preload, embedment_rate, embedment_ratio (rho),
+step_share, saturation_deflection (q_sat), damping_time (tau_c) and damping_correction.
+
+Decisions
+---------
+The regime is chosen in the truth's order: unloaded (contact), sliding (creep), static (motion),
+then transitional (the step machine) or steady rolling. Each decision has hysteresis (separate on
+and off thresholds) and the published regime changes only after a new candidate has persisted for
+`dwell_time`, so the output does not chatter on noise. The confidence is 0.5 at the deciding
+threshold and approaches 1 far from it (``0.5 + 0.5 tanh(|x - threshold| / scale)``, the scale the
+threshold itself, 1 % of force for the step share, the hysteresis gap for the creep), and 0.5 while
+a new candidate dwells. The stage is the paper's: steady rolling is 4 before the first step crossed
+and 6 after.
+
+`ThresholdClassifier` is the plain alternative: the same kind of features from raw readings, with
+on-thresholds only, no filter, hysteresis, dwell, damping correction or learning.
 """
 from __future__ import annotations
 
@@ -29,34 +153,58 @@ import math
 from dataclasses import dataclass, field
 
 from tdrive_control.model.contact import HertzContact
-from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel, friction_coefficient_at_preload
+from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel
 from tdrive_control.model.regimes import PAPER_STAGES, Regime
 from tdrive_control.parameters import param
+
+_RUBBER = RubberModel()
+MODEL_DAMPING_TIME = (_RUBBER.modulus_ratio - 1.0) * _RUBBER.relaxation_time
+"""The model rubber's Kelvin-Voigt time (s): the Zener model's (G_0 - G_inf) tau / G_inf."""
+SHARE_SCALE = 0.01
+"""Confidence scale of the step share: 1 % of the force (about five times its noise after the filters)."""
 
 
 @dataclass(frozen=True)
 class DetectorParams:
     wheel_radius: float = param(0.025, 'm', 0.005, 0.2, 'wheel radius R (for the wheel surface speed)')
     contact_modulus: float = param(TABLE1_E_STAR, 'Pa', 1e3, 1e10, "the model's E* for d_flat(F)")
-    filter_time: float = param(0.004, 's', 0.0, 1.0, 'low-pass time constant of every feature')
-    dwell_time: float = param(0.003, 's', 0.0, 1.0, 'a new regime must persist this long to be published')
+    filter_time: float = param(0.003, 's', 0.0, 1.0, 'low-pass time constant of every channel')
+    rate_filter_time: float = param(0.015, 's', 0.0, 1.0, 'smoothing of the embedment rate (damping correction)')
+    dwell_time: float = param(0.002, 's', 0.0, 1.0, 'a new regime must persist this long to be published')
     contact_on: float = param(0.8, 'N', 0.0, 1e3, 'preload above which the wheel is loaded')
     contact_off: float = param(0.4, 'N', 0.0, 1e3, 'preload below which it is unloaded again')
-    moving_on: float = param(0.6e-3, 'm/s', 0.0, 1.0, 'rolling speed above which the wheel moves')
-    moving_off: float = param(0.4e-3, 'm/s', 0.0, 1.0, 'rolling speed below which it stands')
+    moving_on: float = param(0.55e-3, 'm/s', 0.0, 1.0, 'rolling or axial speed above which the wheel moves')
+    moving_off: float = param(0.45e-3, 'm/s', 0.0, 1.0, 'rolling and axial speed below which it stands')
     relaxation_length: float = param(0.009, 'm', 1e-5, 0.1, "the model's tangential relaxation length sigma")
-    slip_on: float = param(0.95, '1', 0.0, 1.0, 'share of s_sat at which the contact slides')
-    slip_off: float = param(0.85, '1', 0.0, 1.0, 'share of s_sat below which it holds again')
+    damping_time: float = param(MODEL_DAMPING_TIME, 's', 0.0, 10.0,
+                                "the model rubber's Kelvin-Voigt time, until identified from the loading")
+    still_speed: float = param(2e-4, 'm/s', 1e-6, 1.0,
+                               'rolling speed half-way from the static to the rolling friction law')
+    sliding_slip_ratio: float = param(0.5, '1', 1e-3, 100.0,
+                                      'slip ratio half-way from the rolling to the sliding friction law')
+    slip_deadband: float = param(6e-5, 'm/s', 0.0, 1.0, 'slip speed taken as noise (3 sigma of the filtered slip)')
+    slip_on: float = param(0.9, '1', 0.0, 1.0, 'share of q_sat at which the contact slides')
+    slip_off: float = param(0.8, '1', 0.0, 1.0, 'share of q_sat below which it holds again')
     slip_ratio_on: float = param(0.35, '1', 0.0, 100.0, 'threshold classifier: slip ratio of a slide')
-    step_enter: float = param(0.045, '1', 0.0, 1.0, 'step approach: residual below -step_enter d_flat')
-    step_exit: float = param(0.08, '1', 0.0, 1.0, 'step left: residual back below +step_exit d_flat')
+    step_share_on: float = param(0.03, '1', 0.0, 1.0, 'step approach: share of the force off the flat wall')
+    step_share_off: float = param(0.01, '1', 0.0, 1.0, 'share back below this: the approach may be abandoned')
+    step_leave_ratio: float = param(1.16, '1', 1.0, 10.0, 'embedment ratio of the edge under the wheel')
+    step_exit_ratio: float = param(1.12, '1', 1.0, 10.0, 'embedment ratio below which the step is left')
+    step_correction_limit: float = param(0.3, '1', 0.0, 10.0,
+                                         'no step approach while the damping correction exceeds this share')
+    step_abort_travel: float = param(0.001, 'm', 0.0, 1.0, 'travel near flat after which an approach is abandoned')
+    step_enter: float = param(0.045, '1', 0.0, 1.0, 'threshold classifier: |residual| above step_enter d_flat')
+    learn_band: float = param(0.006, '1', 0.0, 1.0, 'ratio learning after calibration: only within this of 1')
+    identification_depth: float = param(0.5, '1', 0.0, 1.0,
+                                        'loading fit used once its depths span this share of the deepest')
     calibration_time: float = param(1.0, 's', 1e-3, 100.0,
                                     'learning of the embedment ratio: free over this much steady rolling '
-                                    '(time constant a fifth of it), then gated with this time constant')
+                                    '(time constant a fifth of it), then gated (time constant twice it)')
 
     def check(self) -> None:
         from tdrive_control.parameters import ParameterError
-        for on, off in (('contact_on', 'contact_off'), ('moving_on', 'moving_off'), ('slip_on', 'slip_off')):
+        for on, off in (('contact_on', 'contact_off'), ('moving_on', 'moving_off'), ('slip_on', 'slip_off'),
+                        ('step_share_on', 'step_share_off'), ('step_leave_ratio', 'step_exit_ratio')):
             if getattr(self, off) > getattr(self, on):
                 raise ParameterError(f'{off}: must not exceed {on} ({getattr(self, on):g}), got {getattr(self, off)!r}')
 
@@ -87,10 +235,33 @@ def _stage(regime: Regime, steps_crossed: int) -> int:
     return stages[-1] if (regime is Regime.STEADY_ROLLING and steps_crossed) else stages[0]
 
 
-def _margin(value: float, threshold: float) -> float:
-    """Confidence from the distance to the deciding threshold, 0.5 at it, towards 1 far from it."""
-    scale = max(abs(threshold), 1e-12)
+def _margin(value: float, threshold: float, scale: float | None = None) -> float:
+    """Confidence from the distance to the deciding threshold: 0.5 at it, towards 1 far from it
+    (distance measured in `scale`, by default the threshold itself)."""
+    scale = max(abs(threshold) if scale is None else scale, 1e-12)
     return 0.5 + 0.5 * math.tanh(abs(value - threshold) / scale)
+
+
+def friction_coefficients(rubber: RubberModel, e_star: float, relaxation_time: float, pressure: float,
+                          slip_speed: float) -> tuple[float, float, float]:
+    """(static, sliding, steady rolling) combined coefficients, eq. 44-46, of `rubber` with its
+    modulus E* and relaxation time replaced by the device's: `tdrive_control.model.friction` on
+    scalars (a test checks they agree), cheap enough for every sample."""
+    p_ref = rubber.reference_pressure
+    ratio = max(pressure / p_ref, 1e-3)
+    loss_ratio = rubber.loss_modulus / e_star
+    viscoelastic = (rubber.k_adhesion * loss_ratio * ratio ** (-rubber.adhesion_exponent)
+                    + rubber.k_hysteresis * loss_ratio * max(pressure, 0.0) / e_star)
+    mu_s = rubber.mu0 * ratio ** (-1.0 / 3.0)
+    nu = rubber.poisson
+    g_inf = e_star * (1.0 - nu) / 2.0
+    delta = g_inf * (rubber.modulus_ratio - 1.0)
+    wt = abs(slip_speed) / rubber.micro_contact_size * relaxation_time
+    storage = g_inf + delta * wt * wt / (1.0 + wt * wt)
+    loss = delta * wt / (1.0 + wt * wt)
+    mu_v = rubber.surface_slope / rubber.kappa * loss / math.hypot(storage, loss)
+    return (viscoelastic + mu_s, viscoelastic + mu_v,
+            viscoelastic + 6.0 * (1.0 - nu) / (4.0 - 3.0 * nu) * mu_s)
 
 
 class StageDetector:
@@ -99,6 +270,8 @@ class StageDetector:
     APPROACH, LEAVING = 'approach', 'leaving'
 
     def __init__(self, params: DetectorParams | None = None):
+        # Only these three are derived from the parameters (the ROS node rebuilds them on a parameter
+        # change and carries every other attribute over as state).
         self.params = params or DetectorParams()
         self.contact = HertzContact(e_star=self.params.contact_modulus, radius=self.params.wheel_radius)
         self.rubber = RubberModel(e_star=self.params.contact_modulus)
@@ -107,17 +280,29 @@ class StageDetector:
     def reset(self) -> None:
         self._last_stamp: float | None = None
         self._filtered: dict[str, float] = {}
+        self._previous_embedment: float | None = None
+        self.embedment_rate = 0.0
         self.ratio = 1.0
+        self.damping = None
+        """Identified Kelvin-Voigt time tau_c (s); None until identified (the parameter's value holds)."""
+        self._fit = [0.0] * 5  # sums of the loading fit: xx11, xx12, xx22, xy1, xy2
+        self._fit_depths = [math.inf, 0.0]
+        self.identified = False
+        self.rolled = False
         self.rolling_time = 0.0
         self.deflection = 0.0
         self.regime = Regime.UNLOADED
         self._candidate = Regime.UNLOADED
         self._candidate_since = 0.0
         self.step_phase: str | None = None
+        self.step_armed = True
+        """False after a loss of contact or a slide until the ratio reads a flat wall again."""
+        self._abort_travel = 0.0
         self.steps_crossed = 0
 
-    def _filter(self, name: str, value: float, dt: float) -> float:
-        tau = self.params.filter_time
+    # --- features ----------------------------------------------------------------------------
+    def _filter(self, name: str, value: float, dt: float, tau: float | None = None) -> float:
+        tau = self.params.filter_time if tau is None else tau
         previous = self._filtered.get(name)
         if previous is None or tau <= 0.0:
             self._filtered[name] = value
@@ -125,81 +310,188 @@ class StageDetector:
             self._filtered[name] = previous + (value - previous) * (1.0 - math.exp(-dt / tau))
         return self._filtered[name]
 
+    @property
+    def damping_time(self) -> float:
+        return self.params.damping_time if self.damping is None else self.damping
+
+    def flat_depth(self, force: float) -> float:
+        """The model's flat-wall Hertz depth at `force` (m)."""
+        return (max(force, 0.0) / self.contact.coefficient) ** (2.0 / 3.0)
+
     def features(self, reading: Reading, dt: float) -> dict[str, float]:
         p = self.params
         surface = self._filter('surface', reading.wheel_velocity * p.wheel_radius, dt)
         axial = self._filter('axial', reading.axial_velocity, dt)
         preload = self._filter('preload', reading.preload, dt)
         embedment = self._filter('embedment', reading.embedment, dt)
+        # the step features: force, embedment and embedment rate smoothed alike (the rate needs the
+        # smoothing; the same on all three keeps them in step, so a preload change does not read as
+        # a step while the rate lags it)
+        slow = p.rate_filter_time
+        force_s = self._filter('preload_s', preload, dt, slow)
+        depth_s = self._filter('embedment_s', embedment, dt, slow)
+        if self._previous_embedment is not None and dt > 0.0:
+            self.embedment_rate = (depth_s - self._previous_embedment) / dt
+        self._previous_embedment = depth_s
         rolling = 0.5 * (abs(surface) + abs(axial))
-        flat = float(self.contact.depth(preload))
-        sigma = p.relaxation_length
-        if preload > 0.0:
-            mu = float(friction_coefficient_at_preload(Regime.STEADY_ROLLING, preload=preload, contact=self.contact,
-                                                       rubber=self.rubber, speed=rolling))
-            a2 = p.wheel_radius * flat
-            saturation = 3.0 * (4.0 - 3.0 * self.rubber.poisson) * mu * preload / (32.0 * self.rubber.shear_modulus * a2)
-        else:
-            saturation = 0.0
-        limit = sigma * saturation
-        self.deflection += dt * ((surface - axial) - rolling * self.deflection / sigma)
-        self.deflection = min(max(self.deflection, -limit), limit)
-        used = abs(self.deflection) / limit if limit > 0.0 else 0.0
+        # elastic part of the contact force (Kelvin-Voigt correction, module docstring)
+        correction = 1.5 * self.damping_time * self.embedment_rate / max(depth_s, 1e-9)
+        damping_factor = min(max(1.0 + correction, 0.2), 5.0)
+        elastic = force_s / damping_factor if force_s > 0.0 else 0.0
+        flat = self.flat_depth(elastic)
+        rho = depth_s / (self.ratio * flat) if flat > 0.0 else 1.0
+        share = 1.0 - max(rho, 0.0) ** 1.5
+        # creep against saturation, with the device's stiffness
+        slip = surface - axial
+        slip_used = math.copysign(max(abs(slip) - p.slip_deadband, 0.0), slip)
+        used, q_sat = self._creep(slip_used, rolling, preload, dt)
         return {'preload': preload, 'rolling_speed': rolling, 'creep_used': used, 'embedment': embedment,
-                'flat_depth': flat, 'residual': embedment - self.ratio * flat}
+                'flat_depth': flat, 'residual': depth_s - self.ratio * flat, 'ratio': self.ratio,
+                'axial_speed': axial, 'slip_speed': slip, 'elastic_force': elastic, 'smoothed_embedment': depth_s,
+                'smoothed_preload': force_s,
+                'embedment_rate': self.embedment_rate, 'embedment_ratio': rho, 'step_share': share,
+                'saturation_deflection': q_sat, 'damping_time': self.damping_time, 'damping_correction': correction}
 
-    def _step_regime(self, residual: float, flat: float) -> bool:
-        """Advance the step state machine; True while a step is being crossed. It starts only once
-        the embedment ratio has been learned (the residual means nothing before)."""
+    def device_modulus(self) -> float:
+        """The device's E* implied by the learned embedment ratio: d = c d_flat with d ~ E*^(-2/3)."""
+        return self.params.contact_modulus * max(self.ratio, 1e-6) ** -1.5
+
+    def _creep(self, slip: float, rolling: float, force: float, dt: float) -> tuple[float, float]:
+        """Advance the deflection estimate; (|q| / q_sat, q_sat)."""
         p = self.params
+        sigma = p.relaxation_length
+        if force <= 0.0:
+            self.deflection = 0.0
+            return 0.0, 0.0
+        rubber = self.rubber
+        e_star = self.device_modulus()
+        depth = self.ratio * self.flat_depth(force)  # the device's flat-wall depth at this force
+        a2 = p.wheel_radius * depth
+        pressure = force / (math.pi * a2)
+        relaxation_time = self.damping_time / max(rubber.modulus_ratio - 1.0, 1e-9)
+        mu_static, mu_sliding, mu_rolling = friction_coefficients(rubber, e_star, relaxation_time, pressure, slip)
+        w_roll = rolling * rolling / (rolling * rolling + p.still_speed ** 2)
+        slip_ratio = abs(slip) / max(rolling, 1e-5)
+        w_slide = slip_ratio ** 2 / (slip_ratio ** 2 + p.sliding_slip_ratio ** 2)
+        mu = (1.0 - w_slide) * ((1.0 - w_roll) * mu_static + w_roll * mu_rolling) + w_slide * mu_sliding
+        g = e_star * (1.0 - rubber.poisson) / 2.0
+        saturation = 3.0 * (4.0 - 3.0 * rubber.poisson) * mu * force / (32.0 * g * a2)
+        q_sat = sigma * saturation
+        q = self.deflection
+        used = min(abs(q) / q_sat, 1.0)
+        q += dt * (slip - rolling * q / sigma - abs(slip) * q * used ** 4 / q_sat)
+        self.deflection = q = min(max(q, -q_sat), q_sat)
+        return abs(q) / q_sat, q_sat
+
+    # --- calibration ---------------------------------------------------------------------------
+    def _identify(self, f: dict[str, float]) -> None:
+        """Loading at rest: accumulate the least-squares fit of F = A d^1.5 + B 1.5 d^0.5 d_dot."""
+        d, force = f['smoothed_embedment'], f['smoothed_preload']
+        if d <= 0.0 or force <= self.params.contact_on:
+            return
+        x1, x2 = d ** 1.5, 1.5 * math.sqrt(d) * self.embedment_rate
+        w = 1.0  # the preload sensor's noise is absolute: ordinary least squares
+        s = self._fit
+        s[0] += w * x1 * x1
+        s[1] += w * x1 * x2
+        s[2] += w * x2 * x2
+        s[3] += w * x1 * force
+        s[4] += w * x2 * force
+        self._fit_depths[0] = min(self._fit_depths[0], d)
+        self._fit_depths[1] = max(self._fit_depths[1], d)
+        low, high = self._fit_depths
+        if high - low < self.params.identification_depth * high:
+            return
+        det = s[0] * s[2] - s[1] * s[1]
+        if det <= 1e-9 * s[0] * s[2] or s[0] <= 0.0:
+            a, b = s[3] / s[0], None  # no rate excitation: the stiffness alone
+        else:
+            a = (s[3] * s[2] - s[4] * s[1]) / det
+            b = (s[0] * s[4] - s[1] * s[3]) / det
+        if a <= 0.0:
+            return
+        self.ratio = (self.contact.coefficient / a) ** (2.0 / 3.0)
+        if b is not None:
+            self.damping = min(max(b / a, 0.0), 10.0 * self.params.damping_time + 1e-3)
+        self.identified = True
+
+    def _learn(self, f: dict[str, float], dt: float) -> None:
+        p = self.params
+        if f['flat_depth'] <= 0.0:
+            return
+        if self.regime is Regime.STATIC and not self.rolled:
+            self._identify(f)
+            return
+        if self.regime is not Regime.STEADY_ROLLING or self.step_phase is not None:
+            return
+        learning = self.rolling_time < p.calibration_time
+        self.rolling_time += dt
+        measured = f['smoothed_embedment'] / f['flat_depth']
+        if learning or abs(measured / self.ratio - 1.0) < p.learn_band:
+            tau = 0.2 * p.calibration_time if learning else 2.0 * p.calibration_time
+            self.ratio += (measured - self.ratio) * (1.0 - math.exp(-dt / tau))
+
+    # --- decisions -----------------------------------------------------------------------------
+    def _step(self, f: dict[str, float], dt: float) -> bool:
+        """Advance the step state machine (module docstring); True while a step is being crossed."""
+        p = self.params
+        rho, share = f['embedment_ratio'], f['step_share']
+        if not self.step_armed and abs(share) < p.step_share_off:
+            self.step_armed = True
         if self.step_phase is None:
-            if self.rolling_time >= p.calibration_time and residual < -p.step_enter * flat:
-                self.step_phase = self.APPROACH
+            if (self.step_armed and self.rolling_time >= p.calibration_time and share > p.step_share_on
+                    and abs(f['damping_correction']) < p.step_correction_limit):
+                self.step_phase, self._abort_travel = self.APPROACH, 0.0
         elif self.step_phase == self.APPROACH:
-            if residual > p.step_exit * flat:
+            if rho > p.step_leave_ratio:
                 self.step_phase = self.LEAVING
-        elif residual < p.step_exit * flat:
+            elif abs(share) < p.step_share_off:
+                self._abort_travel += abs(f['axial_speed']) * dt
+                if self._abort_travel > p.step_abort_travel:
+                    self.step_phase = None
+        elif rho < p.step_exit_ratio:
             self.step_phase = None
             self.steps_crossed += 1
         return self.step_phase is not None
 
-    def _classify(self, f: dict[str, float]) -> tuple[Regime, float]:
+    def _classify(self, f: dict[str, float], dt: float) -> tuple[Regime, float]:
         p = self.params
-        loaded = self.regime is not Regime.UNLOADED
+        regime = self.regime
+        loaded = regime is not Regime.UNLOADED
         if f['preload'] < (p.contact_off if loaded else p.contact_on):
-            self.step_phase = None
+            self.step_phase, self.step_armed = None, False
+            self.deflection = 0.0
             return Regime.UNLOADED, _margin(f['preload'], p.contact_on)
-        moving = self.regime not in (Regime.UNLOADED, Regime.STATIC)
-        if f['rolling_speed'] < (p.moving_off if moving else p.moving_on):
-            return Regime.STATIC, _margin(f['rolling_speed'], p.moving_on)
-        sliding = self.regime is Regime.SLIDING
+        sliding = regime is Regime.SLIDING
         if f['creep_used'] >= (p.slip_off if sliding else p.slip_on):
-            return Regime.SLIDING, _margin(f['creep_used'], p.slip_on)
-        if self._step_regime(f['residual'], f['flat_depth']):
-            return Regime.TRANSITIONAL_ROLLING, _margin(f['residual'], 0.0) if f['flat_depth'] > 0 else 0.5
-        return Regime.STEADY_ROLLING, _margin(f['creep_used'], p.slip_on)
+            self.step_armed = False
+            return Regime.SLIDING, _margin(f['creep_used'], p.slip_on, 1.0 - p.slip_off)
+        moving = regime in (Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING, Regime.SLIDING)
+        speed = max(f['rolling_speed'], abs(f['axial_speed']))
+        if speed < (p.moving_off if moving else p.moving_on):
+            return Regime.STATIC, _margin(speed, p.moving_on)
+        motion = _margin(speed, p.moving_on)
+        if self._step(f, dt):
+            if self.step_phase == self.APPROACH:
+                confidence = _margin(f['step_share'], p.step_share_on, SHARE_SCALE)
+            else:
+                confidence = _margin(f['embedment_ratio'], p.step_exit_ratio, p.step_exit_ratio - 1.0)
+            return Regime.TRANSITIONAL_ROLLING, min(confidence, motion)
+        return Regime.STEADY_ROLLING, min(_margin(f['step_share'], p.step_share_on, SHARE_SCALE), motion)
 
     def update(self, reading: Reading) -> Detection:
         p = self.params
         dt = 0.0 if self._last_stamp is None else max(reading.stamp - self._last_stamp, 0.0)
         self._last_stamp = reading.stamp
         f = self.features(reading, dt)
-        candidate, confidence = self._classify(f)
+        candidate, confidence = self._classify(f, dt)
         if candidate != self._candidate:
             self._candidate, self._candidate_since = candidate, reading.stamp
         if candidate != self.regime and reading.stamp - self._candidate_since >= p.dwell_time - 1e-12:
             self.regime = candidate
-        # Learn the device's embedment-preload ratio on the flat wall (see module docstring): freely
-        # over the first calibration_time of steady rolling (a deployment starts on a stretch of one
-        # stage's wall), then only where the residual is well inside the step threshold, so that an
-        # approaching step is not learned away. Not at rest: loading, the preload carries the
-        # rubber's damping force and the ratio would be wrong.
-        if self.regime is Regime.STEADY_ROLLING and f['flat_depth'] > 0.0 and self.step_phase is None:
-            learning = self.rolling_time < p.calibration_time
-            self.rolling_time += dt
-            if learning or abs(f['residual']) < 0.5 * p.step_enter * f['flat_depth']:
-                gain = 1.0 - math.exp(-dt / (0.2 * p.calibration_time if learning else p.calibration_time))
-                self.ratio += (f['embedment'] / f['flat_depth'] - self.ratio) * gain
+        if self.regime in (Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING):
+            self.rolled = True
+        self._learn(f, dt)
         if self.regime != candidate:
             confidence = 0.5
         f['ratio'] = self.ratio

@@ -7,6 +7,7 @@ import importlib
 # name -> (module, one-line help); each module provides add_arguments(parser) and run(args).
 BENCHES = {
     'solver': ('tdrive_sim.bench.solver', 'radial-preload solver: closed form against brentq and fixed point'),
+    'detector': ('tdrive_sim.bench.detector', 'stage detector in the closed loop against the threshold classifier'),
     'control': ('tdrive_sim.bench.control', 'model controller against constant-preload baselines; robustness sweep'),
     'loop': ('tdrive_sim.bench.loop', 'the ROS loop as processes: rate held, latency, drops, CPU per node; lockstep'),
     'soak': ('tdrive_sim.bench.soak', 'the stack at 1 kHz with the recorder for minutes: no drops, no memory growth'),

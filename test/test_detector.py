@@ -1,0 +1,313 @@
+"""The stage detector (tdrive_control/detector.py): each feature, hysteresis and dwell, the step state
+machine, a short closed loop, the threshold classifier's known weaknesses, and the bench's scoring.
+
+Synthetic readings come from `Device`: a wheel on a flat wall with the Hertz law of its own modulus
+and the Kelvin-Voigt damping of its own rubber (the plant's contact at the hub, without the plant),
+and the sensors' noise levels (tdrive_sim/physics/sensors.py).
+"""
+from __future__ import annotations
+
+
+import numpy as np
+import pytest
+
+from tdrive_control.detector import (MODEL_DAMPING_TIME, DetectorParams, Reading, StageDetector, ThresholdClassifier,
+                                     friction_coefficients)
+from tdrive_control.model.contact import HertzContact
+from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel, friction_coefficient
+from tdrive_control.model.regimes import Regime
+from tdrive_control.parameters import ParameterError, build
+
+R = 0.025
+DT = 1e-3
+K_MODEL = HertzContact(e_star=TABLE1_E_STAR, radius=R).coefficient
+NOISE = {'axial_velocity': 20e-6, 'wheel_velocity': 2e-3, 'embedment': 2e-6, 'preload': 0.2}
+PRELOAD = 34.0
+ROLL_SPEED, SURFACE_SPEED = 5.5e-3, 6.0e-3  # carriage and wheel surface speed rolling (8 % creep)
+
+
+class Device:
+    """Readings of a wheel pressed on a flat wall: F = k d^1.5 (1 + 1.5 tau d_dot / d) (Kelvin-Voigt)."""
+
+    def __init__(self, modulus_factor=1.0, damping_time=MODEL_DAMPING_TIME, seed=0, noise=True):
+        self.k = K_MODEL * modulus_factor
+        self.tau = damping_time
+        self.rng = np.random.default_rng(seed)
+        self.noise = noise
+
+    def depth(self, force: float) -> float:
+        return (force / self.k) ** (2.0 / 3.0)
+
+    def reading(self, t, depth, depth_rate=0.0, axial=0.0, surface=0.0, share=0.0, elastic=None) -> Reading:
+        """The sensors at embedment `depth` (m) changing at `depth_rate` (m/s); the elastic force is the
+        flat wall's Hertz force of that depth unless given (`elastic`, N: the embedment then differs
+        from the flat's, as over a step); `share`: part of the force carried off the flat wall."""
+        if depth <= 0.0:
+            force = 0.0
+        else:
+            elastic = self.k * depth ** 1.5 if elastic is None else elastic
+            force = elastic * (1.0 + 1.5 * self.tau * depth_rate / depth) / (1.0 - share)
+        n = self.rng.standard_normal(4) if self.noise else np.zeros(4)
+        return Reading(t, axial + NOISE['axial_velocity'] * n[0], surface / R + NOISE['wheel_velocity'] * n[1], 0.5,
+                       depth + NOISE['embedment'] * n[2], force + NOISE['preload'] * n[3])
+
+
+def smoothstep(r):
+    r = min(max(r, 0.0), 1.0)
+    return r * r * (3.0 - 2.0 * r), 6.0 * r * (1.0 - r)
+
+
+def loading(device: Device, start=0.3, length=0.3, until=0.8, force=PRELOAD):
+    """Unloaded until `start`, the preload brought up over `length` at rest, held until `until`."""
+    d0 = device.depth(force)
+    for k in range(int(round(until / DT))):
+        t = k * DT
+        s, ds = smoothstep((t - start) / length)
+        yield device.reading(t, d0 * s, d0 * ds / length if 0.0 < t - start < length else 0.0)
+
+
+def rolling(device: Device, start, length, force=PRELOAD, share=lambda t: 0.0, ratio=lambda t: 1.0):
+    """Rolling at constant speed and elastic force; `ratio(t)` scales the embedment (rho: the
+    embedment over the flat wall's at that force, as over a step), `share(t)` the measured force."""
+    d0 = device.depth(force)
+    for k in range(int(round(length / DT))):
+        t = start + k * DT
+        rate = d0 * (ratio(t + 0.5 * DT) - ratio(t - 0.5 * DT)) / DT
+        yield device.reading(t, d0 * ratio(t), rate, ROLL_SPEED, SURFACE_SPEED, share(t), elastic=force)
+
+
+def run(detector, readings):
+    return [detector.update(reading) for reading in readings]
+
+
+def changes(detections) -> list[tuple[float, Regime]]:
+    out = [(detections[0].stamp, detections[0].regime)]
+    for d in detections[1:]:
+        if d.regime is not out[-1][1]:
+            out.append((d.stamp, d.regime))
+    return out
+
+
+# --- features -------------------------------------------------------------------------------------
+
+def test_loading_identifies_the_device_stiffness_and_damping():
+    """A rubber 50 % stiffer than the model's with half its damping time: the fit over the loading
+    learns both, and with them the embedment ratio reads flat (share ~ 0) while the preload comes up,
+    where the raw Hertz reading is off by far more than a step's 3 %."""
+    device = Device(modulus_factor=1.5, damping_time=0.05)
+    detector = StageDetector()
+    detections = run(detector, loading(device))
+    assert detector.identified
+    assert detector.ratio == pytest.approx(1.5 ** (-2.0 / 3.0), rel=0.01)
+    assert detector.damping_time == pytest.approx(0.05, rel=0.25)
+    late = [d for d in detections if 0.45 <= d.stamp <= 0.8]
+    assert max(abs(d.features['step_share']) for d in late) < 0.015
+    raw = [1.0 - (d.features['smoothed_embedment']
+                  / (detector.ratio * detector.flat_depth(d.features['smoothed_preload']))) ** 1.5 for d in late]
+    assert max(raw) > 0.1  # without the Kelvin-Voigt correction the loading would read as a step
+    assert {d.regime for d in detections} == {Regime.UNLOADED, Regime.STATIC}
+
+
+def test_a_quick_preload_change_while_rolling_is_not_a_step():
+    """The controller changes the preload within 50 ms (the thrust lag): the damping part of the force
+    is corrected for, no step is reported."""
+    device = Device()
+    detector = StageDetector()
+    run(detector, loading(device))
+    run(detector, rolling(device, 0.8, 2.0))
+    d0, d1 = device.depth(PRELOAD), device.depth(1.4 * PRELOAD)
+    readings = []
+    for k in range(1000):
+        t = 2.8 + k * DT
+        s, ds = smoothstep((t - 3.0) / 0.05)
+        depth = d0 + (d1 - d0) * s
+        rate = (d1 - d0) * ds / 0.05 if 3.0 < t < 3.05 else 0.0
+        readings.append(device.reading(t, depth, rate, ROLL_SPEED, SURFACE_SPEED))
+    detections = run(detector, readings)
+    assert {d.regime for d in detections} == {Regime.STEADY_ROLLING}
+    assert max(d.features['step_share'] for d in detections) < 0.02
+
+
+def test_the_share_off_the_flat_wall_estimates_the_force_on_the_step():
+    """The flat carries (1 - share) of the force at its own depth: the feature reads the share."""
+    device = Device(noise=False)
+    detector = StageDetector()
+    run(detector, loading(device))
+    run(detector, rolling(device, 0.8, 2.0))
+    detections = run(detector, rolling(device, 2.8, 0.3, share=lambda t: 0.02))
+    assert detections[-1].features['step_share'] == pytest.approx(0.02, abs=2e-3)
+    assert detections[-1].regime is Regime.STEADY_ROLLING  # 2 % is below the truth's 3 %
+
+
+def test_friction_coefficients_match_the_model_laws():
+    for e_star, tau in ((TABLE1_E_STAR, 0.05), (100 * TABLE1_E_STAR, 5e-4)):
+        rubber = RubberModel(e_star=e_star, relaxation_time=tau)
+        for pressure in (1e3, 5.5e3, 2e4, 3e6):
+            for slip in (0.0, 1e-4, 5e-3):
+                ours = friction_coefficients(RubberModel(), e_star, tau, pressure, slip)
+                model = [float(friction_coefficient(regime, pressure=pressure, slip_speed=slip, rubber=rubber))
+                         for regime in (Regime.STATIC, Regime.SLIDING, Regime.STEADY_ROLLING)]
+                assert ours == pytest.approx(model, rel=1e-12)
+
+
+# --- hysteresis and dwell -------------------------------------------------------------------------
+
+def test_noisy_steady_rolling_never_chatters():
+    """Ten seconds of rolling with the sensors' noise: unloaded, static, steady rolling, nothing else."""
+    device = Device(seed=3)
+    detector = StageDetector()
+    detections = run(detector, loading(device)) + run(detector, rolling(device, 0.8, 10.0))
+    assert [regime for _, regime in changes(detections)] == [Regime.UNLOADED, Regime.STATIC, Regime.STEADY_ROLLING]
+    assert detections[-1].stage == 4 and detector.steps_crossed == 0
+    assert min(d.confidence for d in detections[-5000:]) > 0.9
+
+
+@pytest.mark.parametrize('quantity', ['preload', 'speed'])
+def test_a_noisy_slow_threshold_crossing_is_reported_once_but_the_threshold_classifier_chatters(quantity):
+    """A preload or a rolling speed creeping through its threshold under the sensors' noise."""
+    device = Device(seed=5)
+    readings = []
+    for k in range(3000):
+        t = k * DT
+        if quantity == 'preload':  # 0 -> 1.6 N at rest over 3 s
+            force = 1.6 * t / 3.0
+            readings.append(device.reading(t, device.depth(force) if force > 0 else 0.0))
+        else:  # loaded, the wheel speeding up from 0 to 1 mm/s over 3 s with the carriage following
+            v = 1e-3 * t / 3.0
+            readings.append(device.reading(t, device.depth(PRELOAD), 0.0, 0.92 * v, v))
+    published = changes(run(StageDetector(), readings)[100:])  # after the first 0.1 s (the filters' start)
+    plain = changes(run(ThresholdClassifier(), readings)[100:])
+    assert len(published) == 2  # the initial regime and one change
+    assert len(plain) > 10
+
+
+def test_a_change_is_published_after_the_dwell_and_a_shorter_blip_never():
+    params = DetectorParams(filter_time=0.0, dwell_time=0.005)
+    device = Device(noise=False)
+    d0 = device.depth(30.0)
+
+    def pulse(width):
+        return [device.reading(k * DT, d0 if 100 <= k < 100 + width else 0.0) for k in range(200)]
+
+    detections = run(StageDetector(params), pulse(50))
+    assert changes(detections)[1] == (pytest.approx(0.105), Regime.STATIC)  # 0.100 s + the 5 ms dwell
+    assert all(d.confidence == 0.5 for d in detections[100:105])  # while the new candidate dwells
+    assert {d.regime for d in run(StageDetector(params), pulse(4))} == {Regime.UNLOADED}
+
+
+def test_spin_up_with_the_carriage_held_slides_only_once_the_creep_saturates():
+    """The wheel spins up while the carriage stands: the contact's elastic deflection takes up the
+    first slip (rolling in place), it slides once the deflection reaches the saturation of eq. 32.
+    The threshold classifier calls it a slide as soon as the wheel moves."""
+    device = Device(seed=7)
+    readings = list(loading(device))
+    for k in range(2000):
+        t = 0.8 + k * DT
+        s, _ = smoothstep((t - 0.8) / 0.2)
+        readings.append(device.reading(t, device.depth(PRELOAD), 0.0, 0.0, SURFACE_SPEED * s))
+    detector = StageDetector()
+    detections = run(detector, readings)
+    order = [regime for _, regime in changes(detections)]
+    assert order == [Regime.UNLOADED, Regime.STATIC, Regime.STEADY_ROLLING, Regime.SLIDING]
+    slide = next(k for k, d in enumerate(detections) if d.regime is Regime.SLIDING)
+    travel = sum(max(r.wheel_velocity * R - r.axial_velocity, 0.0) * DT for r in readings[800:slide])
+    q_sat = detections[slide].features['saturation_deflection']
+    assert travel >= 0.9 * q_sat  # the slip it took: no less than the deflection at saturation
+    assert detections[slide].stamp - 0.8 > 0.1  # well after the wheel first turned
+    plain = run(ThresholdClassifier(), readings)
+    first_move = next(d.stamp for d in plain if d.regime is not Regime.STATIC and d.stamp > 0.8)
+    assert next(d for d in plain if d.stamp >= first_move).regime is Regime.SLIDING
+
+
+# --- the step state machine -------------------------------------------------------------------------
+
+def crossing(t: float) -> float:
+    """An embedment-ratio profile like the closed loop's over a step (3.0 s to 7.3 s): the approach
+    dips it to 0.88, the edge lifts it to 1.33, rolling off it falls back to 1."""
+    points = [(3.0, 1.0), (3.8, 0.88), (5.5, 1.33), (7.3, 1.0)]
+    return float(np.interp(t, [p[0] for p in points], [p[1] for p in points]))
+
+
+def test_a_step_crossing_is_reported_from_the_approach_to_the_exit():
+    device = Device(seed=11)
+    detector = StageDetector()
+    run(detector, loading(device))
+    detections = run(detector, rolling(device, 0.8, 7.5, ratio=crossing))
+    published = changes([d for d in detections if d.stamp > 1.0])
+    assert [regime for _, regime in published] == [Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING,
+                                                   Regime.STEADY_ROLLING]
+    # entry where the share off the flat reaches 3 % (rho = 0.97^(2/3) = 0.980), exit at step_exit_ratio
+    entry = 3.0 + (1.0 - 0.97 ** (2.0 / 3.0)) / 0.12 * 0.8
+    leave = 5.5 + (1.33 - DetectorParams().step_exit_ratio) / 0.33 * 1.8
+    assert published[1][0] == pytest.approx(entry, abs=0.04)
+    assert published[2][0] == pytest.approx(leave, abs=0.04)
+    assert detector.steps_crossed == 1
+    assert detections[-1].stage == 6 and next(d.stage for d in detections if d.stamp > 2.0) == 4
+    assert next(d for d in detections if d.stamp > 4.0).stage == 5
+
+
+def test_an_approach_without_an_edge_is_abandoned():
+    """A dip of the ratio that returns to flat (no edge follows) is not a step: abandoned after
+    step_abort_travel near flat, no step counted."""
+    device = Device(seed=13)
+    detector = StageDetector()
+    run(detector, loading(device))
+
+    def dip(t):
+        return float(np.interp(t, [3.0, 3.2, 3.4], [1.0, 0.965, 1.0]))
+    detections = run(detector, rolling(device, 0.8, 4.0, ratio=dip))
+    published = changes([d for d in detections if d.stamp > 1.0])
+    assert [regime for _, regime in published] == [Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING,
+                                                   Regime.STEADY_ROLLING]
+    travel = (published[2][0] - 3.4) * ROLL_SPEED
+    assert travel < 2.0 * DetectorParams().step_abort_travel
+    assert detector.steps_crossed == 0 and detections[-1].stage == 4
+
+
+def test_parameters_reject_an_off_threshold_above_its_on_threshold():
+    with pytest.raises(ParameterError, match='step_exit_ratio'):
+        build(DetectorParams, {'step_exit_ratio': 1.2, 'step_leave_ratio': 1.16})
+    with pytest.raises(ParameterError, match='moving_off'):
+        build(DetectorParams, {'moving_off': 1e-3})
+
+
+# --- closed loop --------------------------------------------------------------------------------------
+
+def test_closed_loop_through_the_first_step():
+    """8 s of the prototype scene (loading, spin-up, the first step from approach to exit) with the
+    detector driving the controller. The bound: the full 26 s training runs reach 0.989 (bench
+    report); the errors are the step's two ends, reported 20-80 ms early, which is 1-1.5 % of 8000
+    samples here, so 0.975 holds with margin and is above the issue's 0.97."""
+    from tdrive_sim.offline import run_scene
+    from tdrive_sim.scene import load_scene
+    summary, record = run_scene(load_scene('prototype', ['duration=8']))
+    assert summary['regime_accuracy'] >= 0.975
+    true_changes = int(np.count_nonzero(np.diff(record.true_regime)))
+    assert int(np.count_nonzero(np.diff(record.detected_regime))) == true_changes == 4
+
+
+# --- the bench's scoring -------------------------------------------------------------------------------
+
+def test_bench_scores_delay_missed_changes_and_chatter():
+    from tdrive_sim.bench.detector import change_delays, score
+    t = np.arange(10) * 1e-3
+    true = np.array([0, 0, 1, 1, 1, 3, 3, 1, 3, 3])
+    detected = np.array([0, 1, 1, 1, 1, 1, 3, 1, 1, 3])
+    delays = [c['delay_s'] for c in change_delays(true, detected, t)]
+    assert delays[0] == 0.0  # reported before the truth changed
+    assert delays[1] == pytest.approx(1e-3)
+    assert delays[2] == 0.0  # 3 -> 1: already reporting 1
+    assert delays[3] == pytest.approx(1e-3)
+    s = score(true, detected, t)
+    assert s['accuracy'] == pytest.approx(0.7)
+    assert s['true_changes'] == 4 and s['published_changes'] == 4 and s['missed_changes'] == 0
+    flicker = score(np.array([3, 3, 1, 3, 3]), np.array([3, 3, 3, 3, 3]), t[:5])
+    assert flicker['missed_changes'] == 1 and flicker['missed_stretches_ms'] == [1.0]
+    assert sum(map(sum, s['confusion'])) == 10
+
+
+def test_bench_rejects_bad_input_in_one_line(capsys):
+    from tdrive_sim import cli
+    assert cli.main(['bench', 'detector', '--jobs', '0']) == 2
+    err = capsys.readouterr().err.strip()
+    assert '\n' not in err and '--jobs must be at least 1' in err
