@@ -32,7 +32,9 @@ message). The stack's figures are then given as ratios to the anchor's: the anch
 DDS cost on this machine at this moment, the rest is the stack's own. Running beside the stack it
 adds its own load (its CPU is reported); the machine may be shared, so ratios are what to compare.
 
-Lockstep: two runs at 1 kHz with ``lockstep true, real_time_factor 0`` and the same seed: sim time
+Lockstep: two runs at 1 kHz with ``lockstep true, real_time_factor 0`` and the same seed (and, as
+`tdrive run --lockstep` sets it, the controller's ``regime_wait`` 0.1 s: each command waits for the
+regime of its own sample): sim time
 over wall time achieved (the plant's metrics), against a bare ping-pong in lockstep (each ping sent
 when the last one's answer arrived) in the first run; and whether the two bags hold identical
 thrust sequences (stamps and values, and the sensor streams too) - the determinism lockstep is for.
@@ -434,6 +436,8 @@ def write_params_file(run_dir: Path, overrides: list[str], bag: Path, metrics: P
         section = document.setdefault(node, {'ros__parameters': {}})['ros__parameters']
         section['use_sim_time'] = bool(scene.run.publish_clock)
     document['recorder']['ros__parameters']['bag'] = str(bag.resolve())
+    if scene.run.lockstep:  # as tdrive run: every command from its own sample's regime (deterministic)
+        document['preload_controller']['ros__parameters'].setdefault('regime_wait', 0.1)
     params_file = run_dir / 'params.yaml'
     params_file.write_text(yaml.safe_dump(document, sort_keys=False))
     return scene, params_file
@@ -1050,7 +1054,7 @@ def markdown(summary: dict) -> str:
             + ' / '.join(_f(rss[n], '.0f') for n in NODES) + ' |')
     ls = summary.get('lockstep')
     if ls:
-        lines += ['', '## Lockstep (lockstep true, real_time_factor 0) at 1 kHz', '',
+        lines += ['', '## Lockstep (lockstep true, real_time_factor 0, controller regime_wait 0.1 s) at 1 kHz', '',
                   '| run | sim s | wall s | sim / wall | lockstep timeouts | anchor ping-pong exchanges/s | '
                   'stack / anchor speed | CPU % plant / det / ctl / rec | load start -> end |',
                   '|---|---|---|---|---|---|---|---|---|']
@@ -1208,15 +1212,25 @@ def findings(summary: dict) -> list[str]:
                        'with the regime of their own stamp.')
         lost = (d.get('transport') or {}).get('samples_not_received_by_detector') or 0
         if r.get('lockstep') and lost > 1:
-            out.append(f"{label}: the detector never received {lost} samples: in lockstep the plant waits for the "
-                       'controller only, so a detector that falls 50 samples behind (keep-last 50) loses samples.')
+            out.append(f"{label}: the detector never received {lost} samples (keep-last 50: it fell more than 50 "
+                       'samples behind the plant, which waits for the thrust command only).')
     ls = summary.get('lockstep')
     if ls and not ls['determinism'].get('identical'):
-        pairs = [r.get('controller_regime_pairing') for r in ls['runs']]
-        out.append('Lockstep is not deterministic: the plant waits for the thrust command only, and the controller '
-                   'answers a sample at once with whatever regime has arrived (by design, see its docstring), so '
-                   f'the regime each command used depends on arrival order (pairing per run: {pairs}); the '
-                   'recorder and the controller also matched some publishers after stepping had begun.')
+        causes = []
+        pairs = [r.get('controller_regime_pairing') or {} for r in ls['runs']]
+        if any((p.get('regime_latest') or 0) + (p.get('regime_none') or 0) > 1 for p in pairs):
+            causes.append('the controller answered samples with a regime other than their own (pairing matched / '
+                          'latest / none per run: ' + '; '.join(
+                              f"{p.get('regime_matched')} / {p.get('regime_latest')} / {p.get('regime_none')}"
+                              for p in pairs) + ')')
+        timeouts = [(r.get('plant_metrics') or {}).get('lockstep_timeouts') for r in ls['runs']]
+        if any(t for t in timeouts):
+            causes.append(f'the plant stepped on without the answer (lockstep timeouts per run: {timeouts})')
+        late = [((r.get('dropped') or {}).get('recorder_late_start_s') or {}).get('tdrive/thrust_cmd')
+                for r in ls['runs']]
+        if any(x for x in late if x):
+            causes.append(f'the bag misses the first thrust commands of a run (late start s: {late})')
+        out.append('The two lockstep runs are not identical: ' + ('; '.join(causes) or 'cause not identified') + '.')
     return out
 
 
