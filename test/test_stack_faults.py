@@ -1,0 +1,659 @@
+"""Faults of the stack: what each node does when a peer dies, goes silent or sends nonsense.
+
+1. The controller killed (SIGKILL) mid-run, the plant and the controller being the installed
+   executables: the plant holds the last thrust, stops the drive, reports ERROR on /diagnostics within
+   its command_timeout (of sim time), and resumes when a controller is started again.
+2. Sensor dropout (in process): the controller and the detector, fed by the probe, then not: both
+   report stale input on /diagnostics (wall-clock watchdog), the controller sends nothing, and holds its
+   thrust when a stale reading (sim time) comes; fresh samples clear it.
+3. NaN, +inf, -inf and out-of-range thrust commands sent to the plant (in process, lockstep, the probe
+   being the controller): rejected or clamped, counted and reported; nothing non-finite reaches the
+   state, the sensors or the truth.
+4. Parameters set out of range (and of a wrong type, read-only, against a cross-field rule) on the
+   running plant, detector and controller through rclpy's parameter client: rejected with a reason that
+   names the parameter, the old value kept, the nodes still running; a good value is taken.
+5. The recorder killed (SIGKILL) beside a running plant: the bag is readable as it stands, by rosbags'
+   standard reader, and holds a gap-free prefix of what was published, short of the end by at most
+   ``flush_every`` (plus slack for a loaded machine).
+
+Every process is reaped in a finally block; every wait is bounded; the in-process graphs have their own
+context on a domain of their own.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from tdrive_control.detector import DetectorParams
+from tdrive_control.model.contact import HertzContact
+from tdrive_control.nodes.preload_controller import PreloadControllerNode
+from tdrive_control.nodes.stage_detector import StageDetectorNode
+from tdrive_sim.bag import read_bag
+from tdrive_sim.nodes.plant import COMMAND_STATUS, SIM_STATUS, PlantNode, make_executor
+from tdrive_sim.orchestrate import Stack, reserved_domain_id
+from tdrive_sim.scene import load_scene, resolve_scene
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
+
+START_S = 90.0          # bound for processes to start and discover each other on a loaded machine
+WAIT_S = 60.0           # bound of any other wait
+PERIOD_NS = 1_000_000
+PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+OK, WARN, ERROR = 0, 1, 2
+NAN = math.nan
+
+
+# --- helpers ------------------------------------------------------------------------------------------
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def time_msg(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def level(status: DiagnosticStatus) -> int:
+    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
+
+
+def values_of(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def joint(msg: JointState, name: str, field: str) -> float:
+    return float(getattr(msg, field)[list(msg.name).index(name)])
+
+
+MEANINGFUL = (('axial', 'position'), ('axial', 'velocity'), ('wheel', 'position'), ('wheel', 'velocity'),
+              ('arm', 'position'), ('embedment', 'position'), ('preload', 'effort'))
+"""The sensor channels that carry a value (the other entries of the JointState arrays are NaN by design)."""
+
+
+def overrides(**values) -> list[Parameter]:
+    out = []
+    for name, value in values.items():
+        name = name.replace('__', '.')
+        if isinstance(value, list) and not value:
+            out.append(Parameter(name, Parameter.Type.DOUBLE_ARRAY, []))
+        else:
+            out.append(Parameter(name, value=value))
+    return out
+
+
+@contextlib.contextmanager
+def domain_for(preferred: int | None = None):
+    """A domain id reserved against concurrent runs (conftest's id when it is free)."""
+    with contextlib.ExitStack() as held:
+        try:
+            domain = held.enter_context(reserved_domain_id(preferred))
+        except RuntimeError:
+            domain = held.enter_context(reserved_domain_id())
+        yield domain
+
+
+class Probe:
+    """A node on its own context and domain, keeping what it receives; nodes under test may share
+    its executor (in process). Spun in the caller's thread (`spin_until`)."""
+
+    def __init__(self, domain_id: int):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node('probe', context=self.context)
+        self.nodes: list[Node] = [self.node]
+        self.executor = make_executor(self.context)
+        self.executor.add_node(self.node)
+        self.got: dict[str, list] = {}
+        self.arrival: dict[str, list[float]] = {}   # monotonic receive time of each message
+
+    def subscribe(self, topic: str, cls, qos=PROBE_QOS, callback=None):
+        into, times = self.got.setdefault(topic, []), self.arrival.setdefault(topic, [])
+
+        def keep(msg):
+            into.append(msg)
+            times.append(time.monotonic())
+            if callback is not None:
+                callback(msg)
+        return self.node.create_subscription(cls, topic, keep, qos)
+
+    def add(self, node: Node) -> Node:
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin_until(self, predicate, what, timeout: float = WAIT_S, stack: Stack | None = None):
+        deadline = time.monotonic() + timeout
+        while True:
+            result = predicate()
+            if result:
+                return result
+            if stack is not None:
+                dead = [c for c in stack.children.values() if c.returncode not in (None, 0)
+                        and 'SIGKILL' not in c.stop_signals and not getattr(c, 'killed', False)]
+                assert not dead, '; '.join(f'{c.name} exited with {c.returncode}:\n{c.log_tail()}' for c in dead)
+            assert time.monotonic() < deadline, \
+                f'timed out after {timeout} s waiting for {what() if callable(what) else what}'
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, seconds: float) -> None:
+        """Spin for `seconds` of wall time (only where the test is about wall time passing)."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def statuses(self, name: str, start: int = 0):
+        """(index of the message, status) of every /diagnostics status named `name` from message `start`."""
+        return [(i, s) for i, m in enumerate(self.got.get('/diagnostics', [])[start:], start)
+                for s in m.status if s.name == name]
+
+    def close(self) -> bool:
+        stopped = self.executor.shutdown(timeout_sec=10.0)
+        for node in reversed(self.nodes):
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        stopped = stopped and not self.context.ok()
+        self.context.destroy()
+        return stopped
+
+
+@pytest.fixture
+def probe(ros_domain_id):
+    """A probe on this test's own (reserved) domain; closed at the end, nothing left running."""
+    threads_before = set(threading.enumerate())
+    with domain_for(ros_domain_id) as domain:
+        made = Probe(domain)
+        made.domain = domain
+        try:
+            yield made
+        finally:
+            assert made.close(), 'the executor or the context did not shut down'
+    left = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
+    assert not left, f'threads left behind: {left}'
+
+
+def write_params(path: Path, plant: dict, **sections) -> Path:
+    """The prototype scene with `plant` overrides and other nodes' sections, as a ROS params file."""
+    document = yaml.safe_load(resolve_scene('prototype').read_text())
+    document['plant']['ros__parameters'].update(plant)
+    for node, values in sections.items():
+        document[node] = {'ros__parameters': values}
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    load_scene(str(path))
+    return path
+
+
+def kill(child) -> int:
+    """SIGKILL a stack child (its whole session) and reap it; its exit status."""
+    child.killed = True
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(child.process.pid, signal.SIGKILL)
+    return child.process.wait(timeout=WAIT_S)
+
+
+def pid_gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+# --- 1. the controller killed mid-run --------------------------------------------------------------
+
+def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path):
+    rtf, timeout = 0.25, 0.1   # a quarter of real time: a loaded machine keeps the pace; timeout of sim time
+    params = write_params(tmp_path / 'params.yaml', {
+        'duration': 600.0, 'thrust_times': [], 'thrust_values': [], 'drive_start': 0.2, 'drive_ramp': 0.1,
+        'real_time_factor': rtf, 'command_timeout': timeout, 'wait_for_subscribers': 2,   # controller, probe
+        'graph_timeout': START_S, 'sensors': {'noise': False}},
+        preload_controller={'use_sim_time': True})
+    scene = load_scene(str(params))
+    omega_drive = scene.plant.drive_speed / scene.plant.wheel_radius
+    sensors = probe.got.setdefault('tdrive/sensors', [])
+    probe.subscribe('tdrive/sensors', JointState)
+    probe.subscribe('tdrive/sim/truth', DiagnosticArray)
+    probe.subscribe('tdrive/thrust_cmd', WrenchStamped)
+    probe.subscribe('/diagnostics', DiagnosticArray, 100)
+    thrusts, truths = probe.got['tdrive/thrust_cmd'], probe.got['tdrive/sim/truth']
+    stack = Stack(probe.domain, tmp_path / 'logs')
+    first = None
+    try:
+        first = stack.start('preload_controller', ['--params-file', str(params)])
+        plant = stack.start('plant', ['--params-file', str(params)])
+
+        def omega(msg):
+            return joint(msg, 'wheel', 'velocity')
+
+        def rolling(since: int = 0, count: int = 20) -> bool:
+            """The carriage moves at the drive speed (the wheel rolls, loaded: not merely spinning)."""
+            recent = sensors[max(since, len(sensors) - count):]
+            return len(recent) >= count and all(joint(m, 'axial', 'velocity') > 0.8 * scene.plant.drive_speed
+                                                and omega(m) > 0.8 * omega_drive for m in recent)
+
+        # running: the controller's commands drive the plant and the wheel rolls at the drive speed
+        probe.spin_until(rolling, lambda: f'the carriage to move (sim {stamp_ns(sensors[-1].header.stamp) * 1e-9 if sensors else 0:.3f} s)',
+                         START_S, stack)
+        before = probe.statuses(COMMAND_STATUS)
+        assert before and level(before[-1][1]) == OK and values_of(before[-1][1])['stale'] == 'false', before[-1:]
+        stale_events = int(values_of(before[-1][1])['stale_events'])
+
+        # --- SIGKILL the controller ---
+        reports_at_kill = len(probe.got['/diagnostics'])
+        assert kill(first) == -signal.SIGKILL
+        kill_wall = time.monotonic()
+        index, error = probe.spin_until(
+            lambda: next(((i, s) for i, s in probe.statuses(COMMAND_STATUS, reports_at_kill) if level(s) == ERROR), None),
+            'the plant to report the stale command as ERROR', WAIT_S, stack)
+        report_wall = time.monotonic()
+        values = values_of(error)
+        simulation = next(s for s in probe.got['/diagnostics'][index].status if s.name == SIM_STATUS)
+        last = thrusts[-1]   # the last command the controller sent (before it died)
+        last_stamp, last_thrust = stamp_ns(last.header.stamp) * 1e-9, last.wrench.force.x
+        assert values['stale'] == 'true' and values['drive_held'] == 'true' and 'stale' in error.message
+        assert int(values['stale_events']) == stale_events + 1
+        # within its command_timeout of sim time: the command's age when reported is the timeout plus at
+        # most a step (stale means older than the timeout)
+        age = float(values['command_age_s'])
+        assert timeout < age <= timeout + 2.5e-3, f'reported stale at a command age of {age} s'
+        # the plant holds the controller's last command, exactly (as received: repr of the same double)
+        assert float(values['last_command_N']) == last_thrust, (values['last_command_N'], last_thrust)
+        assert float(values['applied_thrust_N']) == last_thrust
+        # reported at once: the sim time of the report is the last command's time plus the timeout
+        reported_at = float(values_of(simulation)['sim_time_s'])
+        assert last_stamp + timeout < reported_at <= last_stamp + timeout + 3e-3, (reported_at, last_stamp)
+        assert report_wall - kill_wall < (timeout / rtf) + 30.0   # bounded in wall time too
+
+        # --- the drive stops: the wheel comes to rest; the thrust settles at the held command ---
+        stale_at = next(i for i, m in enumerate(sensors) if stamp_ns(m.header.stamp) * 1e-9 > last_stamp + timeout)
+        probe.spin_until(lambda: len(sensors) > stale_at + 50 and all(abs(omega(m)) < 0.05 * omega_drive
+                                                                      for m in sensors[-50:]),
+                         lambda: f'the wheel to stop (omega {omega(sensors[-1]):.4f} rad/s)', WAIT_S, stack)
+        stopped_by = stamp_ns(sensors[-50].header.stamp) * 1e-9 - stamp_ns(sensors[stale_at].header.stamp) * 1e-9
+        assert stopped_by < 2.0, f'the wheel took {stopped_by:.2f} s of sim time to stop'
+        held = [float(values_of(m.status[0])['thrust']) for m in truths[-50:]]
+        assert all(abs(f - last_thrust) < 0.05 for f in held), f'thrust not held at {last_thrust} N: {held[-3:]}'
+        for m in sensors[stale_at:]:
+            assert all(math.isfinite(joint(m, *channel)) for channel in MEANINGFUL)
+        assert len(thrusts) == thrusts.index(last) + 1, 'commands after the controller died'
+
+        # --- a controller again: the plant resumes the drive ---
+        reports_at_restart = len(probe.got['/diagnostics'])
+        resumed_from = len(sensors)
+        second = stack.start('preload_controller', ['--params-file', str(params)])
+        probe.spin_until(lambda: any(level(s) == OK and values_of(s)['stale'] == 'false'
+                                     and values_of(s)['drive_held'] == 'false'
+                                     for _i, s in probe.statuses(COMMAND_STATUS, reports_at_restart)),
+                         'the plant to report the commands back (OK, drive released)', START_S, stack)
+        probe.spin_until(lambda: rolling(resumed_from), 'the carriage to move again', WAIT_S, stack)
+        probe.spin_until(lambda: len(thrusts) > thrusts.index(last) + 1, 'the new controller\'s commands', WAIT_S, stack)
+        codes = stack.stop_all(grace=10.0)
+        assert codes['plant'] == 0 and codes['preload_controller'] == 0, codes
+        assert second.stop_signals == ['SIGINT']
+    finally:
+        stack.stop_all(grace=10.0)
+        if first is not None and first.process.poll() is None:
+            kill(first)
+    assert first.returncode == -signal.SIGKILL
+    assert all(pid_gone(p) for p in (first.process.pid, plant.process.pid, second.process.pid))
+
+
+# --- 2. sensor dropout -------------------------------------------------------------------------------
+
+CONTACT = HertzContact(e_star=DetectorParams().contact_modulus, radius=DetectorParams().wheel_radius)
+
+
+def sample(k: int, x0: float = 0.0, v: float = 0.005, preload: float = 30.0) -> JointState:
+    """Sample k (stamp k ms) of steady rolling at v with the given preload."""
+    msg = JointState(name=['axial', 'wheel', 'arm', 'embedment', 'preload'])
+    msg.header.stamp = time_msg(k * PERIOD_NS)
+    msg.position = [x0 + v * k * 1e-3, v / 0.025 * k * 1e-3, math.radians(30.0), float(CONTACT.depth(preload)), NAN]
+    msg.velocity = [v, v / 0.025, NAN, NAN, NAN]
+    msg.effort = [NAN, NAN, NAN, NAN, preload]
+    return msg
+
+
+def test_sensor_dropout_controller_holds_and_reports_stale(probe):
+    ns = '/dropout'
+    # stale after 0.5 s (wall for the input watchdog, sim time for a reading): a loaded machine may pause
+    # the feeding loop for a moment without that counting as a dropout
+    stale = overrides(use_sim_time=True, stale_timeout=0.5)
+    controller = probe.add(PreloadControllerNode(namespace=ns, context=probe.context, parameter_overrides=stale))
+    detector = probe.add(StageDetectorNode(namespace=ns, context=probe.context, parameter_overrides=stale))
+    node = probe.node
+    sensors_pub = node.create_publisher(JointState, f'{ns}/tdrive/sensors', PROBE_QOS)
+    clock_pub = node.create_publisher(Clock, '/clock', 10)
+    probe.subscribe(f'{ns}/tdrive/thrust_cmd', WrenchStamped)
+    probe.subscribe(f'{ns}/tdrive/regime', DiagnosticArray)
+    probe.subscribe('/diagnostics', DiagnosticArray, 100)
+    thrusts, regimes = probe.got[f'{ns}/tdrive/thrust_cmd'], probe.got[f'{ns}/tdrive/regime']
+    probe.spin_until(lambda: sensors_pub.get_subscription_count() >= 2 and clock_pub.get_subscription_count() >= 2
+                     and controller._thrust_pub.get_subscription_count() >= 1
+                     and detector._regime_pub.get_subscription_count() >= 2, 'the topics to match')
+    c_stale, d_stale = controller.stale_timeout, detector.stale_timeout
+
+    def feed(ks):
+        for i in range(0, len(ks), 25):   # chunks within the queues' depth, each answered before the next
+            for k in ks[i:i + 25]:
+                clock_pub.publish(Clock(clock=time_msg(k * PERIOD_NS)))
+                sensors_pub.publish(sample(k))
+            target = ks[min(i + 24, len(ks) - 1)] * PERIOD_NS
+            probe.spin_until(lambda: thrusts and stamp_ns(thrusts[-1].header.stamp) >= target
+                             and regimes and stamp_ns(regimes[-1].header.stamp) >= target, 'the answers')
+
+    def fed_ok(name):
+        return any(level(s) == OK and values_of(s)['received'] != '0' for _i, s in probe.statuses(name))
+
+    # fed until both report their input OK (they report every second of wall time)
+    k = 0
+    deadline = time.monotonic() + WAIT_S
+    while not (fed_ok('preload_controller: sensors') and fed_ok('stage_detector: sensors')):
+        assert time.monotonic() < deadline, 'no OK report of the sensor input while fed'
+        feed(list(range(k + 1, k + 26)))
+        k += 25
+    fed = k
+    assert [stamp_ns(t.header.stamp) for t in thrusts] == [j * PERIOD_NS for j in range(1, fed + 1)]
+    held_thrust = thrusts[-1].wrench.force.x
+    assert math.isfinite(held_thrust) and held_thrust > 0.0
+    for name in ('preload_controller: sensors', 'stage_detector: sensors'):
+        assert all(values_of(s)['stale'] == 'false' for _i, s in probe.statuses(name))
+
+    # --- the input stops: both report stale (ERROR), after their stale_timeout of wall time ---
+    reports = len(probe.got['/diagnostics'])
+    stopped = time.monotonic()
+    found = {}
+    for name, timeout in (('preload_controller: sensors', c_stale), ('stage_detector: sensors', d_stale)):
+        status = probe.spin_until(
+            lambda: next((s for _i, s in probe.statuses(name, reports) if level(s) == ERROR), None),
+            f'{name} to report stale input')
+        found[name] = (status, time.monotonic() - stopped)
+        values = values_of(status)
+        assert values['stale'] == 'true' and 'stale' in status.message and int(values['stale_events']) == 1
+        assert float(values['input_age_s']) > timeout, values
+    # not early: nothing was stale before its stale_timeout had passed
+    for name, timeout in (('preload_controller: sensors', c_stale), ('stage_detector: sensors', d_stale)):
+        assert found[name][1] > timeout, found[name]
+        assert found[name][1] < timeout + 20.0, f'{name} took {found[name][1]:.2f} s to report stale'
+    probe.spin_for(max(c_stale, d_stale) * 3)   # the dropout goes on
+    # the controller holds: nothing is sent while nothing arrives
+    assert len(thrusts) == fed
+    command = probe.statuses('preload_controller: thrust command')[-1][1]
+    assert float(values_of(command)['thrust_N']) == held_thrust
+
+    # --- a stale reading (sim time moved on, the sample is old): the last thrust, held, ERROR ---
+    reports = len(probe.got['/diagnostics'])
+    now_k = fed + 1000   # sim time 1 s on: the next sample is older than stale_timeout (0.5 s)
+    clock_pub.publish(Clock(clock=time_msg(now_k * PERIOD_NS)))
+    probe.spin_until(lambda: controller.get_clock().now().nanoseconds == now_k * PERIOD_NS, 'the clock to move on')
+    sensors_pub.publish(sample(fed + 1))
+    probe.spin_until(lambda: len(thrusts) == fed + 1, 'the answer to the stale reading')
+    assert thrusts[-1].wrench.force.x == held_thrust
+    assert stamp_ns(thrusts[-1].header.stamp) == (fed + 1) * PERIOD_NS
+    status = probe.spin_until(lambda: next((s for _i, s in probe.statuses('preload_controller: thrust command', reports)
+                                            if level(s) == ERROR), None), 'the controller to report the held command')
+    assert 'held: stale reading' in status.message, status.message
+
+    # --- fresh samples again: answered, stale cleared ---
+    reports = len(probe.got['/diagnostics'])
+    feed(list(range(now_k + 1, now_k + 101)))
+    assert len(thrusts) == fed + 101
+    for name in ('preload_controller: sensors', 'stage_detector: sensors'):
+        probe.spin_until(lambda: any(level(s) == OK and values_of(s)['stale'] == 'false'
+                                     for _i, s in probe.statuses(name, reports)), f'{name} back to OK')
+    command = probe.spin_until(lambda: next((s for _i, s in probe.statuses('preload_controller: thrust command', reports)
+                                             if 'held' not in values_of(s)['status']), None), 'commands not held')
+    assert level(command) < ERROR
+    assert all(math.isfinite(t.wrench.force.x) for t in thrusts)
+
+
+# --- 3. non-finite and out-of-range thrust commands -------------------------------------------------
+
+def test_bad_thrust_commands_rejected_or_clamped_nothing_non_finite(probe):
+    ns = '/badthrust'
+    good, timeout = 45.0, 0.2
+    # the probe's answer to sample k (stamped k ms); every other sample is answered with `good`
+    answers = {40: [NAN],                 # non-finite, alone: rejected; the plant steps on without it
+               60: [math.inf, good],      # rejected, then a good one for the same sample
+               80: [-math.inf, good],
+               100: [-10.0],              # out of range: clamped (to 0), applied
+               120: [1e6],                # clamped to thrust_max
+               140: [120.5],
+               160: [NAN]}
+    rejected = sum(1 for values in answers.values() for v in values if not math.isfinite(v))
+    clamped = 3
+    plant = probe.add(PlantNode(namespace=ns, context=probe.context, parameter_overrides=overrides(
+        duration=0.25, thrust_times=[], thrust_values=[], drive_start=0.05, drive_ramp=0.05, lockstep=True,
+        real_time_factor=0.0, command_timeout=timeout, wait_for_subscribers=1)))
+    thrust_max = plant.plant.thrust_max
+    applied: dict[int, float] = {}   # the thrust the plant held over the step that produced sample k
+    thrust_pub = probe.node.create_publisher(WrenchStamped, f'{ns}/tdrive/thrust_cmd', PROBE_QOS)
+
+    def answer(msg: JointState) -> None:
+        k = stamp_ns(msg.header.stamp) // PERIOD_NS
+        applied[k] = plant.sim.thrust_command   # lockstep on one executor: the plant waits for this answer
+        for value in answers.get(k, [good]):
+            cmd = WrenchStamped()
+            cmd.header.stamp = msg.header.stamp
+            cmd.wrench.force.x = value
+            thrust_pub.publish(cmd)
+
+    probe.subscribe(f'{ns}/tdrive/sensors', JointState, callback=answer)
+    probe.subscribe(f'{ns}/tdrive/sim/truth', DiagnosticArray)
+    probe.subscribe('/diagnostics', DiagnosticArray, 100)
+    sensors, truth = probe.got[f'{ns}/tdrive/sensors'], probe.got[f'{ns}/tdrive/sim/truth']
+    probe.spin_until(lambda: plant._state in ('finished', 'failed'), lambda: f'the scene (state {plant._state})')
+    assert plant._state == 'finished', plant.sim.failure
+    n = 251
+    probe.spin_until(lambda: len(sensors) >= n and len(truth) >= n, 'every sample')
+    probe.spin_until(lambda: any(values_of(s)['state'] == 'finished' for _i, s in probe.statuses(SIM_STATUS)),
+                     'the finished report')
+    metrics = plant.loop_metrics()
+    assert metrics['commands_rejected'] == rejected
+    assert metrics['lockstep_timeouts'] == 2, 'the two lone non-finite answers must not step the plant'
+    # what the plant held over each step: the last good command, clamped into [0, thrust_max]
+    held = 0.0
+    for k in range(1, n):
+        finite = [v for v in answers.get(k - 1, [good]) if math.isfinite(v)]
+        if finite:
+            held = min(max(finite[-1], 0.0), thrust_max)
+        assert applied[k] == held, f'step {k}: the plant held {applied[k]!r} N, expected {held!r} N'
+    assert {applied[101], applied[121], applied[141]} == {0.0, thrust_max}
+    # nothing non-finite anywhere: state, sensors, truth
+    assert np.isfinite(plant.sim.state).all()
+    for msg in sensors:
+        assert all(math.isfinite(joint(msg, *channel)) for channel in MEANINGFUL)
+    for msg in truth:
+        values = values_of(msg.status[0])
+        assert all(math.isfinite(float(values[key])) for key in ('position', 'velocity', 'preload', 'thrust',
+                                                                  'normal_force', 'traction', 'mu', 'embedment'))
+        assert 0.0 <= float(values['thrust']) <= thrust_max
+    # reported: WARN naming what was rejected and what clamped; the counts in the values
+    statuses = [s for _i, s in probe.statuses(COMMAND_STATUS)]
+    assert any(level(s) == WARN and 'rejected' in s.message for s in statuses), [s.message for s in statuses]
+    assert any(level(s) == WARN and 'clamped' in s.message for s in statuses), [s.message for s in statuses]
+    final = values_of(statuses[-1])
+    assert final['rejected'] == str(rejected) and final['clamped'] == str(clamped), final
+    assert final['stale'] == 'false' and final['stale_events'] == '0'
+    assert all(math.isfinite(float(values_of(s)['applied_thrust_N'])) for s in statuses)
+    assert not any(level(s) == ERROR for _i, s in probe.statuses(SIM_STATUS))
+
+
+# --- 4. parameters out of range on running nodes --------------------------------------------------------
+
+def test_out_of_range_parameters_rejected_with_reason_old_value_kept(probe):
+    ns = '/params'
+    plant = probe.add(PlantNode(namespace=ns, context=probe.context, parameter_overrides=overrides(
+        duration=3600.0, real_time_factor=0.1, sensors__noise=False)))
+    sim_time = overrides(use_sim_time=True)
+    detector = probe.add(StageDetectorNode(namespace=ns, context=probe.context, parameter_overrides=sim_time))
+    controller = probe.add(PreloadControllerNode(namespace=ns, context=probe.context, parameter_overrides=sim_time))
+    # running: spin the executor on a thread, as the executables do (EventsExecutor in slices)
+    from tdrive_sim.nodes.plant import spin_in_slices
+    from rclpy.task import Future
+    stop = Future()
+    errors: list[BaseException] = []
+
+    def spin():
+        try:
+            spin_in_slices(probe.executor, probe.context, stop)
+        except BaseException as error:  # noqa: BLE001 - reported by the test
+            errors.append(error)
+    thread = threading.Thread(target=spin, name='params-spin', daemon=True)
+    client_context = rclpy.Context()
+    rclpy.init(context=client_context, domain_id=probe.domain)
+    client_node = Node('param_probe', context=client_context)
+    from rclpy.executors import SingleThreadedExecutor
+    client_executor = SingleThreadedExecutor(context=client_context)
+    client_executor.add_node(client_node)
+    thread.start()
+    try:
+        def wait(future, what):
+            deadline = time.monotonic() + WAIT_S
+            while not future.done():
+                assert not errors, errors
+                assert time.monotonic() < deadline, f'no answer to {what}'
+                client_executor.spin_once(timeout_sec=0.05)
+            return future.result()
+
+        def client(node):
+            made = AsyncParameterClient(client_node, node.get_fully_qualified_name())
+            deadline = time.monotonic() + WAIT_S
+            while not made.services_are_ready():
+                assert time.monotonic() < deadline, f'parameter services of {node.get_name()}'
+                client_executor.spin_once(timeout_sec=0.05)
+            return made
+
+        def value(c, name):
+            msg = wait(c.get_parameters([name]), f'get {name}').values[0]
+            return {ParameterType.PARAMETER_DOUBLE: msg.double_value, ParameterType.PARAMETER_INTEGER: msg.integer_value,
+                    ParameterType.PARAMETER_BOOL: msg.bool_value, ParameterType.PARAMETER_STRING: msg.string_value}[msg.type]
+
+        def rejected(c, node, name, new):
+            old = value(c, name)
+            result = wait(c.set_parameters([Parameter(name, value=new)]), f'set {name}').results[0]
+            assert not result.successful, f'{node.get_name()}: {name} = {new!r} accepted'
+            assert name in result.reason, f'{node.get_name()}: the reason does not name {name}: {result.reason!r}'
+            kept = value(c, name)
+            assert kept == old, f'{node.get_name()}: {name} changed from {old!r} to {kept!r} by a rejected set'
+            return result.reason
+
+        plant_c, detector_c, controller_c = client(plant), client(detector), client(controller)
+        ticks = plant.sim.ticks
+        # the plant: mutable parameters out of range / of a wrong type; a read-only one
+        reason = rejected(plant_c, plant, 'real_time_factor', 5000.0)
+        assert '1000' in reason, reason   # the range is given
+        rejected(plant_c, plant, 'command_timeout', -1.0)
+        rejected(plant_c, plant, 'command_timeout', math.nan)
+        rejected(plant_c, plant, 'real_time_factor', 'fast')
+        rejected(plant_c, plant, 'load', 120.0)          # read-only while running
+        assert plant.run.real_time_factor == 0.1 and plant.run.command_timeout == 0.1
+        # the detector and the controller: out of range, and against a cross-field rule
+        rejected(detector_c, detector, 'stale_timeout', 0.0)
+        rejected(detector_c, detector, 'contact_off', 5.0)   # above contact_on 0.8
+        rejected(controller_c, controller, 'feedback_gain', -1.0)
+        rejected(controller_c, controller, 'thrust_max', math.inf)
+        reason = rejected(controller_c, controller, 'slip_boost', 5.0)   # above slip_boost_max 1.8
+        assert 'slip_boost_max' in reason
+        assert controller.controller.params.feedback_gain == 0.5 and detector.detector.params.contact_off == 0.4
+        # a good value is taken, by the node and by its pure object
+        result = wait(controller_c.set_parameters([Parameter('feedback_gain', value=0.75)]), 'set gain').results[0]
+        assert result.successful, result.reason
+        assert value(controller_c, 'feedback_gain') == 0.75 and controller.controller.params.feedback_gain == 0.75
+        result = wait(plant_c.set_parameters([Parameter('command_timeout', value=1)]), 'set timeout').results[0]
+        assert result.successful, result.reason   # an integer for a double is accepted on purpose
+        assert value(plant_c, 'command_timeout') == 1.0 and plant.run.command_timeout == 1.0
+        # and the plant kept stepping all along
+        deadline = time.monotonic() + WAIT_S
+        while plant.sim.ticks <= ticks + 10:
+            assert time.monotonic() < deadline and not errors, errors
+            time.sleep(0.01)
+        assert plant._state == 'running' and not errors
+        # a sensor parameter: the reason must name it as the node has it (sensors.preload_noise)
+        rejected(plant_c, plant, 'sensors.preload_noise', 1e9)
+    finally:
+        stop.set_result(True)
+        probe.executor.wake()
+        thread.join(timeout=WAIT_S)
+        client_executor.shutdown(timeout_sec=5.0)
+        client_node.destroy_node()
+        rclpy.try_shutdown(context=client_context)
+        client_context.destroy()
+    assert not thread.is_alive(), 'the spinning thread did not stop'
+
+
+# --- 5. the recorder killed ----------------------------------------------------------------------------
+
+def test_recorder_sigkill_leaves_a_readable_prefix(probe, tmp_path):
+    flush_every = 0.25
+    slack = 1.0   # wall seconds of slack on the documented bound, for a loaded, shared machine
+    bag_path = tmp_path / 'bag'
+    params = write_params(tmp_path / 'params.yaml', {
+        'duration': 600.0, 'real_time_factor': 0.5, 'wait_for_subscribers': 2,   # recorder, probe
+        'graph_timeout': START_S},
+        recorder={'bag': str(bag_path), 'flush_every': flush_every, 'use_sim_time': True})
+    probe.subscribe('tdrive/sensors', JointState)
+    probe.subscribe('tdrive/sim/truth', DiagnosticArray)
+    sensors, arrival = probe.got['tdrive/sensors'], probe.arrival['tdrive/sensors']
+    truth = probe.got['tdrive/sim/truth']
+    stack = Stack(probe.domain, tmp_path / 'logs')
+    recorder = plant = None
+    try:
+        recorder = stack.start('recorder', ['--params-file', str(params)])
+        plant = stack.start('plant', ['--params-file', str(params)])
+        # two seconds of wall time (a second of sim time: 1000 samples, several checkpoints)
+        probe.spin_until(lambda: len(sensors) >= 1000, lambda: f'1000 samples (have {len(sensors)})', START_S, stack)
+        killed_at = time.monotonic()
+        assert kill(recorder) == -signal.SIGKILL
+        codes = stack.stop_all(grace=10.0)
+        assert codes['plant'] == 0, codes
+    finally:
+        stack.stop_all(grace=10.0)
+        if recorder is not None and recorder.process.poll() is None:
+            kill(recorder)
+    assert pid_gone(recorder.process.pid) and pid_gone(plant.process.pid)
+
+    # rosbags' standard reader opens the bag as the last checkpoint left it: no repair
+    with AnyReader([bag_path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        by_topic = {}
+        for conn, _t, raw in reader.messages():
+            by_topic.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+    bag = read_bag(bag_path)
+    assert bag.recovered is None, bag.recovered
+    recorded = by_topic['/tdrive/sensors']
+    m = len(recorded)
+    assert bag.counts['/tdrive/sensors'] == m == len(bag.sensors)
+    # a gap-free prefix of what the plant published (the probe got it all, from the first sample)
+    probe_stamps = [stamp_ns(s.header.stamp) for s in sensors]   # the first step's sample is the first
+    assert probe_stamps[:1000] == [k * PERIOD_NS for k in range(1, 1001)]
+    assert [stamp_ns(s.header.stamp) for s in recorded] == probe_stamps[:m]
+    for got, sent in zip(recorded, sensors):
+        assert list(got.position) == pytest.approx(list(sent.position), nan_ok=True, abs=0)
+        assert list(got.effort) == pytest.approx(list(sent.effort), nan_ok=True, abs=0)
+    truth_stamps = [stamp_ns(s.header.stamp) for s in by_topic['/tdrive/sim/truth']]
+    assert truth_stamps == [stamp_ns(s.header.stamp) for s in truth][:len(truth_stamps)]
+    # it lost at most flush_every (plus slack) before the kill: everything the probe had by then is in
+    due = sum(1 for t in arrival if t <= killed_at - flush_every - slack)
+    assert m >= due, f'the bag holds {m} samples; {due} had arrived {flush_every + slack} s before the kill'
+    assert m > 0
