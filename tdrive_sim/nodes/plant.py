@@ -153,6 +153,10 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Rel
 DIAGNOSTICS_QOS = 10  # the default profile: reliable, keep-last 10, volatile
 
 DIAGNOSTICS_PERIOD = 1.0
+LATENCY_LOG_STEP = math.log(1.02)
+LATENCY_BINS = 815
+"""Latency histogram: bins 2 % wide from 1 us to 10 s (the last holds anything slower): bounded memory
+and a cheap quantile however long the run."""
 PENDING_ANSWERS = 10000
 """Samples whose answer the loop figures wait for at most (10 s at 1 kHz)."""
 GRAPH_POLL_PERIOD = 0.02
@@ -311,7 +315,8 @@ class PlantNode(Node):
         # loop figures: when each sample went out (steady clock), and how long its answer took
         self._published_at: dict[int, int] = {}
         self._published = 0
-        self._latencies_ns: list[int] = []
+        self._latency_counts = [0] * LATENCY_BINS  # a histogram: bounded memory however long the run
+        self._answered = 0
         self._started_ns: int | None = None
         self._awaiting: float | None = None  # lockstep: stamp of the sample whose answer is awaited
         self._awaiting_since_ns = 0
@@ -603,7 +608,9 @@ class PlantNode(Node):
                 self.sim.hold_drive(False)
         sent = self._published_at.pop(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, None)
         if sent is not None:
-            self._latencies_ns.append(self._steady.now().nanoseconds - sent)
+            latency_us = max((self._steady.now().nanoseconds - sent) * 1e-3, 1.0)
+            self._latency_counts[min(int(math.log(latency_us) / LATENCY_LOG_STEP), LATENCY_BINS - 1)] += 1
+            self._answered += 1
         self._last_command = applied
         self._last_command_time = self.sim.time
         self._publish_if_levels_changed()
@@ -714,17 +721,25 @@ class PlantNode(Node):
 
     def loop_metrics(self) -> dict:
         """The loop's figures: samples out and answered, latency sample -> command (steady clock)."""
-        latencies = sorted(self._latencies_ns)
+        counts, answered = self._latency_counts, self._answered
 
         def quantile(q: float) -> float:
-            return latencies[min(int(q * len(latencies)), len(latencies) - 1)] * 1e-6 if latencies else math.nan
+            """Upper edge of the histogram bin holding the q-quantile (ms): within 2 % of it."""
+            if not answered:
+                return math.nan
+            rank, seen = min(int(q * answered), answered - 1), 0
+            for index, count in enumerate(counts):
+                seen += count
+                if seen > rank:
+                    return math.exp((index + 1) * LATENCY_LOG_STEP) * 1e-3
+            return math.exp(LATENCY_BINS * LATENCY_LOG_STEP) * 1e-3
 
         elapsed = ((self._steady.now().nanoseconds - self._started_ns) * 1e-9 if self._started_ns is not None
                    else 0.0)
-        return {'samples_published': self._published, 'samples_answered': len(latencies),
+        return {'samples_published': self._published, 'samples_answered': answered,
                 'commands_received': self._received, 'commands_rejected': self._rejected,
                 'latency_ms': {'p50': quantile(0.5), 'p99': quantile(0.99), 'max': quantile(1.0),
-                               'count': len(latencies)},
+                               'count': answered, 'relative_resolution': math.exp(LATENCY_LOG_STEP) - 1.0},
                 'sample_rate_hz': self._published / elapsed if elapsed > 0 else 0.0,
                 'wall_time_s': elapsed, 'sim_time_s': self.sim.time, 'rate_hz': self.run.rate,
                 'lockstep': self.run.lockstep, 'lockstep_timeouts': self._lockstep_timeouts,
