@@ -25,7 +25,7 @@ with s the axial travel since the transition was detected and L the transit leng
 of the reaction itself is not observable from these sensors: the displacement sensor reads the
 deepest compression, not the contact's direction), and gamma is the arm's rotation since the
 transition began. The demand follows the stage: the load falls by `stage_load_ratio` at each
-transition completed. After a slip (the wheel sliding once it had rolled) every preload target is
+transition completed. After a slip (the wheel sliding once it had rolled, or the carriage running back) every preload target is
 raised by `slip_boost`, a factor that relaxes back to 1 over `slip_boost_decay` of slip-free running:
 the controller learns grip back where the device has less friction or more load than its model.
 
@@ -81,6 +81,9 @@ class ControllerParams:
     slip_boost: float = param(1.15, '1', 1.0, 10.0, 'preload factor added after each slip (grip learned back)')
     slip_boost_max: float = param(1.8, '1', 1.0, 10.0, 'largest accumulated slip factor')
     slip_boost_decay: float = param(20.0, 's', 0.1, 1e4, 'time constant of the slip factor back to 1')
+    backslide_speed: float = param(2e-3, 'm/s', 1e-5, 1.0,
+                                   'the carriage running back faster than this is a slip too (the wheel may roll '
+                                   'back with it, not slide)')
     feedback_gain: float = param(0.5, '1', 0.0, 100.0, 'proportional gain on the preload error (N/N)')
     integral_time: float = param(0.2, 's', 1e-3, 100.0, 'integral time of the preload correction')
     thrust_rate_max: float = param(400.0, 'N/s', 1.0, 1e6, 'largest rate of change of the command')
@@ -142,6 +145,7 @@ class PreloadController:
         self._targets: dict[tuple, tuple[float, str]] = {}
         self.boost = 1.0
         self._rolled = False
+        self._slipping = False
         self._last_regime: Regime | None = None
         self._transition_start: tuple[float, float] | None = None
 
@@ -222,12 +226,16 @@ class PreloadController:
         regime, last = sample.regime, self._last_regime
         if regime is Regime.STEADY_ROLLING:
             self._rolled = True
-            if last is Regime.TRANSITIONAL_ROLLING:
+            # a transition counts as done only if the wheel got over the step, not if it fell back from it
+            if (last is Regime.TRANSITIONAL_ROLLING and self._transition_start is not None
+                    and sample.axial_position - self._transition_start[0] >= 0.5 * p.step_transit):
                 self.stage_index += 1
-        if regime is Regime.SLIDING and last is not Regime.SLIDING and self._rolled:
+        slipping = regime is Regime.SLIDING or sample.axial_velocity < -p.backslide_speed
+        if slipping and not self._slipping and self._rolled:
             self.boost = min(self.boost * p.slip_boost, p.slip_boost_max)
-        elif regime is not Regime.SLIDING:
+        elif not slipping:
             self.boost = 1.0 + (self.boost - 1.0) * math.exp(-dt / p.slip_boost_decay)
+        self._slipping = slipping
         self._last_regime = regime
         if regime is not Regime.TRANSITIONAL_ROLLING:
             self._transition_start = None

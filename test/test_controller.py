@@ -45,8 +45,11 @@ def test_jam_limit_caps_the_step_target_by_the_drive_torque():
 def test_demand_falls_by_the_stage_load_ratio_after_each_transition():
     c = PreloadController()
     before = c.demand(30.0, 0.0)
-    c.update(sample(0.000, Regime.TRANSITIONAL_ROLLING))
-    c.update(sample(0.001, Regime.STEADY_ROLLING))
+    c.update(sample(0.000, Regime.TRANSITIONAL_ROLLING, x=0.010))
+    c.update(sample(0.001, Regime.STEADY_ROLLING, x=0.011))  # fell back: no stage gained
+    assert c.stage_index == 0
+    c.update(sample(0.002, Regime.TRANSITIONAL_ROLLING, x=0.011))
+    c.update(sample(0.003, Regime.STEADY_ROLLING, x=0.011 + c.params.step_transit))  # got over the step
     assert c.stage_index == 1
     p = c.params
     assert before - c.demand(30.0, 0.0) == pytest.approx(p.load * p.load_share * (1 - p.stage_load_ratio))
@@ -142,3 +145,12 @@ def test_run_time_parameter_change_keeps_the_loop_state():
     c.set_params(dataclasses.replace(c.params, traction_margin=2.0))
     lower, _ = c.preload_target(Regime.STEADY_ROLLING, 5.5e-3, 0.0)
     assert higher > lower  # the remembered roots were dropped with the old parameters
+
+
+def test_running_back_is_a_slip_even_while_the_wheel_rolls_with_the_carriage():
+    c = PreloadController()
+    c.update(sample(0.000))
+    c.update(sample(0.001, Regime.STEADY_ROLLING, v=-0.05))  # sliding back down a step, the wheel rolling
+    assert c.boost == pytest.approx(c.params.slip_boost)
+    c.update(sample(0.002, Regime.STEADY_ROLLING, v=-0.05))  # the same slip: counted once
+    assert c.boost == pytest.approx(c.params.slip_boost, rel=1e-3)

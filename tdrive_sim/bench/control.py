@@ -15,6 +15,9 @@ import argparse
 import sys
 from pathlib import Path
 
+SWEEP_DURATION = 40.0
+"""s of sim time for a variant: the nominal deployment takes about 24 s, and a variant that slips
+back from a step needs time to try it again (a deployment that recovers from a slip still deploys)."""
 PAPER_MAX_PRELOAD_PER_WHEEL = 180.0 / 3.0
 """Fig. 13: the model's largest radial preload, 180 N for one layer of three wheels."""
 
@@ -83,7 +86,8 @@ def variants(count: int, spread: float, seed: int, rate: float) -> list[tuple]:
     for k in range(count):
         stiffness, friction, load = 1.0 + spread * rng.uniform(-1.0, 1.0, 3)
         overrides = (f'contact_modulus={nominal.contact_modulus * stiffness:.6g}', f'friction_scale={friction:.6g}',
-                     f'load={nominal.load * load:.6g}', f'sensors.seed={1000 + k}', f'rate={rate:g}')
+                     f'load={nominal.load * load:.6g}', f'sensors.seed={1000 + k}', f'rate={rate:g}',
+                     f'duration={SWEEP_DURATION:g}')
         jobs.append(('prototype', overrides, None))
     return jobs
 

@@ -33,7 +33,8 @@ class Truth:
     stamp: float
     regime: Regime
     stage: int
-    """The paper's stage number (1-6): steady rolling is 4 before the first transition, 6 after."""
+    """The paper's stage number (1-6): steady rolling is 4 before the wheel got over the first step
+    (the carriage one wheel radius past its edge), 6 after."""
     position: float
     velocity: float
     preload: float
@@ -70,7 +71,7 @@ class PlantSimulator:
         self.thrust_command = 0.0
         self.failure: str | None = None
         self.transitions_done = 0
-        self._in_transition = False
+        self._edges = self.model.params.step_edges if self.model.params.step_height > 0.0 else ()
         self._observation: Observation | None = None
 
     @property
@@ -131,11 +132,10 @@ class PlantSimulator:
         if self.model.drive_enabled and self.state[X] >= self.model.params.travel:
             self.model.drive_enabled = False  # deployment complete: the speed set point returns to zero
             self.ros2.reset()
-        regime = self.observation().regime
-        if regime is Regime.TRANSITIONAL_ROLLING:
-            self._in_transition = True
-        elif self._in_transition and regime is Regime.STEADY_ROLLING:
-            self._in_transition = False
+        # steps the carriage has got over (its wheel past the edge), not merely tried: a wheel that
+        # falls back from a step is not in the next stage
+        while (self.transitions_done < len(self._edges)
+               and self.state[X] > self._edges[self.transitions_done] + self.model.params.wheel_radius):
             self.transitions_done += 1
 
     def observation(self) -> Observation:
