@@ -34,7 +34,7 @@ class Truth:
     regime: Regime
     stage: int
     """The paper's stage number (1-6): steady rolling is 4 before the wheel got over the first step
-    (the carriage one wheel radius past its edge), 6 after."""
+    (its centre past the step's edge), 6 after."""
     position: float
     velocity: float
     preload: float
@@ -132,10 +132,10 @@ class PlantSimulator:
         if self.model.drive_enabled and self.state[X] >= self.model.params.travel:
             self.model.drive_enabled = False  # deployment complete: the speed set point returns to zero
             self.ros2.reset()
-        # steps the carriage has got over (its wheel past the edge), not merely tried: a wheel that
+        # steps the wheel has got over (its centre past the edge), not merely tried: a wheel that
         # falls back from a step is not in the next stage
         while (self.transitions_done < len(self._edges)
-               and self.state[X] > self._edges[self.transitions_done] + self.model.params.wheel_radius):
+               and self.state[X] > self._edges[self.transitions_done]):
             self.transitions_done += 1
 
     def observation(self) -> Observation:
