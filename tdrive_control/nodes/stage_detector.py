@@ -102,6 +102,7 @@ from sensor_msgs.msg import JointState
 
 from tdrive_control.detector import Detection, DetectorParams, Reading, StageDetector
 from tdrive_control.parameters import Declaration, ParameterError, build, declarations, param
+from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
 
 NODE_NAME = 'stage_detector'
 SENSORS_TOPIC = 'tdrive/sensors'
@@ -517,30 +518,6 @@ class ControlNode(Node):
 
 
 # --- shared: the executable -----------------------------------------------------------------------
-
-def make_executor(context=None):
-    """EventsExecutor (far cheaper here); SingleThreadedExecutor if it cannot be made."""
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    except Exception:  # noqa: BLE001 - any failure to construct it: fall back
-        return rclpy.executors.SingleThreadedExecutor(context=context)
-
-
-SPIN_SLICE_S = 0.5
-
-
-def spin_in_slices(executor, context, stop: Future | None = None) -> None:
-    """Spin until the context shuts down (or `stop` completes), in slices of SPIN_SLICE_S.
-
-    rclpy 7.1.6's EventsExecutor spun without a timeout (`spin()`) does not fire timers (measured
-    here: a 10 Hz timer never ran in a second, and a shutdown from another thread then hung); spun
-    with a timeout it keeps time. So: spin with a timeout, again and again (as the plant does).
-    """
-    stop = Future() if stop is None else stop
-    while context.ok() and not stop.done():
-        executor.spin_until_future_complete(stop, timeout_sec=SPIN_SLICE_S)
-
 
 def _one_line(error: BaseException) -> str:
     """An rcl error's first line without its source locations (', at /path/file.c:123')."""

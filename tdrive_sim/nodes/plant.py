@@ -129,6 +129,7 @@ from tdrive_sim.physics.params import PlantParams
 from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
+from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
 
 NODE_NAME = 'plant'
 SENSORS_TOPIC = 'tdrive/sensors'
@@ -777,30 +778,6 @@ class PlantNode(Node):
 
 
 # --- the executable -----------------------------------------------------------------------------
-
-def make_executor(context=None):
-    """EventsExecutor (far cheaper here); SingleThreadedExecutor if it cannot be made."""
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    except Exception:  # noqa: BLE001 - any failure to construct it: fall back
-        return rclpy.executors.SingleThreadedExecutor(context=context)
-
-
-SPIN_SLICE_S = 0.5
-
-
-def spin_in_slices(executor, context, stop: Future | None = None) -> None:
-    """Spin until the context shuts down or `stop` completes, in slices of SPIN_SLICE_S.
-
-    rclpy 7.1.6's EventsExecutor, spun without a timeout (`spin()`, or `spin_until_future_complete`
-    without one), fires a periodic timer once and then not again unless some other event wakes it;
-    spun with a timeout it keeps time. So spin on `stop` with a timeout, again and again.
-    """
-    stop = Future() if stop is None else stop
-    while context.ok() and not stop.done():
-        executor.spin_until_future_complete(stop, timeout_sec=SPIN_SLICE_S)
-
 
 def build_arg_parser() -> argparse.ArgumentParser:
     return argparse.ArgumentParser(

@@ -147,6 +147,7 @@ from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
 from tdrive_sim.bag import published_counts, sample_gaps
+from tdrive_control.nodes.ros_executor import make_executor
 
 NODE_NAME = 'recorder'
 
@@ -720,15 +721,6 @@ def format_summary(bag: str, storage: str, wall_s: float, loss: dict, error: str
 
 
 # --- the executable ----------------------------------------------------------------------------------
-
-def make_executor(context=None):
-    """EventsExecutor (far cheaper here); SingleThreadedExecutor if it cannot be made."""
-    try:
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    except Exception:  # noqa: BLE001 - any failure to construct it: fall back
-        return rclpy.executors.SingleThreadedExecutor(context=context)
-
 
 def build_arg_parser() -> argparse.ArgumentParser:
     return argparse.ArgumentParser(
