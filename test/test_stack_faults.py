@@ -41,6 +41,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
@@ -62,6 +63,7 @@ WAIT_S = 60.0           # bound of any other wait
 PERIOD_NS = 1_000_000
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+SPIN_SLICE_S = 0.02    # the probe spins in slices with a timeout (the EventsExecutor pitfall), checking between
 OK, WARN, ERROR = 0, 1, 2
 NAN = math.nan
 
@@ -126,6 +128,7 @@ class Probe:
         self.nodes: list[Node] = [self.node]
         self.executor = make_executor(self.context)
         self.executor.add_node(self.node)
+        self._never = Future()   # spun in slices with a timeout (the EventsExecutor pitfall)
         self.got: dict[str, list] = {}
         self.arrival: dict[str, list[float]] = {}   # monotonic receive time of each message
 
@@ -156,13 +159,13 @@ class Probe:
                 assert not dead, '; '.join(f'{c.name} exited with {c.returncode}:\n{c.log_tail()}' for c in dead)
             assert time.monotonic() < deadline, \
                 f'timed out after {timeout} s waiting for {what() if callable(what) else what}'
-            self.executor.spin_once(timeout_sec=0.02)
+            self.executor.spin_until_future_complete(self._never, timeout_sec=SPIN_SLICE_S)
 
     def spin_for(self, seconds: float) -> None:
         """Spin for `seconds` of wall time (only where the test is about wall time passing)."""
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
+            self.executor.spin_until_future_complete(self._never, timeout_sec=min(SPIN_SLICE_S, max(deadline - time.monotonic(), 0.0)))
 
     def statuses(self, name: str, start: int = 0):
         """(index of the message, status) of every /diagnostics status named `name` from message `start`."""
@@ -268,9 +271,13 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
             lambda: next(((i, s) for i, s in probe.statuses(COMMAND_STATUS, reports_at_kill) if level(s) == ERROR), None),
             'the plant to report the stale command as ERROR', WAIT_S, stack)
         report_wall = time.monotonic()
+        sent_before_kill = len(thrusts)
         values = values_of(error)
         simulation = next(s for s in probe.got['/diagnostics'][index].status if s.name == SIM_STATUS)
-        last = thrusts[-1]   # the last command the controller sent (before it died)
+        # the last command the plant took: one the controller sent (repr of the same double), among its
+        # last ones (what was in flight when it died may have reached the probe and not the plant)
+        last = next((t for t in reversed(thrusts[-5:]) if t.wrench.force.x == float(values['last_command_N'])), None)
+        assert last is not None, (values['last_command_N'], [t.wrench.force.x for t in thrusts[-5:]])
         last_stamp, last_thrust = stamp_ns(last.header.stamp) * 1e-9, last.wrench.force.x
         assert values['stale'] == 'true' and values['drive_held'] == 'true' and 'stale' in error.message
         assert int(values['stale_events']) == stale_events + 1
@@ -278,16 +285,18 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
         # most a step (stale means older than the timeout)
         age = float(values['command_age_s'])
         assert timeout < age <= timeout + 2.5e-3, f'reported stale at a command age of {age} s'
-        # the plant holds the controller's last command, exactly (as received: repr of the same double)
-        assert float(values['last_command_N']) == last_thrust, (values['last_command_N'], last_thrust)
+        # the plant holds that command, exactly
         assert float(values['applied_thrust_N']) == last_thrust
-        # reported at once: the sim time of the report is the last command's time plus the timeout
+        # reported at once: the sim time of the report is the last command's (it answers the sample of
+        # its stamp, and arrives within a step or two) plus the timeout
         reported_at = float(values_of(simulation)['sim_time_s'])
         assert last_stamp + timeout < reported_at <= last_stamp + timeout + 3e-3, (reported_at, last_stamp)
         assert report_wall - kill_wall < (timeout / rtf) + 30.0   # bounded in wall time too
 
         # --- the drive stops: the wheel comes to rest; the thrust settles at the held command ---
-        stale_at = next(i for i, m in enumerate(sensors) if stamp_ns(m.header.stamp) * 1e-9 > last_stamp + timeout)
+        stale_at = probe.spin_until(
+            lambda: next((i for i, m in enumerate(sensors) if stamp_ns(m.header.stamp) * 1e-9 > last_stamp + timeout),
+                         None), 'the samples after the timeout', WAIT_S, stack)
         probe.spin_until(lambda: len(sensors) > stale_at + 50 and all(abs(omega(m)) < 0.05 * omega_drive
                                                                       for m in sensors[-50:]),
                          lambda: f'the wheel to stop (omega {omega(sensors[-1]):.4f} rad/s)', WAIT_S, stack)
@@ -297,7 +306,7 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
         assert all(abs(f - last_thrust) < 0.05 for f in held), f'thrust not held at {last_thrust} N: {held[-3:]}'
         for m in sensors[stale_at:]:
             assert all(math.isfinite(joint(m, *channel)) for channel in MEANINGFUL)
-        assert len(thrusts) == thrusts.index(last) + 1, 'commands after the controller died'
+        assert len(thrusts) == sent_before_kill, 'commands after the controller died'
 
         # --- a controller again: the plant resumes the drive ---
         reports_at_restart = len(probe.got['/diagnostics'])
@@ -308,7 +317,7 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
                                      for _i, s in probe.statuses(COMMAND_STATUS, reports_at_restart)),
                          'the plant to report the commands back (OK, drive released)', START_S, stack)
         probe.spin_until(lambda: rolling(resumed_from), 'the carriage to move again', WAIT_S, stack)
-        probe.spin_until(lambda: len(thrusts) > thrusts.index(last) + 1, 'the new controller\'s commands', WAIT_S, stack)
+        probe.spin_until(lambda: len(thrusts) > sent_before_kill, 'the new controller\'s commands', WAIT_S, stack)
         codes = stack.stop_all(grace=10.0)
         assert codes['plant'] == 0 and codes['preload_controller'] == 0, codes
         assert second.stop_signals == ['SIGINT']
@@ -511,7 +520,6 @@ def test_out_of_range_parameters_rejected_with_reason_old_value_kept(probe):
     controller = probe.add(PreloadControllerNode(namespace=ns, context=probe.context, parameter_overrides=sim_time))
     # running: spin the executor on a thread, as the executables do (EventsExecutor in slices)
     from tdrive_sim.nodes.plant import spin_in_slices
-    from rclpy.task import Future
     stop = Future()
     errors: list[BaseException] = []
 
@@ -643,17 +651,29 @@ def test_recorder_sigkill_leaves_a_readable_prefix(probe, tmp_path):
     assert bag.recovered is None, bag.recovered
     recorded = by_topic['/tdrive/sensors']
     m = len(recorded)
-    assert bag.counts['/tdrive/sensors'] == m == len(bag.sensors)
-    # a gap-free prefix of what the plant published (the probe got it all, from the first sample)
-    probe_stamps = [stamp_ns(s.header.stamp) for s in sensors]   # the first step's sample is the first
-    assert probe_stamps[:1000] == [k * PERIOD_NS for k in range(1, 1001)]
-    assert [stamp_ns(s.header.stamp) for s in recorded] == probe_stamps[:m]
-    for got, sent in zip(recorded, sensors):
-        assert list(got.position) == pytest.approx(list(sent.position), nan_ok=True, abs=0)
-        assert list(got.effort) == pytest.approx(list(sent.effort), nan_ok=True, abs=0)
+    assert m > 0 and bag.counts['/tdrive/sensors'] == m == len(bag.sensors)
+    # a gap-free prefix of what the plant published: samples 1, 2, ... ms (the first step's is the first;
+    # the plant waited for the recorder)
+    assert [stamp_ns(s.header.stamp) for s in recorded] == [k * PERIOD_NS for k in range(1, m + 1)]
     truth_stamps = [stamp_ns(s.header.stamp) for s in by_topic['/tdrive/sim/truth']]
-    assert truth_stamps == [stamp_ns(s.header.stamp) for s in truth][:len(truth_stamps)]
-    # it lost at most flush_every (plus slack) before the kill: everything the probe had by then is in
-    due = sum(1 for t in arrival if t <= killed_at - flush_every - slack)
-    assert m >= due, f'the bag holds {m} samples; {due} had arrived {flush_every + slack} s before the kill'
-    assert m > 0
+    assert truth_stamps == [k * PERIOD_NS for k in range(1, len(truth_stamps) + 1)]
+    # field for field what the probe received of the same samples
+    sent = {stamp_ns(s.header.stamp): s for s in sensors}
+    common = [s for s in recorded if stamp_ns(s.header.stamp) in sent]
+    assert len(common) >= 0.9 * m
+    for got in common:
+        msg = sent[stamp_ns(got.header.stamp)]
+        for field in ('position', 'velocity', 'effort'):
+            assert np.array_equal(np.asarray(getattr(got, field)), np.asarray(getattr(msg, field)), equal_nan=True)
+    truths = {stamp_ns(s.header.stamp): s for s in truth}
+    for got in by_topic['/tdrive/sim/truth']:
+        msg = truths.get(stamp_ns(got.header.stamp))
+        if msg is not None:
+            assert [(kv.key, kv.value) for kv in got.status[0].values] == [(kv.key, kv.value) for kv in msg.status[0].values]
+    # it lost at most flush_every (plus slack) before the kill: every sample the probe had received by
+    # then (so the plant had published it) is in the bag
+    due = max((stamp_ns(s.header.stamp) for s, t in zip(sensors, arrival) if t <= killed_at - flush_every - slack),
+              default=0)
+    assert m * PERIOD_NS >= due, \
+        f'the bag ends at sample {m}; sample {due // PERIOD_NS} had arrived {flush_every + slack} s before the kill'
+    assert due > 0

@@ -31,6 +31,7 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -47,6 +48,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 WAIT_S = 120.0          # bound of a whole scene's run (a loaded 2-core machine takes ~5 ms per lockstep step)
 GRAPH_WAIT_S = 30.0     # bound of any other wait
 PERIOD_NS = 1_000_000   # 1 kHz in every scene here
+SPIN_SLICE_S = 0.05     # spun in slices with a timeout (the EventsExecutor pitfall), the condition checked between
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 """The probe keeps 1000 per topic (as the recorder): it never loses what the nodes publish."""
@@ -156,6 +158,7 @@ class InProcessStack:
                                              parameter_overrides=plant_overrides(scene)))
             self.plant.on_done = self.done.append
             self.executor = make_executor(self.context)
+            self._never = Future()   # spun in slices with a timeout (the EventsExecutor pitfall)
             for node in self.nodes:
                 self.executor.add_node(node)
         except BaseException:
@@ -174,7 +177,7 @@ class InProcessStack:
                 return result
             assert time.monotonic() < deadline, \
                 f'timed out after {timeout} s waiting for {what() if callable(what) else what}'
-            self.executor.spin_once(timeout_sec=0.05)
+            self.executor.spin_until_future_complete(self._never, timeout_sec=SPIN_SLICE_S)
 
     def run_scene(self) -> None:
         """Spin until the plant has stepped the scene through and the last sample is answered."""
