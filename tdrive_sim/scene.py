@@ -8,6 +8,7 @@ parameter; ``node.name=value`` one of another node.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -114,7 +115,9 @@ def plant_declarations():
     """Every plant-node parameter's declaration, by its flat ROS name."""
     out = dict(declarations(PlantParams))
     out.update(declarations(RunParams))
-    out.update({SENSOR_PREFIX + name: d for name, d in declarations(SensorParams).items()})
+    # under their flat names, so that a rejection names the parameter as the user wrote it
+    out.update({SENSOR_PREFIX + name: dataclasses.replace(d, name=SENSOR_PREFIX + name)
+                for name, d in declarations(SensorParams).items()})
     return out
 
 

@@ -13,7 +13,7 @@ This module also holds the shell that both control nodes share (`ControlNode`, `
 Topics (QoS chosen on purpose)
 ------------------------------
 * ``tdrive/sensors`` (sensor_msgs/JointState, subscribed) and ``tdrive/regime``
-  (diagnostic_msgs/DiagnosticArray, published): reliable, keep-last `STREAM_DEPTH` (50), volatile -
+  (diagnostic_msgs/DiagnosticArray, published): reliable, keep-last `STREAM_DEPTH` (1000), volatile -
   the plant's stream profile. Reliable, because every sample must be classified and every regime
   recorded (the report scores the detector per sample and counts drops); depth 50 is 50 ms at 1 kHz,
   so a subscriber (this node, the controller, a recorder) that stalls for a moment - a GC pause, a
@@ -115,7 +115,7 @@ HARDWARE_ID = 'tdrive'
 LOW_CONFIDENCE = 0.6
 """Below this confidence a regime message has level WARN."""
 
-STREAM_DEPTH = 50
+STREAM_DEPTH = 1000
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 """Sensors, regime and thrust: reliable keep-last 50 volatile (see the module docstring)."""

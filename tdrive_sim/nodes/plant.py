@@ -49,7 +49,7 @@ Topics (QoS chosen on purpose)
 ------------------------------
 * ``tdrive/sensors`` (sensor_msgs/JointState), ``tdrive/sim/truth`` (diagnostic_msgs/DiagnosticArray)
   and the ``tdrive/thrust_cmd`` subscription (geometry_msgs/WrenchStamped): reliable, keep-last
-  `STREAM_DEPTH` (50 = 50 ms at 1 kHz: a recorder that falls behind for a moment loses nothing),
+  `STREAM_DEPTH` (1000 = 1 s at 1 kHz: a subscriber that falls behind for a moment loses nothing; a reliable writer drops what falls out of its own history),
   volatile. Default-QoS publishers and subscribers (reliable, depth 10) match them; a best-effort
   thrust publisher does not, and an incompatible-QoS event is logged and shown on /diagnostics.
 * ``/clock`` (rosgraph_msgs/Clock), when ``publish_clock``: one message per step; reliable, keep-last
@@ -146,7 +146,7 @@ SIM_STATUS = 'plant: simulation'
 COMMAND_STATUS = 'plant: thrust command'
 HARDWARE_ID = 'tdrive_sim'
 
-STREAM_DEPTH = 50
+STREAM_DEPTH = 1000
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -746,6 +746,15 @@ class PlantNode(Node):
                 'lockstep': self.run.lockstep, 'lockstep_timeouts': self._lockstep_timeouts,
                 'stale_events': self._stale_events, 'lag_events': self._lag_events, 'state': self._state}
 
+    def flush_publishers(self, timeout_s: float = 1.0) -> None:
+        """Before exiting: wait (bounded) until the reliable readers acknowledged the last samples."""
+        from rclpy.duration import Duration
+        for publisher in (self._sensors_pub, self._truth_pub):
+            try:
+                publisher.wait_for_all_acked(Duration(seconds=timeout_s))
+            except Exception:  # noqa: BLE001 - the context may be going down already: nothing to wait for
+                return
+
     def write_metrics(self) -> None:
         """Write `loop_metrics` to metrics_file, if one is set (at exit)."""
         if self.run.metrics_file:
@@ -841,6 +850,7 @@ def main(args: list[str] | None = None) -> int:
             signal.signal(sig, handler)
         if node is not None:
             node.write_metrics()
+            node.flush_publishers()
             node.destroy_node()
         rclpy.try_shutdown()
     return 1 if stop.done() and stop.result() == 'failed' else 0
