@@ -392,6 +392,15 @@ def compare(problem: Problem, trajectory: Trajectory, reference: dict) -> dict:
     defined = [out[name] for name in ('embedment', 'preload', 'x') if out[name] is not None]
     out['headline'] = max(defined) if defined else math.inf
     out['final_state'] = float(np.max(np.abs(trajectory.states[-1] - reference['states'][-1]) / problem.scales))
+    onset = getattr(problem, 'onset', None)
+    if onset is not None:
+        # where the error lies: the share of the squared preload error between the wheel meeting the wall and
+        # half a second after it starts to move (contact made, break-away: the least smooth stretch)
+        times = problem.grid[trajectory.index]
+        squared = (ours['preload'] - reference['preload'][trajectory.index]) ** 2
+        total = float(np.sum(squared))
+        inside = (times >= onset[0]) & (times <= onset[1])
+        out['share_at_onset'] = float(np.sum(squared[inside])) / total if total > 0 else None
     return out
 
 
@@ -477,6 +486,11 @@ def bench_scene(name: str, window: float, settings: Settings, repeats: int, say)
     say(f'{scene.name}: check {check["method"]} differs by {check_difference["headline"]:.2e} (headline)')
 
     spectrum = stiffness(problem, reference)
+    regimes = transitions(problem, reference)
+    touch = next((tr['t_s'] for tr in regimes if tr['regime'] != 'unloaded'), None)
+    moving = next((tr['t_s'] for tr in regimes if touch is not None and tr['t_s'] > touch
+                   and tr['regime'] not in ('unloaded', 'static')), None)
+    problem.onset = (touch, moving + 0.5) if touch is not None and moving is not None else None
     say(f'{scene.name}: largest |eigenvalue| of the Jacobian along the reference {spectrum["max_abs_lambda"]:.3g} /s '
         f'({spectrum["mode"]} mode, t = {spectrum["at_t_s"]:g} s)')
 
@@ -556,7 +570,8 @@ def bench_scene(name: str, window: float, settings: Settings, repeats: int, say)
                                                       'jacobians', 'lu', 'abandoned')},
         'check': {**{key: check[key] for key in ('method', 'rtol', 'atol', 'wall_s', 'cpu_s', 'rhs_calls')},
                   'difference': check_difference},
-        'transitions': transitions(problem, reference),
+        'transitions': regimes,
+        'onset_s': list(problem.onset) if problem.onset else None,
         'stiffness': spectrum,
         'final_reference_state': [float(v) for v in final],
         'notes': notes,
@@ -805,9 +820,17 @@ def reading(summary: dict, results: dict) -> list[str]:
             if simulator is not None:
                 text += (f' The plant node\'s loop (`PlantSimulator`, thrust held over each tick, an observation every '
                          f'tick) has error {simulator.headline:.1e} on the same step'
-                         + (': the zero-order hold of the thrust (during its ramp), not the integrator, sets the '
-                            'loop\'s accuracy at this period.' if simulator.headline > 2 * ros2_1ms.headline
+                         + (': the zero-order hold of the thrust (half a tick behind its ramp), not the integrator, '
+                            'sets the loop\'s accuracy at this period.' if simulator.headline > 2 * ros2_1ms.headline
                             else ': the hold of the thrust adds little at this period.'))
+            onset = result['onset_s']
+            shares = [(run.label, run.error.get('share_at_onset')) for run in (ros2_1ms, simulator) if run is not None]
+            if onset and all(share is not None for _, share in shares):
+                text += (f' The error lies where the motion is least smooth: '
+                         + ', '.join(f'{share:.1%} of {label}\'s squared preload error' for label, share in shares)
+                         + f' falls between the wheel meeting the wall ({onset[0]:g} s) and half a second after it '
+                         f'starts to move ({onset[1]:g} s); this is also why ROS2\'s observed order (above) is '
+                         'irregular rather than 2.')
             items.append(text)
         fast = [run for run in runs if run.family == 'ros2' and run.headline <= ERROR_TARGET]
         if fast:
@@ -883,12 +906,13 @@ def markdown(summary: dict, results: dict, figure: str | None) -> str:
         f'Command: `{summary["command"]}`',
         '',
         'The plant alone (`PlantModel.rhs`) under the scene\'s open-loop thrust evaluated at the time itself, from '
-        f'rest over the first {summary["window_s"]:g} s. Every error is taken on the control grid (1 ms ticks) against '
-        f'a `solve_ivp` {REFERENCE_METHOD} solution at rtol {summary["reference_rtol"]:g}: relative L2 over time of '
-        'embedment, preload and axial position x; the headline error is the largest of the three; "final state" is '
-        'max_i |s_i - s_ref,i| / STATE_SCALES_i at the window\'s end. rhs calls count every call, finite-difference '
-        'Jacobians included. Wall times are medians of the repeats of the runs under '
-        f'{FAST_RUN_S:g} s (interleaved), single runs otherwise; ratios within this run are what to read, not the '
+        f'rest over the first {summary["window_s"]:g} s. Every error is taken on the control grid (1 ms ticks) '
+        f'against a `solve_ivp` {REFERENCE_METHOD} solution at rtol {summary["reference_rtol"]:g} (or looser where '
+        'a scene says so): relative L2 over time of embedment, preload and axial position x; the headline error is '
+        'the largest of the three; "final state" is max_i |s_i - s_ref,i| / STATE_SCALES_i at the window\'s end. '
+        'rhs calls count every call, finite-difference Jacobians included. Wall (and CPU) times are medians of '
+        f'--repeats interleaved runs for the runs under {FAST_RUN_S:g} s and for every run a target compares, '
+        'single runs otherwise; ratios within this run are what to read, not the '
         'absolute times (a shared machine, see below). "x real time" = window / wall.',
         '',
         'Methods: `ROS2 fixed step` is `Ros2` as `PlantSimulator` builds it (step guard on, lagged finite-difference '
@@ -1098,6 +1122,7 @@ def run(args: argparse.Namespace) -> int:
             'reference': result['reference'],
             'check': result['check'],
             'transitions': result['transitions'],
+            'onset_s': result['onset_s'],
             'stiffness': result['stiffness'],
             'final_reference_state': result['final_reference_state'],
             'notes': result['notes'],
