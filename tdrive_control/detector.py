@@ -498,6 +498,10 @@ class StageDetector:
         return Detection(reading.stamp, self.regime, _stage(self.regime, self.steps_crossed), confidence, f)
 
 
+DECISION_FEATURES = ('preload', 'creep_used', 'rolling_speed', 'axial_speed', 'step_share', 'embedment_ratio')
+"""The features the regime is decided on (`StageDetector._classify`), in the order it tests them."""
+
+
 class ThresholdClassifier:
     """The plain alternative: raw readings, on-thresholds only, no hysteresis, dwell or learning."""
 

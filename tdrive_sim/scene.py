@@ -43,6 +43,9 @@ class RunParams:
     command_timeout: float = param(0.1, 's', 1e-3, 60.0,
                                    'plant node: commands older than this are stale: hold thrust, stop the drive')
     publish_clock: bool = param(True, '', doc='plant node: publish /clock (sim time)')
+    clock_period: float = param(0.01, 's', 0.0, 1.0,
+                                'plant node: sim time between /clock messages (0: every step); a node on sim '
+                                'time takes each one, so at 1 kHz every step would cost it a message a sample')
     wait_for_subscribers: int = param(0, '1', 0, 100,
                                       'plant node: start stepping once tdrive/sensors has this many subscribers '
                                       '(and tdrive/thrust_cmd a publisher, if any is awaited)')

@@ -29,7 +29,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from tdrive_control.controller import ControlInput, ControllerParams, PreloadController
-from tdrive_control.detector import DetectorParams, Reading, StageDetector
+from tdrive_control.detector import DECISION_FEATURES, DetectorParams, Reading, StageDetector
 from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes import preload_controller, stage_detector
@@ -265,7 +265,8 @@ def check_regime_messages(received: list[DiagnosticArray], samples: list[Sample]
     check_regime_messages_against(received, samples, [reference.update(s.reading()) for s in samples])
 
 
-def check_regime_messages_against(received: list[DiagnosticArray], samples: list[Sample], detections) -> None:
+def check_regime_messages_against(received: list[DiagnosticArray], samples: list[Sample], detections,
+                                  features: tuple[str, ...] = DECISION_FEATURES) -> None:
     assert [stamp_ns(m.header.stamp) for m in received] == [s.stamp_ns for s in samples]
     for msg, expected in zip(received, detections):
         assert len(msg.status) == 1
@@ -273,12 +274,12 @@ def check_regime_messages_against(received: list[DiagnosticArray], samples: list
         assert (status.name, status.hardware_id) == ('tdrive/regime', 'tdrive')
         assert status.message == expected.regime.value
         values = values_of(status)
-        assert list(values) == ['stage', 'confidence', *expected.features]
+        assert list(values) == ['stage', 'confidence', *(features or expected.features)]
         assert int(values['stage']) == expected.stage
         assert float(values['confidence']) == expected.confidence
         assert level(status) == (WARN if expected.confidence < 0.6 else OK)
-        for key, value in expected.features.items():
-            assert float(values[key]) == value, key  # repr: reads back exactly
+        for key in features or expected.features:
+            assert float(values[key]) == expected.features[key], key  # repr: reads back exactly
 
 
 def test_detector_classifies_every_sample_with_its_stamp(graph):
@@ -305,6 +306,20 @@ def test_detector_classifies_every_sample_with_its_stamp(graph):
     assert last(static) == ('static', '2')
     assert last(rolling) == ('steady_rolling', '4')
     assert last(slip) == ('sliding', '3')
+
+
+def test_detector_publishes_every_feature_on_request_and_rejects_an_unknown_set(graph):
+    node = graph.detector(features='all')
+    samples = phase(0, 20, preload=30.0) + phase(20, 20, v=0.01, omega=0.01 / R, preload=30.0)
+    graph.send(samples, graph.regimes)
+    reference = StageDetector(DetectorParams())
+    detections = [reference.update(s.reading()) for s in samples]
+    assert len(detections[-1].features) > len(DECISION_FEATURES)
+    check_regime_messages_against(graph.regimes, samples, detections, features=())
+    result = graph.set_parameter(node, 'features', 'some')
+    assert not result.successful
+    assert 'features' in result.reason and 'decision' in result.reason and 'all' in result.reason
+    assert node.get_parameter('features').value == 'all', 'a rejected value keeps the old one'
 
 
 def test_detector_skips_malformed_samples_and_reports_them(graph):
@@ -472,11 +487,16 @@ def test_parameters_are_declared_with_their_descriptors(graph):
         for cls in classes:
             for name, decl in declarations(cls).items():
                 descriptor = node.describe_parameter(name)
-                assert descriptor.type == ParameterType.PARAMETER_DOUBLE, name
                 assert not descriptor.dynamic_typing and not descriptor.read_only, name
-                assert len(descriptor.floating_point_range) == 1, name
-                span = descriptor.floating_point_range[0]
-                assert (span.from_value, span.to_value) == (decl.low, decl.high), name
+                if decl.kind is str:  # a choice: no numeric range, the choices in the description
+                    assert descriptor.type == ParameterType.PARAMETER_STRING, name
+                    assert not descriptor.floating_point_range and all(c in descriptor.description
+                                                                       for c in decl.choices), name
+                else:
+                    assert descriptor.type == ParameterType.PARAMETER_DOUBLE, name
+                    assert len(descriptor.floating_point_range) == 1, name
+                    span = descriptor.floating_point_range[0]
+                    assert (span.from_value, span.to_value) == (decl.low, decl.high), name
                 assert decl.doc in descriptor.description and decl.describe_range() in descriptor.description
                 assert node.get_parameter(name).value == decl.default, name
     # and through the service, as `ros2 param describe` sees it

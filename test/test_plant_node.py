@@ -311,7 +311,9 @@ def test_sensors_stream_every_sample_with_sim_time_stamps_and_clock(graphs):
         ticks = [stamp_ns(c.clock) for c in clocks]
         assert all(b > a for a, b in zip(ticks, ticks[1:]))
     reliable = [stamp_ns(c.clock) for c in graph.clock_reliable]
-    assert reliable == stamps, 'a reliable /clock reader sees every sample time'
+    every = round(0.01 / (PERIOD_NS * 1e-9))  # the default clock_period, 10 ms, in steps
+    assert reliable == [s for s in stamps if (s // PERIOD_NS) % every == 0 or s == stamps[-1]], \
+        'a reliable /clock reader sees every clock_period of sample time and the last sample'
     assert stamp_ns(graph.clock_best_effort[-1].clock) == stamps[-1]
 
 

@@ -177,8 +177,8 @@ class PreloadControllerNode(ControlNode):
             regime = Regime(status.message)
         except (AttributeError, ValueError):
             self.bad_regimes += 1
-            self.get_logger().warning(f'regime message without a {REGIME_STATUS} status naming a regime: ignored',
-                                      throttle_duration_sec=1.0)
+            self.throttled_log.warning('bad regime', f'regime message without a {REGIME_STATUS} status naming a '
+                                                     'regime: ignored')
             return
         key = stamp_ns(msg.header.stamp)
         regimes = self._regimes
@@ -247,8 +247,8 @@ class PreloadControllerNode(ControlNode):
             command = controller.hold(t, f'controller error: {type(error).__name__}: {error}')
             self.errors += 1
             self._window['errors'] += 1
-            self.get_logger().error(f'controller failed on the sample at {t:.6f} s: {error}; thrust held',
-                                    throttle_duration_sec=1.0)
+            self.throttled_log.error('controller error',
+                                     f'controller failed on the sample at {t:.6f} s: {error}; thrust held')
         thrust = command.thrust
         if not math.isfinite(thrust):  # never, by the controller's contract; never sent either
             self.nonfinite += 1
@@ -272,7 +272,7 @@ class PreloadControllerNode(ControlNode):
             window['bad'] += 1
             notable |= window['bad'] == 1
             self._last_problem = problem
-            self.get_logger().warning(f'bad sensor sample: {problem}; thrust held', throttle_duration_sec=1.0)
+            self.throttled_log.warning('bad sample', f'bad sensor sample: {problem}; thrust held')
         status = command.status
         if status.startswith('held'):
             self.held += 1
@@ -280,7 +280,7 @@ class PreloadControllerNode(ControlNode):
             notable |= window['held'] == 1
             self._last_held = f'{status} ({problem})' if problem else status
             if not problem:
-                self.get_logger().warning(f'thrust {status}', throttle_duration_sec=1.0)
+                self.throttled_log.warning('held', f'thrust {status}')
         elif status.startswith(MODEL_LIMITS):
             window['limits'] += 1
             notable |= window['limits'] == 1

@@ -36,9 +36,12 @@ state is untouched - its filters would stay NaN for good), counted, and reported
 The regime (``tdrive/regime``): header.stamp = the classified sample's stamp (copied, not
 re-computed); one DiagnosticStatus named ``tdrive/regime``, hardware_id ``tdrive``, message = the
 regime's name, level OK, or WARN when the confidence is below `LOW_CONFIDENCE` (0.6); values:
-``stage`` (the paper's stage number), ``confidence``, then every feature of the detection in the
-detector's order (preload, rolling_speed, creep_used, embedment, flat_depth, residual, ratio), each
-float written with repr, so it reads back exactly.
+``stage`` (the paper's stage number), ``confidence``, then the features the regime was decided on
+(`DECISION_FEATURES`: preload, creep_used, rolling_speed, axial_speed, step_share, embedment_ratio),
+or with ``features: all`` every feature of the detection in the detector's order; each float written
+with repr, so it reads back exactly. The decision set is the default because every reader pays for
+each value: all 20 features made the message 22 KeyValues, which at 1 kHz cost the detector (to
+write) and the controller and recorder (to take) more than the detection itself.
 
 Stale input
 -----------
@@ -100,9 +103,10 @@ from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
-from tdrive_control.detector import Detection, DetectorParams, Reading, StageDetector
+from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams, Reading, StageDetector
 from tdrive_control.parameters import Declaration, ParameterError, build, declarations, param
 from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
+from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'stage_detector'
 SENSORS_TOPIC = 'tdrive/sensors'
@@ -143,6 +147,9 @@ class DetectorNodeParams:
     stale_timeout: float = param(0.1, 's', 1e-3, 60.0,
                                  'sensor input is stale after this long without a sample (steady wall-clock '
                                  'time, which runs on when sim time stops with the plant)')
+    features: str = param('decision', '', doc='the features tdrive/regime carries: decision (those the regime is '
+                                              'decided on) or all (every feature the detector computes)',
+                          choices=('decision', 'all'))
 
 
 # --- shared by both control nodes: messages -------------------------------------------------------
@@ -391,6 +398,7 @@ class ControlNode(Node):
 
     def __init__(self, node_name: str, classes: Sequence[type], **kwargs):
         super().__init__(node_name, **kwargs)
+        self.throttled_log = ThrottledLog(self.get_logger())
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.parameters = ParameterBinding(self, classes, self._on_parameters)
         self.stale_timeout = 0.0
@@ -493,8 +501,8 @@ class ControlNode(Node):
 
     def _on_message_lost(self, event) -> None:
         self.lost = event.total_count
-        self.get_logger().warning(f'{event.total_count_change} message(s) lost in the middleware '
-                                  f'({event.total_count} in all)', throttle_duration_sec=1.0)
+        self.throttled_log.warning('message lost', f'{event.total_count_change} message(s) lost in the middleware '
+                                                   f'({event.total_count} in all)')
 
     # diagnostics
     def _publish_if_levels_changed(self) -> None:
@@ -618,7 +626,7 @@ class StageDetectorNode(ControlNode):
         self.skipped += 1
         self._window_skipped += 1
         self._last_skip = reason
-        self.get_logger().warning(f'sensor sample skipped: {reason}', throttle_duration_sec=1.0)
+        self.throttled_log.warning('sample skipped', f'sensor sample skipped: {reason}')
         if self._window_skipped == 1:
             self._publish_if_levels_changed()
 
@@ -627,7 +635,9 @@ class StageDetectorNode(ControlNode):
         confidence = float(detection.confidence)
         status.level = WARN if confidence < LOW_CONFIDENCE else OK
         status.message = detection.regime.value
-        keys = ('stage', 'confidence', *detection.features)
+        features = detection.features
+        names = DECISION_FEATURES if self.node_params.features == 'decision' else tuple(features)
+        keys = ('stage', 'confidence', *names)
         if keys != self._keys:  # the same keys every sample: the KeyValues are reused
             self._keys = keys
             self._values = [KeyValue(key=key) for key in keys]
@@ -635,8 +645,8 @@ class StageDetectorNode(ControlNode):
         values = self._values
         values[0].value = str(int(detection.stage))
         values[1].value = repr(confidence)
-        for item, value in zip(values[2:], detection.features.values()):
-            item.value = fmt(value)
+        for item, name in zip(values[2:], names):
+            item.value = fmt(features[name])
         self._regime_msg.header.stamp = stamp
         self._regime_pub.publish(self._regime_msg)
 

@@ -22,15 +22,15 @@ other nodes on sim time, the recorder on). Measured, per run:
   window, as % of one core (and as CPU microseconds per sample); resident memory (VmRSS) too;
 - the machine's load average at the start and at the end of the run.
 
-The anchor: in the same run and window, a bare rclpy pair in two processes on its own reserved
-domain (`anchor_main`, started with ``python -c``): the "ping" publishes a sensor-sized JointState at
-the same rate on a steady-clock timer (the plant's catch-up scheme), the "echo" answers each with a
-WrenchStamped of the same stamp, both with the stack's QoS (reliable, keep-last 50) and executor
-(EventsExecutor, spun in slices). The ping measures what the plant measures (sample out -> its
-answer in, steady clock), the echo the one-way hop (the ping's steady-clock send time rides in the
-message). The stack's figures are then given as ratios to the anchor's: the anchor is what rclpy and
-DDS cost on this machine at this moment, the rest is the stack's own. Running beside the stack it
-adds its own load (its CPU is reported); the machine may be shared, so ratios are what to compare.
+The anchor: in the same run, right after the stack (so that neither loads the other's window), a
+bare rclpy pair in two processes on its own reserved domain (`anchor_main`, started with
+``python -c``): the "ping" publishes a sensor-sized JointState at the same rate on a steady-clock
+timer (the plant's catch-up scheme), the "echo" answers each with a WrenchStamped of the same stamp,
+both with the stack's QoS and executor (EventsExecutor, spun in slices). The ping measures what the
+plant measures (sample out -> its answer in, steady clock), the echo the one-way hop (the ping's
+steady-clock send time rides in the message). The stack's figures are then given as ratios to the
+anchor's: the anchor is what rclpy and DDS cost on this machine at this moment, the rest is the
+stack's own; the machine may be shared, so ratios are what to compare.
 
 Lockstep: two runs at 1 kHz with ``lockstep true, real_time_factor 0`` and the same seed (and, as
 `tdrive run --lockstep` sets it, the controller's ``regime_wait`` 0.1 s: each command waits for the
@@ -103,7 +103,7 @@ ANCHOR_LOCKSTEP_TIMEOUT_S = 0.1
 """Lockstep ping: the next ping goes without the answer after this wall time (the plant's command_timeout)."""
 MAX_CATCH_UP_S = 0.05
 MIN_TIMER_PERIOD = 5e-4
-RECORDED = {'tdrive/sensors': 'plant', 'tdrive/sim/truth': 'plant', '/clock': 'plant',
+RECORDED = {'tdrive/sensors': 'plant', 'tdrive/sim/truth': 'plant', '/clock': 'plant /clock',
             'tdrive/regime': 'stage_detector', 'tdrive/thrust_cmd': 'preload_controller'}
 """Recorded topic -> the node whose count of published messages it is checked against."""
 BAG_TOPICS = ('tdrive/sensors', 'tdrive/regime', 'tdrive/thrust_cmd', '/diagnostics')
@@ -121,7 +121,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--profile-samples', type=int, default=None, metavar='N',
                         help=f'samples of the in-process profile (default {PROFILE_SAMPLES}; --quick '
                              f'{QUICK_PROFILE_SAMPLES}); 0 skips it')
-    parser.add_argument('--no-anchor', action='store_true', help='no bare rclpy pair beside the stack')
+    parser.add_argument('--no-anchor', action='store_true', help='no bare rclpy pair after the stack')
     parser.add_argument('--quick', action='store_true', help='1 kHz only, short runs: checks the bench itself')
     parser.add_argument('--keep', type=Path, default=None, metavar='DIR',
                         help='keep every run (params, logs, bag, metrics) under DIR (default: a temporary '
@@ -453,7 +453,7 @@ def _int(values: dict, key: str) -> int | None:
 def run_stack(label: str, work: Path, *, rate: float, duration: float, lockstep: bool = False,
               anchor: bool = True, seed: int = SEED, sample_rss: bool = False,
               sample_period: float = SAMPLE_PERIOD_S) -> dict:
-    """Run the stack once (and the anchor pair beside it); everything measured, as a dict."""
+    """Run the stack once, then the anchor pair at the same rate; everything measured, as a dict."""
     from tdrive_sim.orchestrate import Stack, reserved_domain_id, wait_for
 
     run_dir = work / label
@@ -472,32 +472,33 @@ def run_stack(label: str, work: Path, *, rate: float, duration: float, lockstep:
     started = time.monotonic()
     with contextlib.ExitStack() as exits:
         domain = exits.enter_context(reserved_domain_id())
-        anchor_domain = exits.enter_context(reserved_domain_id()) if anchor else None
         stack = exits.enter_context(Stack(domain, run_dir / 'logs'))
         try:
             for name in START_ORDER:
                 child = stack.start(name, ['--params-file', str(params_file)])
                 sampler.add(name, child.process.pid)
-            if anchor:
-                mode = 'lockstep' if lockstep else 'realtime'
-                for role in ('echo', 'ping'):
-                    process = anchors[f'anchor_{role}'] = start_anchor(role, anchor_domain, rate, duration, mode,
-                                                                       run_dir)
-                    sampler.add(f'anchor_{role}', process.pid)
             sampler.start()
             plant = stack.children['plant']
             wait_for(lambda: plant.returncode is not None or bool(stack.failed()), wall_limit, poll=0.05)
             plant_done = time.monotonic()
-            if 'anchor_ping' in anchors:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    anchors['anchor_ping'].wait(timeout=duration * (50 if lockstep else 2) + 60)
             time.sleep(max(SETTLE_S - (time.monotonic() - plant_done), 0.0))
         finally:
-            for process in anchors.values():
-                stop_process(process)
             result['exit_codes'] = stack.stop_all()
-            result['exit_codes'].update({name: p.poll() for name, p in anchors.items()})
-            sampler.stop()
+    if anchor:  # right after the stack, alone on the machine as the stack was
+        mode = 'lockstep' if lockstep else 'realtime'
+        with reserved_domain_id() as anchor_domain:
+            try:
+                for role in ('echo', 'ping'):
+                    process = anchors[f'anchor_{role}'] = start_anchor(role, anchor_domain, rate, duration, mode,
+                                                                       run_dir)
+                    sampler.add(f'anchor_{role}', process.pid)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    anchors['anchor_ping'].wait(timeout=duration * (50 if lockstep else 2) + 60)
+            finally:
+                for process in anchors.values():
+                    stop_process(process)
+                result['exit_codes'].update({name: p.poll() for name, p in anchors.items()})
+    sampler.stop()
     result['wall_total_s'] = time.monotonic() - started
     result['load_end'] = loadavg()
     result.update(_measure(run_dir, bag_path, metrics_path, sampler, rate, lockstep))
@@ -545,9 +546,6 @@ def _measure(run_dir: Path, bag_path: Path, metrics_path: Path, sampler: ProcSam
         if a0 is not None and a_wall > 0:
             anchor['cpu_percent'] = {role: cpu_percent(sampler.samples.get(f'anchor_{role}', []), a0, a1)
                                      for role in ('ping', 'echo')}
-            if t0 is not None:
-                overlap = max(0.0, min(t1, a1) - max(t0, a0))
-                anchor['overlap_of_stack_window'] = overlap / wall if wall > 0 else 0.0
         out['anchor'] = anchor
 
     # the bag
@@ -579,8 +577,8 @@ def _measure(run_dir: Path, bag_path: Path, metrics_path: Path, sampler: ProcSam
     first = {'tdrive/sensors': first_sample,
              'tdrive/regime': float(bag.regime.stamp.min()) if bag.regime is not None and len(bag.regime) else None,
              'tdrive/thrust_cmd': float(bag.thrust.stamp.min()) if bag.thrust is not None and len(bag.thrust) else None}
-    recorder_lost = {topic: max((published_by[node] or 0) - counts.get(topic, 0), 0)
-                     for topic, node in RECORDED.items()}
+    expected = {**published_by, 'plant /clock': int(loop['clocks_published'])}
+    recorder_lost = {topic: max((expected[node] or 0) - counts.get(topic, 0), 0) for topic, node in RECORDED.items()}
     transport = {
         'samples_not_received_by_detector': max(published - det_received, 0) if det_received is not None else None,
         'samples_not_received_by_controller': max(published - ctl_received, 0) if ctl_received is not None else None,
@@ -946,11 +944,11 @@ def markdown(summary: dict) -> str:
         f"Made by `{summary['command']}` on {m['date']}, {m['cpu']}, {m['cores']} cores "
         f"({m['cores_usable']} usable), {m['platform']}, {m['python']}. Load average (1, 5, 15 min) at the "
         f"start: {', '.join(map(str, summary['load_start']))}; at the end: {', '.join(map(str, summary['load_end']))}. "
-        'The machine is shared: compare the ratios to the anchor pair, which ran in the same window.',
+        'The machine is shared: compare the ratios to the anchor pair, which ran right after each stack run.',
         '',
         f"Each run: the whole stack as processes (plant, stage_detector, preload_controller, recorder), as "
         f"`tdrive run` starts it, scene `{SCENE}` with `rate` overridden, {summary['duration_s']:g} s of sim time at "
-        'real_time_factor 1, the recorder on; beside it the anchor, a bare rclpy JointState -> WrenchStamped '
+        'real_time_factor 1, the recorder on; right after it the anchor, a bare rclpy JointState -> WrenchStamped '
         'ping-pong in two processes at the same rate, same QoS and executor (see `tdrive_sim/bench/loop.py`). '
         'Latency: sample published -> its command received, on the plant\'s steady clock; the anchor\'s round '
         'trip is the same measure with no work between.',
@@ -1190,8 +1188,8 @@ def findings(summary: dict) -> list[str]:
         rtt = ((r.get('anchor') or {}).get('ping') or {}).get('rtt_ms', {})
         if rtt.get('p99') is not None and rtt['p99'] > TARGET_P99_MS:
             out.append(f"{r['rate_hz']:g} Hz: even the bare anchor pair had a round trip p99 of {rtt['p99']:.2f} ms "
-                       f"(> {TARGET_P99_MS:g} ms) in the same window (sharing the machine with the stack and with "
-                       'whatever else ran): rclpy on this machine at this moment cannot meet the latency target.')
+                       f"(> {TARGET_P99_MS:g} ms) right after the stack, alone but for whatever else ran on the machine: "
+                       'rclpy on this machine at this moment cannot meet the latency target.')
     for r in summary['runs'] + (summary.get('lockstep') or {}).get('runs', []):
         d = r.get('dropped') or {}
         label = r['label'] if r.get('lockstep') else f"{r['rate_hz']:g} Hz"

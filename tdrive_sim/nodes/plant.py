@@ -52,8 +52,11 @@ Topics (QoS chosen on purpose)
   `STREAM_DEPTH` (1000 = 1 s at 1 kHz: a subscriber that falls behind for a moment loses nothing; a reliable writer drops what falls out of its own history),
   volatile. Default-QoS publishers and subscribers (reliable, depth 10) match them; a best-effort
   thrust publisher does not, and an incompatible-QoS event is logged and shown on /diagnostics.
-* ``/clock`` (rosgraph_msgs/Clock), when ``publish_clock``: one message per step; reliable, keep-last
-  1, volatile. Time sources subscribe best-effort depth 1 (the ROS convention), and a reliable
+* ``/clock`` (rosgraph_msgs/Clock), when ``publish_clock``: one message every ``clock_period`` of sim
+  time (default 10 ms; 0: every step), on the step that reaches it, and on the last step. Every node on sim time takes each
+  /clock message, so at 1 kHz a clock per step would double the messages the detector takes and add
+  a third of the controller's; 10 ms is finer than any timeout or timer the nodes keep on ROS time,
+  and a node's "now" then trails the newest sample by less than 10 ms. Reliable, keep-last 1, volatile. Time sources subscribe best-effort depth 1 (the ROS convention), and a reliable
   publisher serves best-effort and reliable subscribers alike.
 * ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): default QoS (reliable, depth 10), as
   diagnostic_aggregator expects; published every `DIAGNOSTICS_PERIOD` s of wall time and at once
@@ -99,6 +102,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from array import array
 import re
 import signal
 import sys
@@ -130,6 +134,7 @@ from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
 from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
+from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'plant'
 SENSORS_TOPIC = 'tdrive/sensors'
@@ -250,6 +255,7 @@ class PlantNode(Node):
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
+        self.throttled_log = ThrottledLog(self.get_logger())
         self._decls = plant_declarations()
         self._declaring = True
         self._last_rejection: str | None = None
@@ -294,12 +300,18 @@ class PlantNode(Node):
         self._last_levels: tuple[int, int] | None = None
 
         # messages reused every step (publish serializes at once)
-        self._joint_msg = JointState(name=list(JOINT_NAMES))
+        # NaN where a channel has no such quantity; the others are written in place each sample, into
+        # the message's own array('d') fields (assigning a list would re-validate every element)
+        nan = math.nan
+        self._joint_msg = JointState(name=list(JOINT_NAMES), position=array('d', [0.0, 0.0, 0.0, 0.0, nan]),
+                                     velocity=array('d', [0.0, 0.0, nan, nan, nan]),
+                                     effort=array('d', [nan, nan, nan, nan, 0.0]))
         self._truth_values = [KeyValue(key=key) for key in TRUTH_KEYS]
         self._truth_status = DiagnosticStatus(level=DiagnosticStatus.OK, name=TRUTH_STATUS, hardware_id=HARDWARE_ID,
                                               values=self._truth_values)
         self._truth_msg = DiagnosticArray(status=[self._truth_status])
         self._clock_msg = ClockMsg()
+        self._clock_every = max(1, round(run.clock_period * run.rate))  # steps between /clock messages
 
         pub_events = PublisherEventCallbacks(incompatible_qos=self._on_incompatible_qos)
         self._sensors_pub = self.create_publisher(JointState, SENSORS_TOPIC, STREAM_QOS, event_callbacks=pub_events)
@@ -316,6 +328,7 @@ class PlantNode(Node):
         # loop figures: when each sample went out (steady clock), and how long its answer took
         self._published_at: dict[int, int] = {}
         self._published = 0
+        self._clocks_published = 0
         self._latency_counts = [0] * LATENCY_BINS  # a histogram: bounded memory however long the run
         self._answered = 0
         self._started_ns: int | None = None
@@ -551,12 +564,13 @@ class PlantNode(Node):
         sample = sim.sensors()
         truth = sim.truth()
         stamp = stamp_msg(sample.stamp)
-        nan = math.nan
         joint = self._joint_msg
         joint.header.stamp = stamp
-        joint.position = [sample.axial_position, sample.wheel_position, sample.arm_angle, sample.embedment, nan]
-        joint.velocity = [sample.axial_velocity, sample.wheel_velocity, nan, nan, nan]
-        joint.effort = [nan, nan, nan, nan, sample.preload]
+        position, velocity = joint.position, joint.velocity
+        position[0], position[1], position[2], position[3] = (sample.axial_position, sample.wheel_position,
+                                                              sample.arm_angle, sample.embedment)
+        velocity[0], velocity[1] = sample.axial_velocity, sample.wheel_velocity
+        joint.effort[4] = sample.preload
         self._sensors_pub.publish(joint)
 
         self._truth_msg.header.stamp = stamp
@@ -568,9 +582,10 @@ class PlantNode(Node):
             item.value = value
         self._truth_pub.publish(self._truth_msg)
 
-        if self._clock_pub is not None:
+        if self._clock_pub is not None and (sim.ticks % self._clock_every == 0 or sim.ticks >= self._end_tick):
             self._clock_msg.clock = stamp
             self._clock_pub.publish(self._clock_msg)
+            self._clocks_published += 1
         now = self._steady.now().nanoseconds
         if self._started_ns is None:
             self._started_ns = now
@@ -591,7 +606,7 @@ class PlantNode(Node):
             self._rejected += 1
             self._window_rejected += 1
             self._last_bad = f'rejected {value!r} N (not finite)'
-            self.get_logger().warning(f'thrust command {value!r} N rejected: not finite', throttle_duration_sec=1.0)
+            self.throttled_log.warning('rejected', f'thrust command {value!r} N rejected: not finite')
             self._publish_if_levels_changed()
             return
         limit = self.plant.thrust_max
@@ -600,8 +615,7 @@ class PlantNode(Node):
             self._clamped += 1
             self._window_clamped += 1
             self._last_bad = f'clamped {value:g} N to {applied:g} N (range [0, {limit:g}] N)'
-            self.get_logger().warning(f'thrust command {value:g} N clamped to {applied:g} N',
-                                      throttle_duration_sec=1.0)
+            self.throttled_log.warning('clamped', f'thrust command {value:g} N clamped to {applied:g} N')
         if self._last_command is None:
             self.get_logger().info('first thrust command: following the commands'
                                    + (' (open-loop profile ends)' if self._has_profile else '; drive released'))
@@ -737,7 +751,8 @@ class PlantNode(Node):
 
         elapsed = ((self._steady.now().nanoseconds - self._started_ns) * 1e-9 if self._started_ns is not None
                    else 0.0)
-        return {'samples_published': self._published, 'samples_answered': answered,
+        return {'samples_published': self._published, 'clocks_published': self._clocks_published,
+                'samples_answered': answered,
                 'commands_received': self._received, 'commands_rejected': self._rejected,
                 'latency_ms': {'p50': quantile(0.5), 'p99': quantile(0.99), 'max': quantile(1.0),
                                'count': answered, 'relative_resolution': math.exp(LATENCY_LOG_STEP) - 1.0},
