@@ -24,9 +24,11 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@for exe in $(VENV)/lib/tdrive/*; do ln -sf ../lib/tdrive/$$(basename $$exe) $(VENV)/bin/; done
 	@touch $(STAMP)
 
+# The main job: the model's summary, then the prototype scene through the whole stack as processes
+# (plant, stage_detector, preload_controller, recorder), its bag and report under out/runs/.
 demo: $(STAMP) | out
 	$(VENV)/bin/tdrive demo
-	$(VENV)/bin/tdrive sim prototype --json out/prototype.json
+	$(VENV)/bin/tdrive run prototype --json out/prototype.json
 
 test: $(STAMP)
 	$(VPY) -m pytest
