@@ -51,7 +51,8 @@ class RunParams:
                                       '(and tdrive/thrust_cmd a publisher, if any is awaited)')
     graph_timeout: float = param(30.0, 's', 0.0, 3600.0,
                                  'plant node: wall time to wait for them before stepping anyway (with a warning)')
-    exit_when_done: bool = param(False, '', doc='plant node: exit (status 0) when the duration is reached')
+    exit_when_done: bool = param(False, '', doc='plant node: exit (status 0) when the duration is reached and the '
+                                                'last sample answered (at most command_timeout later)')
     lockstep: bool = param(False, '', doc='plant node: step only once the command answering the last sample '
                                           'has arrived (deterministic closed loop; waits at most command_timeout '
                                           'of wall time)')

@@ -191,9 +191,12 @@ class InProcessStack:
                         and len(self.thrusts) >= published and len(self.regimes) >= published,
                         lambda: f'every topic to carry all {published} samples (sensors {len(self.sensors)}, '
                                 f'truth {len(self.truth)}, regime {len(self.regimes)}, thrust {len(self.thrusts)})')
-        # the "finished" report on /diagnostics
+        # the "finished" report on /diagnostics, and with exit_when_done the exit, which follows the
+        # last sample's answer
         self.spin_until(lambda: self.last_status(SIM_STATUS, lambda s: values_of(s)['state'] == 'finished'),
                         'the plant\'s finished report on /diagnostics')
+        if plant.run.exit_when_done:
+            self.spin_until(lambda: bool(self.done), 'the plant\'s exit once its last sample is answered')
 
     def last_status(self, name: str, predicate=lambda s: True) -> DiagnosticStatus | None:
         for msg in reversed(self.diagnostics):
@@ -258,7 +261,10 @@ def test_prototype_closed_loop_follows_the_model_through_a_step(stack):
     for name, series in (('sensors', sensors), ('truth', truth), ('regime', regimes), ('thrust', thrusts)):
         assert sorted(series) == stamps, f'tdrive/{name}: {len(series)} of {n} samples, or stamps not 0..{n - 1} ms'
     clock = sorted(stamp_ns(m.clock) for m in s.clock)
-    assert clock == stamps, '/clock does not tick once per sample'
+    every = round(scene.run.clock_period * scene.run.rate)
+    assert every == 10
+    assert clock == [t for k, t in enumerate(stamps) if k % every == 0 or k == n - 1], \
+        '/clock does not tick every clock_period (and on the last sample)'
     metrics = plant.loop_metrics()
     assert metrics['samples_published'] == n
     assert metrics['commands_received'] == n == metrics['samples_answered']   # the last one too: still spinning
@@ -365,6 +371,8 @@ def test_continuous_scene_deploys_and_exits_when_done(stack):
     s.run_scene()
     plant = s.plant
     assert s.done == ['finished'], 'exit_when_done: on_done was not called once with "finished"'
+    metrics = plant.loop_metrics()
+    assert metrics['samples_answered'] == metrics['samples_published'], 'the plant left before its last answer'
     truth = by_stamp(s.truth)
     stamps = sorted(truth)
     true = [Regime(truth[k].status[0].message) for k in stamps]

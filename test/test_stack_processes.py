@@ -332,13 +332,14 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, tmp_path):
     stamps = [k * PERIOD_NS for k in range(n)]
     loop = json.loads(metrics.read_text())
     assert loop['samples_published'] == n and loop['state'] == 'finished' and loop['lockstep'] is True
+    assert loop['clocks_published'] == len([k for k in range(n) if k % 10 == 0 or k == n - 1])  # clock_period 10 ms
     assert loop['lockstep_timeouts'] == 0, 'a step was taken without the answer to its sample'
     assert loop['commands_received'] == n == loop['samples_answered'] and loop['commands_rejected'] == 0
     reports = {name: quiet_values(probe.got['/diagnostics'], name) for name in ('stage_detector', 'preload_controller')}
     assert int(reports['preload_controller']['commands']) == n   # the controller is in the loop: every sample
     classified = int(reports['stage_detector']['classified'])   # the detector is not (see the module doc)
     assert classified >= 0.5 * n, f'the detector classified only {classified} of {n} samples'
-    published = {'/tdrive/sensors': n, '/tdrive/sim/truth': n, '/clock': n, '/tdrive/thrust_cmd': n,
+    published = {'/tdrive/sensors': n, '/tdrive/sim/truth': n, '/clock': loop['clocks_published'], '/tdrive/thrust_cmd': n,
                  '/tdrive/regime': classified}
 
     # --- the bag, read by rosbags alone, against the probe: the same messages, field for field -----

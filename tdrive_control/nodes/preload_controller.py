@@ -84,7 +84,6 @@ from collections import OrderedDict
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-import rclpy.clock
 from rclpy.event_handler import PublisherEventCallbacks
 from sensor_msgs.msg import JointState
 
@@ -94,6 +93,7 @@ from tdrive_control.nodes.stage_detector import (ERROR, HARDWARE_ID, OK, REGIME_
                                                  SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC, WARN, ControlNode, fmt,
                                                  read_joints, run_node, stamp_ns, stamp_seconds,
                                                  subscription_events)
+from tdrive_control.nodes.ros_executor import steady_ns
 
 NODE_NAME = 'preload_controller'
 FRAME_ID = 'tdrive_preload'
@@ -128,8 +128,7 @@ class PreloadControllerNode(ControlNode):
         self._regime_used = DEFAULT_REGIME
         self._pending: OrderedDict[int, tuple[JointState, int]] = OrderedDict()
         """Samples waiting for the regime of their own stamp (regime_wait > 0), with their arrival (ns)."""
-        self._steady_clock = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
-        self._pending_timer = self.create_timer(0.005, self._flush_pending, clock=self._steady_clock)
+        self._pending_timer = self.create_timer(0.005, self._flush_pending, clock=self._steady)
         self._regime_age = math.nan  # sample stamp - stamp of the regime used (s)
 
         # commands
@@ -218,13 +217,13 @@ class PreloadControllerNode(ControlNode):
         self._note_arrival()
         key = stamp_ns(msg.header.stamp)
         if self.controller.params.regime_wait > 0.0 and key not in self._regimes:
-            self._pending[key] = (msg, self._steady_clock.now().nanoseconds)  # answered when its regime comes
+            self._pending[key] = (msg, steady_ns())  # answered when its regime comes
             return
         self._answer(msg)
 
     def _flush_pending(self) -> None:
         """Answer the samples whose regime did not come within regime_wait, with the latest regime."""
-        limit = self._steady_clock.now().nanoseconds - int(self.controller.params.regime_wait * 1e9)
+        limit = steady_ns() - int(self.controller.params.regime_wait * 1e9)
         while self._pending:
             key, (msg, arrived) = next(iter(self._pending.items()))
             if arrived > limit and self.controller.params.regime_wait > 0.0:

@@ -8,10 +8,17 @@ with a timeout it keeps time. So every node spins on a future in short slices.
 """
 from __future__ import annotations
 
+import time
+
 import rclpy.executors
 from rclpy.task import Future
 
 SPIN_SLICE_S = 0.5
+
+steady_ns = time.monotonic_ns
+"""Now on rclpy's STEADY_TIME clock (rcutils reads CLOCK_MONOTONIC, as this does), in integer ns,
+without the Time object `Clock.now()` makes: the nodes read it several times a sample, where 5 us
+a call adds up at 1 kHz. The steady-clock timers stay rclpy's."""
 
 
 def make_executor(context=None):

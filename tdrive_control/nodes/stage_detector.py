@@ -105,7 +105,7 @@ from sensor_msgs.msg import JointState
 
 from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams, Reading, StageDetector
 from tdrive_control.parameters import Declaration, ParameterError, build, declarations, param
-from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
+from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices, steady_ns
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'stage_detector'
@@ -409,7 +409,7 @@ class ControlNode(Node):
         self._stale = False
         self._stale_events = 0
         self._watchdog = None
-        self._window_start_ns = self._steady.now().nanoseconds
+        self._window_start_ns = steady_ns()
         self._window_received = 0
         self._last_levels: tuple | None = None
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
@@ -432,7 +432,7 @@ class ControlNode(Node):
     def _note_arrival(self) -> None:
         self.received += 1
         self._window_received += 1
-        self._last_arrival_ns = self._steady.now().nanoseconds
+        self._last_arrival_ns = steady_ns()
         if self._stale:
             self._stale = False
             self.get_logger().info('sensor samples are back')
@@ -449,7 +449,7 @@ class ControlNode(Node):
         """Wall seconds since the last sensor sample arrived (NaN before the first)."""
         if self._last_arrival_ns is None:
             return math.nan
-        return (self._steady.now().nanoseconds - self._last_arrival_ns) * 1e-9
+        return (steady_ns() - self._last_arrival_ns) * 1e-9
 
     def _check_stale(self) -> None:
         age = self._input_age()
@@ -463,7 +463,7 @@ class ControlNode(Node):
 
     def _input_status(self, extra_values: list[KeyValue], problem: tuple[int, str] | None) -> DiagnosticStatus:
         """The sensor-input status; `problem` (level, message) from the node, if any."""
-        wall = max((self._steady.now().nanoseconds - self._window_start_ns) * 1e-9, 1e-9)
+        wall = max((steady_ns() - self._window_start_ns) * 1e-9, 1e-9)
         rate = self._window_received / wall
         age = self._input_age()
         if self._stale:
@@ -512,7 +512,7 @@ class ControlNode(Node):
     def _publish_diagnostics(self, periodic: bool = True) -> None:
         self._send_diagnostics(self._statuses())
         if periodic:
-            self._window_start_ns = self._steady.now().nanoseconds
+            self._window_start_ns = steady_ns()
             self._window_received = 0
             self._reset_window()
 

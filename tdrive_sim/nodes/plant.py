@@ -44,6 +44,9 @@ an anchor on the steady clock, so jitter is caught up and the long-run rate is e
 runs free: a zero-period timer taking `FREE_RUN_STEPS` steps per call, so the executor serves the
 subscriptions, parameter services and shutdown between steps. At ``duration`` the stepping stops and
 /diagnostics says so (``state: finished``); a plant failure (non-finite state) stops it with ERROR.
+With ``exit_when_done`` the node then exits, but once a controller has answered, only after the
+answer to the last sample has arrived (at most ``command_timeout`` of wall time later): the loop
+figures then count no sample as unanswered merely because the plant left first.
 
 Topics (QoS chosen on purpose)
 ------------------------------
@@ -133,7 +136,7 @@ from tdrive_sim.physics.params import PlantParams
 from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
-from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
+from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices, steady_ns
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'plant'
@@ -171,6 +174,8 @@ GRAPH_POLL_PERIOD = 0.02
 MIN_TIMER_PERIOD = 5e-4
 """Shortest stepping-timer period (s); faster stepping takes several steps per tick."""
 MAX_CATCH_UP_S = 0.05
+EXIT_POLL_PERIOD = 0.002
+"""Wall seconds between checks for the last sample's answer before an exit_when_done exit."""
 """Wall seconds of steps a real-time tick may catch up; more behind than that is dropped."""
 FREE_RUN_STEPS = 1
 """Steps per call of the free-running timer (1: the executor serves other work between every step)."""
@@ -294,7 +299,7 @@ class PlantNode(Node):
         self._anchor_ns = 0
         self._anchor_tick = 0
         self._lag_events = 0
-        self._window_start_ns = self._steady.now().nanoseconds
+        self._window_start_ns = steady_ns()
         self._window_start_tick = 0
         self._window_start_sim = 0.0
         self._last_levels: tuple[int, int] | None = None
@@ -324,6 +329,9 @@ class PlantNode(Node):
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos))
         self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=self._steady)
         self.on_done = None
+        self._exit_timer = None
+        self._exit_deadline_ns = 0
+        self._stopped_ns: int | None = None  # when stepping ended (the loop figures' window ends there)
         """Called once when stepping ends (finished or failed); `main` uses it for exit_when_done."""
         # loop figures: when each sample went out (steady clock), and how long its answer took
         self._published_at: dict[int, int] = {}
@@ -340,7 +348,7 @@ class PlantNode(Node):
         self._last_levels = (self._simulation_level(wall, step_rate)[0], self._command_level()[0])
         if run.wait_for_subscribers > 0:
             self._state = 'waiting for the graph'
-            self._graph_deadline_ns = self._steady.now().nanoseconds + int(run.graph_timeout * 1e9)
+            self._graph_deadline_ns = steady_ns() + int(run.graph_timeout * 1e9)
             self._graph_timer = self.create_timer(GRAPH_POLL_PERIOD, self._check_graph, clock=self._steady)
         else:
             self._start_stepping()
@@ -446,7 +454,7 @@ class PlantNode(Node):
         subscribers = self._sensors_pub.get_subscription_count()
         commanders = self._thrust_sub.get_publisher_count()
         ready = subscribers >= self.run.wait_for_subscribers and (self._has_profile or commanders >= 1)
-        late = self._steady.now().nanoseconds >= self._graph_deadline_ns
+        late = steady_ns() >= self._graph_deadline_ns
         if not (ready or late):
             return
         self.destroy_timer(self._graph_timer)
@@ -472,7 +480,7 @@ class PlantNode(Node):
             self.destroy_timer(self._step_timer)
             self._step_timer = None
         rtf = self.run.real_time_factor
-        self._anchor_ns = self._steady.now().nanoseconds
+        self._anchor_ns = steady_ns()
         self._anchor_tick = self.sim.ticks
         # a new report window too: the achieved rate is measured from here
         self._window_start_ns, self._window_start_tick, self._window_start_sim = (
@@ -485,15 +493,29 @@ class PlantNode(Node):
 
     def _stop_stepping(self, state: str) -> None:
         self._state = state
+        self._stopped_ns = steady_ns()
         if self._step_timer is not None:
             self._step_timer.cancel()  # called from its own callback: cancel, not destroy
         self._awaiting = None
         self._publish_diagnostics(periodic=False)
-        if self.on_done is not None and self.run.exit_when_done:
-            self.on_done(state)
+        if self.on_done is None or not self.run.exit_when_done:
+            return
+        if state == 'finished' and self._last_command is not None and self._published_at:
+            # the answer to the last sample is still on its way: wait for it (at most command_timeout
+            # of wall time), or it would be counted as lost for no fault of the loop
+            self._exit_deadline_ns = steady_ns() + int(self.run.command_timeout * 1e9)
+            self._exit_timer = self.create_timer(EXIT_POLL_PERIOD, self._exit_when_answered, clock=self._steady)
+            return
+        self.on_done(state)
+
+    def _exit_when_answered(self) -> None:
+        if self._exit_timer is not None and (not self._published_at or steady_ns() >= self._exit_deadline_ns):
+            self._exit_timer.cancel()
+            self._exit_timer = None
+            self.on_done(self._state)
 
     def _lockstep_watchdog(self) -> None:
-        waited = (self._steady.now().nanoseconds - self._awaiting_since_ns) * 1e-9
+        waited = (steady_ns() - self._awaiting_since_ns) * 1e-9
         if self._awaiting is not None and waited > self.run.command_timeout:
             self._lockstep_timeouts += 1
             self._awaiting = None
@@ -505,7 +527,7 @@ class PlantNode(Node):
                 return
 
     def _real_time_tick(self) -> None:
-        now = self._steady.now().nanoseconds
+        now = steady_ns()
         steps_per_s = self.run.rate * self.run.real_time_factor
         due = self._anchor_tick + int((now - self._anchor_ns) * 1e-9 * steps_per_s)
         backlog = due - self.sim.ticks
@@ -586,7 +608,7 @@ class PlantNode(Node):
             self._clock_msg.clock = stamp
             self._clock_pub.publish(self._clock_msg)
             self._clocks_published += 1
-        now = self._steady.now().nanoseconds
+        now = steady_ns()
         if self._started_ns is None:
             self._started_ns = now
         self._published += 1
@@ -595,7 +617,7 @@ class PlantNode(Node):
             del self._published_at[next(iter(self._published_at))]
         if self.run.lockstep and self._state == 'running':
             self._awaiting = sample.stamp
-            self._awaiting_since_ns = self._steady.now().nanoseconds
+            self._awaiting_since_ns = steady_ns()
 
     # --- thrust commands ------------------------------------------------------------------------
 
@@ -623,7 +645,7 @@ class PlantNode(Node):
                 self.sim.hold_drive(False)
         sent = self._published_at.pop(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, None)
         if sent is not None:
-            latency_us = max((self._steady.now().nanoseconds - sent) * 1e-3, 1.0)
+            latency_us = max((steady_ns() - sent) * 1e-3, 1.0)
             self._latency_counts[min(int(math.log(latency_us) / LATENCY_LOG_STEP), LATENCY_BINS - 1)] += 1
             self._answered += 1
         self._last_command = applied
@@ -643,7 +665,7 @@ class PlantNode(Node):
 
     def _window_rates(self) -> tuple[float, float, float]:
         """Wall seconds of the current report window, steps per second and sim over wall speed."""
-        wall = max((self._steady.now().nanoseconds - self._window_start_ns) * 1e-9, 1e-9)
+        wall = max((steady_ns() - self._window_start_ns) * 1e-9, 1e-9)
         return (wall, (self.sim.ticks - self._window_start_tick) / wall,
                 (self.sim.time - self._window_start_sim) / wall)
 
@@ -749,8 +771,8 @@ class PlantNode(Node):
                     return math.exp((index + 1) * LATENCY_LOG_STEP) * 1e-3
             return math.exp(LATENCY_BINS * LATENCY_LOG_STEP) * 1e-3
 
-        elapsed = ((self._steady.now().nanoseconds - self._started_ns) * 1e-9 if self._started_ns is not None
-                   else 0.0)
+        end = self._stopped_ns if self._stopped_ns is not None else steady_ns()
+        elapsed = (end - self._started_ns) * 1e-9 if self._started_ns is not None else 0.0
         return {'samples_published': self._published, 'clocks_published': self._clocks_published,
                 'samples_answered': answered,
                 'commands_received': self._received, 'commands_rejected': self._rejected,
@@ -788,7 +810,7 @@ class PlantNode(Node):
     def _publish_diagnostics(self, periodic: bool = True) -> None:
         self._send_diagnostics(self._statuses())
         if periodic:  # a new window for the rates and the rejected/clamped counts
-            self._window_start_ns = self._steady.now().nanoseconds
+            self._window_start_ns = steady_ns()
             self._window_start_tick, self._window_start_sim = self.sim.ticks, self.sim.time
             self._window_rejected = self._window_clamped = 0
 
