@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         if '.' not in name or name.startswith('sensors.'):
             plant[name] = yaml.safe_load(value)
     metrics = run_dir / 'plant_metrics.json'
-    plant.update({'wait_for_subscribers': 3, 'exit_when_done': True, 'metrics_file': str(metrics.resolve())})
+    plant.update({'wait_for_subscribers': 3, 'wait_for_regime_subscribers': 2, 'wait_for_command_subscribers': 2,
+                  'exit_when_done': True, 'metrics_file': str(metrics.resolve())})
     for node in ('stage_detector', 'preload_controller', 'recorder'):
         section = document.setdefault(node, {'ros__parameters': {}})['ros__parameters']
         section['use_sim_time'] = bool(scene.run.publish_clock)

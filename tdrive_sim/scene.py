@@ -49,6 +49,12 @@ class RunParams:
     wait_for_subscribers: int = param(0, '1', 0, 100,
                                       'plant node: start stepping once tdrive/sensors has this many subscribers '
                                       '(and tdrive/thrust_cmd a publisher, if any is awaited)')
+    wait_for_regime_subscribers: int = param(0, '1', 0, 100,
+                                             'plant node: and until the graph shows a tdrive/regime publisher and '
+                                             'this many subscribers (the controller and any recorder)')
+    wait_for_command_subscribers: int = param(0, '1', 0, 100,
+                                              'plant node: and until the graph shows this many tdrive/thrust_cmd '
+                                              'subscribers (the plant itself and any recorder)')
     graph_timeout: float = param(30.0, 's', 0.0, 3600.0,
                                  'plant node: wall time to wait for them before stepping anyway (with a warning)')
     exit_when_done: bool = param(False, '', doc='plant node: exit (status 0) when the duration is reached and the '

@@ -256,8 +256,9 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
             return len(recent) >= count and all(joint(m, 'axial', 'velocity') > 0.8 * scene.plant.drive_speed
                                                 and omega(m) > 0.8 * omega_drive for m in recent)
 
-        # running: the controller's commands drive the plant and the wheel rolls at the drive speed
-        probe.spin_until(rolling, lambda: f'the carriage to move (sim {stamp_ns(sensors[-1].header.stamp) * 1e-9 if sensors else 0:.3f} s)',
+        # running: the controller's commands drive the plant and the wheel rolls at the drive speed; the
+        # probe hears the commands too (its reader may match the controller after the plant's did)
+        probe.spin_until(lambda: rolling() and len(thrusts) >= 5, lambda: f'the carriage to move (sim {stamp_ns(sensors[-1].header.stamp) * 1e-9 if sensors else 0:.3f} s)',
                          START_S, stack)
         before = probe.statuses(COMMAND_STATUS)
         assert before and level(before[-1][1]) == OK and values_of(before[-1][1])['stale'] == 'false', before[-1:]

@@ -89,8 +89,8 @@ from sensor_msgs.msg import JointState
 
 from tdrive_control.controller import Command, ControlInput, ControllerParams, PreloadController
 from tdrive_control.model.regimes import Regime
-from tdrive_control.nodes.stage_detector import (ERROR, HARDWARE_ID, OK, REGIME_STATUS, REGIME_TOPIC,
-                                                 SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC, WARN, ControlNode, fmt,
+from tdrive_control.nodes.interfaces import REGIME_TOPIC, SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC
+from tdrive_control.nodes.stage_detector import (ERROR, HARDWARE_ID, OK, REGIME_STATUS, WARN, ControlNode, fmt,
                                                  read_joints, run_node, stamp_ns, stamp_seconds,
                                                  subscription_events)
 from tdrive_control.nodes.ros_executor import steady_ns

@@ -98,7 +98,6 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
@@ -106,24 +105,17 @@ from sensor_msgs.msg import JointState
 from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams, Reading, StageDetector
 from tdrive_control.parameters import Declaration, ParameterError, build, declarations, param
 from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices, steady_ns
+from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, REGIME_TOPIC, SENSORS_TOPIC,
+                                             STREAM_QOS, THRUST_TOPIC)
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'stage_detector'
-SENSORS_TOPIC = 'tdrive/sensors'
-REGIME_TOPIC = 'tdrive/regime'
-THRUST_TOPIC = 'tdrive/thrust_cmd'
-DIAGNOSTICS_TOPIC = '/diagnostics'
 
 REGIME_STATUS = 'tdrive/regime'
 HARDWARE_ID = 'tdrive'
 LOW_CONFIDENCE = 0.6
 """Below this confidence a regime message has level WARN."""
 
-STREAM_DEPTH = 1000
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
-"""Sensors, regime and thrust: reliable keep-last 50 volatile (see the module docstring)."""
-DIAGNOSTICS_QOS = 10  # the default profile: reliable, keep-last 10, volatile
 
 DIAGNOSTICS_PERIOD = 1.0
 """Wall seconds between periodic /diagnostics reports."""

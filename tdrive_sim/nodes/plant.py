@@ -137,14 +137,13 @@ from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
 from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices, steady_ns
+from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, REGIME_TOPIC, SENSORS_TOPIC,
+                                             STREAM_DEPTH, STREAM_QOS, THRUST_TOPIC)
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'plant'
-SENSORS_TOPIC = 'tdrive/sensors'
 TRUTH_TOPIC = 'tdrive/sim/truth'
-THRUST_TOPIC = 'tdrive/thrust_cmd'
 CLOCK_TOPIC = '/clock'
-DIAGNOSTICS_TOPIC = '/diagnostics'
 
 JOINT_NAMES = ('axial', 'wheel', 'arm', 'embedment', 'preload')
 TRUTH_STATUS = 'tdrive/sim/truth'
@@ -154,12 +153,8 @@ SIM_STATUS = 'plant: simulation'
 COMMAND_STATUS = 'plant: thrust command'
 HARDWARE_ID = 'tdrive_sim'
 
-STREAM_DEPTH = 1000
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-DIAGNOSTICS_QOS = 10  # the default profile: reliable, keep-last 10, volatile
 
 DIAGNOSTICS_PERIOD = 1.0
 LATENCY_LOG_STEP = math.log(1.02)
@@ -450,10 +445,24 @@ class PlantNode(Node):
     # --- stepping -------------------------------------------------------------------------------
 
     def _check_graph(self) -> None:
-        """Start stepping once the awaited subscribers (and a thrust publisher) are matched."""
+        """Start stepping once the awaited subscribers (and a thrust publisher) are matched, and the
+        rest of the loop is in the graph: the regime's publisher and readers, the command's readers.
+
+        The sensor readers and the thrust writer are the plant's own matches; the others are between
+        other nodes, which the plant sees only in the graph (discovery), a moment before or after
+        those nodes match each other. Without this wait a recorder (or the controller) that matches
+        the detector or the controller late misses their first messages: a bag that starts late, a
+        lockstep run whose first commands had no regime."""
+        run = self.run
         subscribers = self._sensors_pub.get_subscription_count()
         commanders = self._thrust_sub.get_publisher_count()
-        ready = subscribers >= self.run.wait_for_subscribers and (self._has_profile or commanders >= 1)
+        regime_readers = self.count_subscribers(REGIME_TOPIC) if run.wait_for_regime_subscribers else 0
+        regime_writers = self.count_publishers(REGIME_TOPIC) if run.wait_for_regime_subscribers else 0
+        command_readers = self.count_subscribers(THRUST_TOPIC) if run.wait_for_command_subscribers else 0
+        ready = (subscribers >= run.wait_for_subscribers and (self._has_profile or commanders >= 1)
+                 and (not run.wait_for_regime_subscribers
+                      or (regime_writers >= 1 and regime_readers >= run.wait_for_regime_subscribers))
+                 and command_readers >= run.wait_for_command_subscribers)
         late = steady_ns() >= self._graph_deadline_ns
         if not (ready or late):
             return
@@ -461,8 +470,10 @@ class PlantNode(Node):
         self._graph_timer = None
         if not ready:
             self.get_logger().warning(
-                f'graph_timeout {self.run.graph_timeout:g} s: {subscribers} of {self.run.wait_for_subscribers} '
-                f'sensor subscribers, {commanders} thrust publishers; stepping anyway')
+                f'graph_timeout {run.graph_timeout:g} s: {subscribers} of {run.wait_for_subscribers} '
+                f'sensor subscribers, {commanders} thrust publishers, {regime_writers} regime publishers and '
+                f'{regime_readers} of {run.wait_for_regime_subscribers} subscribers, {command_readers} of '
+                f'{run.wait_for_command_subscribers} command subscribers; stepping anyway')
         self._state = 'running'
         self._start_stepping()
 

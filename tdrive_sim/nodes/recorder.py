@@ -45,10 +45,9 @@ Subscription QoS (chosen to match every publisher of the stack, see DESIGN.md): 
 keep-last `STREAM_DEPTH` (1000) for tdrive/sensors, tdrive/regime, tdrive/thrust_cmd,
 tdrive/sim/truth and /diagnostics. A volatile reader matches volatile and transient-local writers; a
 reliable reader needs a reliable writer (a best-effort publisher on these topics is reported as an
-incompatible-QoS event in the log and on /diagnostics). The publishers keep 50; the reader keeps
-more on purpose - depth is not part of QoS matching, and a reader queue of one second at 1 kHz lets
-the recorder stall briefly (a checkpoint, a busy core) without DDS overwriting samples it has not
-taken. /clock: best-effort, keep-last 1000 (best-effort matches any publisher, as time sources
+incompatible-QoS event in the log and on /diagnostics). Depth is not part of QoS matching; a reader
+queue of one second at 1 kHz lets the recorder stall briefly (a checkpoint, a busy core) without DDS
+overwriting samples it has not taken. /clock: best-effort, keep-last 1000 (best-effort matches any publisher, as time sources
 subscribe /clock; at 1 kHz a depth of 1 would drop samples whenever the recorder is busy).
 
 Crash safety: checkpoints, and what a SIGKILL loses
@@ -147,6 +146,7 @@ from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
 from tdrive_sim.bag import published_counts, sample_gaps
+from tdrive_control.nodes.interfaces import STREAM_DEPTH, STREAM_QOS
 from tdrive_control.nodes.ros_executor import make_executor
 
 NODE_NAME = 'recorder'
@@ -159,10 +159,6 @@ DEFAULT_TOPICS = {
     '/clock': 'rosgraph_msgs/msg/Clock',
     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
-STREAM_DEPTH = 1000
-"""Depth of the recorder's reader queues. The publishers keep 50 (DESIGN.md); depth does not enter QoS
-compatibility, and a deeper reader lets the recorder fall behind for a second at 1 kHz (a checkpoint,
-a busy core) without DDS overwriting samples it has not taken yet."""
 STAMP_TOPICS = ('tdrive/sensors',)
 """Topics whose header stamps are checked for gaps (constant-rate samples)."""
 STORAGES = ('mcap', 'sqlite3')
@@ -505,8 +501,6 @@ def _rosbags_qos(profile):
                avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
 
 
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT,
                        durability=DurabilityPolicy.VOLATILE)
 
