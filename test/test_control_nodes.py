@@ -34,6 +34,7 @@ from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes import preload_controller, stage_detector
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
+from tdrive_control.nodes.interfaces import LATCHED_STREAM_QOS
 from tdrive_control.nodes.stage_detector import (DETECTOR_DERIVED, STREAM_QOS, DetectorNodeParams,
                                                  StageDetectorNode, make_executor, stamp_seconds, with_params)
 from tdrive_control.parameters import ParameterError, declarations
@@ -170,7 +171,8 @@ class Graph:
                                      parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
         self._add(node)
         if feed_regimes:
-            self.regime_pub = self.probe.create_publisher(DiagnosticArray, 'tdrive/regime', STREAM_QOS)
+            # the controller's regime reader is transient-local: so must its feeder be
+            self.regime_pub = self.probe.create_publisher(DiagnosticArray, 'tdrive/regime', LATCHED_STREAM_QOS)
         self.clock_pub = self.probe.create_publisher(Clock, '/clock', 1)
         self.spin_until(lambda: self.sensors_pub.get_subscription_count() >= 1
                         and node._thrust_pub.get_subscription_count() >= 1

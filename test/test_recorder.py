@@ -37,7 +37,8 @@ from sensor_msgs.msg import JointState
 
 from tdrive_sim.bag import read_bag
 from tdrive_sim.nodes import recorder
-from tdrive_sim.nodes.recorder import BagSink, RecorderNode, make_executor
+from tdrive_control.nodes.interfaces import LATCHED_STREAM_QOS, STREAM_DEPTH
+from tdrive_sim.nodes.recorder import BagSink, RecorderNode, adapted_qos, make_executor
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 
@@ -244,6 +245,53 @@ def test_records_every_topic_message_for_message(ros_context, tmp_path):
     loaded = read_bag(bag)
     np.testing.assert_array_equal(loaded.sensors.preload, [30.0 + k for k in range(N)])
     assert loaded.recovered is None
+
+
+def test_a_late_recorder_gets_what_transient_local_writers_sent_before_it_matched(ros_context, tmp_path):
+    """The detector's and the controller's writers are transient-local: the recorder adapts its
+    reader to them and records their history; a volatile writer's topic gets a volatile reader."""
+    probe = rclpy.create_node('probe', context=ros_context)
+    thrust_pub = probe.create_publisher(WrenchStamped, '/tdrive/thrust_cmd', LATCHED_STREAM_QOS)
+    sensors_pub = probe.create_publisher(JointState, '/tdrive/sensors', STREAM_QOS)
+    early = [thrust_msg(k) for k in range(5)]
+    for msg in early:
+        thrust_pub.publish(msg)   # before any recorder exists
+    bag = tmp_path / 'bag'
+    rec = RecorderNode(context=ros_context, parameter_overrides=[Parameter('bag', value=str(bag))])
+    executor = make_executor(ros_context)
+    try:
+        executor.add_node(rec)
+        executor.add_node(probe)
+        spin_until(executor, lambda: rec.topics['/tdrive/thrust_cmd'].received >= len(early),
+                   'the history of the transient-local writer')
+        spin_until(executor, lambda: sensors_pub.get_subscription_count() >= 1, 'the sensors reader')
+        readers = {topic: rec._subscriptions_by_topic[topic].qos_profile for topic in ('/tdrive/thrust_cmd',
+                                                                                   '/tdrive/sensors')}
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        rec.close()
+        rec.destroy_node()
+        probe.destroy_node()
+    assert readers['/tdrive/thrust_cmd'].durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert readers['/tdrive/sensors'].durability == DurabilityPolicy.VOLATILE
+    assert all(q.reliability == ReliabilityPolicy.RELIABLE for q in readers.values())
+    with AnyReader([bag]) as reader:
+        conn = next(c for c in reader.connections if c.topic == '/tdrive/thrust_cmd')
+        got = [reader.deserialize(raw, conn.msgtype) for _c, _t, raw in reader.messages(connections=[conn])]
+    assert len(got) == len(early)
+    for decoded, msg in zip(got, early):
+        assert_same(decoded, msg)
+
+
+def test_adapted_qos_follows_the_publishers():
+    reliable_latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    best_effort = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+    latched = adapted_qos([reliable_latched])
+    assert (latched.reliability, latched.durability) == (ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
+    mixed = adapted_qos([reliable_latched, best_effort])   # a reader both can serve
+    assert (mixed.reliability, mixed.durability) == (ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE)
+    assert adapted_qos([reliable_latched]).depth == STREAM_DEPTH
 
 
 # --- checkpoints and recovery, without ROS ----------------------------------------------------------

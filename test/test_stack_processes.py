@@ -287,12 +287,13 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, tmp_path):
             stack.start(name, ['--params-file', str(params)])
         node = probe.node
         # The probe matched with the detector's and the controller's publishers, and the recorder is up,
-        # before the plant starts (it then waits for four sensor subscribers and a thrust publisher).
+        # before the plant starts (it then waits for four sensor subscribers and a thrust publisher:
+        # the recorder subscribes a topic once its first publisher is in the graph).
         probe.spin_until(lambda: probe.subscriptions['/tdrive/regime'].get_publisher_count() >= 1
                          and probe.subscriptions['/tdrive/thrust_cmd'].get_publisher_count() >= 1
                          and node.count_subscribers('/tdrive/regime') >= 3      # controller, recorder, probe
                          and node.count_subscribers('/tdrive/thrust_cmd') >= 2  # recorder, probe
-                         and node.count_subscribers('/tdrive/sensors') >= 4,   # detector, controller, recorder, probe
+                         and node.count_subscribers('/tdrive/sensors') >= 3,   # detector, controller, probe
                          'the detector, the controller and the recorder to come up', START_S, stack)
         stack.start('plant', ['--params-file', str(params)])
         got = probe.got

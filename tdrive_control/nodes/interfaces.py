@@ -2,9 +2,18 @@
 
 Streams (tdrive/sensors, tdrive/regime, tdrive/thrust_cmd, and the plant's tdrive/sim/truth):
 reliable, keep-last `STREAM_DEPTH` (1000 = 1 s at 1 kHz: a reader that falls behind for a moment
-loses nothing; a reliable writer drops only what falls out of its own history), volatile.
-Default-QoS publishers and subscribers (reliable, depth 10) match them. /diagnostics: the default
-profile (reliable, keep-last 10, volatile), as diagnostic_aggregator expects.
+loses nothing; a reliable writer drops only what falls out of its own history). /diagnostics: the
+default profile (reliable, keep-last 10, volatile), as diagnostic_aggregator expects.
+
+Durability: the plant's streams are volatile (`STREAM_QOS`): it waits for its own readers before it
+steps, so none of them is late. The detector's regimes and the controller's commands are
+transient-local (`LATCHED_STREAM_QOS`), because their readers match them on their own schedule:
+measured here, a recorder matched the controller's command writer 1.2 s after the plant had seen
+the whole graph, and lost those commands; the controller's regime reader is transient-local too, so
+that the regime of the first samples reaches it however late it matched the detector (a lockstep
+run otherwise answers them without one, and two runs differ). A transient-local writer serves
+volatile readers as well (without the history); a transient-local reader needs a transient-local
+writer, so whoever feeds the controller regimes publishes them with `LATCHED_STREAM_QOS`.
 """
 from __future__ import annotations
 
@@ -19,3 +28,5 @@ STREAM_DEPTH = 1000
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS_QOS = 10  # the default profile: reliable, keep-last 10, volatile
+LATCHED_STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
+                                reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

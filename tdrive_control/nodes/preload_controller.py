@@ -10,12 +10,15 @@ controller's; this node pairs messages, keeps time and reports.
 
 Topics (QoS chosen on purpose)
 ------------------------------
-* ``tdrive/sensors`` (sensor_msgs/JointState) and ``tdrive/regime`` (diagnostic_msgs/DiagnosticArray),
-  subscribed, and ``tdrive/thrust_cmd`` (geometry_msgs/WrenchStamped), published: reliable,
-  keep-last 50, volatile - the stream profile of the plant and the detector (`STREAM_QOS`; see
-  `tdrive_control.nodes.stage_detector` for why: no sample lost at 1 kHz with a recorder that stalls
-  for a moment, late joiners get nothing old). Incompatible peers are logged and shown on
-  /diagnostics; middleware losses are counted where the RMW reports them.
+* ``tdrive/sensors`` (sensor_msgs/JointState), subscribed: reliable, keep-last 1000, volatile (the
+  plant's `STREAM_QOS`). ``tdrive/regime`` (diagnostic_msgs/DiagnosticArray), subscribed, and
+  ``tdrive/thrust_cmd`` (geometry_msgs/WrenchStamped), published: the same but transient-local
+  (`LATCHED_STREAM_QOS`): the regimes of the first samples arrive however late this node matched the
+  detector, and a recorder that matches late still gets the first commands (see
+  `tdrive_control.nodes.interfaces`). A regime source must therefore publish transient-local; the
+  plant's command reader is volatile (a restarted controller's history is never applied).
+  Incompatible peers are logged and shown on /diagnostics; middleware losses are counted where the
+  RMW reports them.
 * ``/diagnostics``: default QoS (reliable, depth 10), every second of wall time and at once when a
   status level changes.
 
@@ -89,7 +92,7 @@ from sensor_msgs.msg import JointState
 
 from tdrive_control.controller import Command, ControlInput, ControllerParams, PreloadController
 from tdrive_control.model.regimes import Regime
-from tdrive_control.nodes.interfaces import REGIME_TOPIC, SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC
+from tdrive_control.nodes.interfaces import LATCHED_STREAM_QOS, REGIME_TOPIC, SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC
 from tdrive_control.nodes.stage_detector import (ERROR, HARDWARE_ID, OK, REGIME_STATUS, WARN, ControlNode, fmt,
                                                  read_joints, run_node, stamp_ns, stamp_seconds,
                                                  subscription_events)
@@ -148,9 +151,9 @@ class PreloadControllerNode(ControlNode):
         self._thrust_msg = WrenchStamped()
         self._thrust_msg.header.frame_id = FRAME_ID
         self._thrust_pub = self.create_publisher(
-            WrenchStamped, THRUST_TOPIC, STREAM_QOS,
+            WrenchStamped, THRUST_TOPIC, LATCHED_STREAM_QOS,
             event_callbacks=PublisherEventCallbacks(incompatible_qos=self._on_incompatible_qos))
-        self._regime_sub = self.create_subscription(DiagnosticArray, REGIME_TOPIC, self._on_regime, STREAM_QOS,
+        self._regime_sub = self.create_subscription(DiagnosticArray, REGIME_TOPIC, self._on_regime, LATCHED_STREAM_QOS,
                                                     event_callbacks=subscription_events(self))
         self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self._on_sensors, STREAM_QOS,
                                                      event_callbacks=subscription_events(self))

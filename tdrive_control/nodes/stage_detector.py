@@ -12,13 +12,14 @@ This module also holds the shell that both control nodes share (`ControlNode`, `
 
 Topics (QoS chosen on purpose)
 ------------------------------
-* ``tdrive/sensors`` (sensor_msgs/JointState, subscribed) and ``tdrive/regime``
-  (diagnostic_msgs/DiagnosticArray, published): reliable, keep-last `STREAM_DEPTH` (1000), volatile -
-  the plant's stream profile. Reliable, because every sample must be classified and every regime
-  recorded (the report scores the detector per sample and counts drops); depth 50 is 50 ms at 1 kHz,
-  so a subscriber (this node, the controller, a recorder) that stalls for a moment - a GC pause, a
-  bag flush - catches up instead of losing samples; volatile, because a late joiner has no use for
-  old samples. Default-QoS peers (reliable, depth 10) match; a best-effort publisher of sensors
+* ``tdrive/sensors`` (sensor_msgs/JointState, subscribed): reliable, keep-last `STREAM_DEPTH`
+  (1000), volatile - the plant's stream profile; ``tdrive/regime`` (diagnostic_msgs/DiagnosticArray,
+  published): the same, transient-local (`LATCHED_STREAM_QOS`, see `tdrive_control.nodes.interfaces`:
+  the controller and a recorder may match it after the first samples). Reliable, because every
+  sample must be classified and every regime recorded (the report scores the detector per sample and
+  counts drops); depth 1000 is 1 s at 1 kHz, so a subscriber (this node, the controller, a recorder)
+  that stalls for a moment - a GC pause, a bag flush - catches up instead of losing samples.
+  Default-QoS peers (reliable, depth 10) match; a best-effort publisher of sensors
   does not match this reliable subscription: that is reported as incompatible QoS (log and
   /diagnostics) instead of failing silently. Samples lost in the middleware are counted
   (``message_lost`` event) where the RMW reports them.
@@ -105,8 +106,8 @@ from sensor_msgs.msg import JointState
 from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams, Reading, StageDetector
 from tdrive_control.parameters import Declaration, ParameterError, build, declarations, param
 from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices, steady_ns
-from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, REGIME_TOPIC, SENSORS_TOPIC,
-                                             STREAM_QOS, THRUST_TOPIC)
+from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, LATCHED_STREAM_QOS, REGIME_TOPIC,
+                                             SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC)
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'stage_detector'
@@ -585,7 +586,7 @@ class StageDetectorNode(ControlNode):
         self._regime_msg = DiagnosticArray(status=[self._status])
 
         self._regime_pub = self.create_publisher(
-            DiagnosticArray, REGIME_TOPIC, STREAM_QOS,
+            DiagnosticArray, REGIME_TOPIC, LATCHED_STREAM_QOS,
             event_callbacks=PublisherEventCallbacks(incompatible_qos=self._on_incompatible_qos))
         self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self._on_sensors, STREAM_QOS,
                                                      event_callbacks=subscription_events(self))

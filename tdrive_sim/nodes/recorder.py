@@ -41,11 +41,13 @@ The stamps inside the messages are untouched. The report computes the loop laten
 times: with sim-time log times against the sensor stamps, otherwise between the receive times of a
 sensor sample and of the thrust command answering it (see `tdrive_sim.report`).
 
-Subscription QoS (chosen to match every publisher of the stack, see DESIGN.md): reliable, volatile,
-keep-last `STREAM_DEPTH` (1000) for tdrive/sensors, tdrive/regime, tdrive/thrust_cmd,
-tdrive/sim/truth and /diagnostics. A volatile reader matches volatile and transient-local writers; a
-reliable reader needs a reliable writer (a best-effort publisher on these topics is reported as an
-incompatible-QoS event in the log and on /diagnostics). Depth is not part of QoS matching; a reader
+Subscription QoS, adapted to the publishers as ``ros2 bag record`` adapts it (`adapted_qos`): a topic
+is subscribed once its first publisher is in the graph (looked for every `DISCOVERY_PERIOD`), reliable
+if every publisher is reliable (else best effort), transient-local if every publisher is (else
+volatile), keep-last `STREAM_DEPTH` (1000). The stack's regime and command writers are
+transient-local, so a recorder that matches them late still records their first messages; a
+publisher that turns up later with a QoS the reader cannot match is reported as an incompatible-QoS
+event in the log and on /diagnostics. /diagnostics is subscribed at once (volatile, reliable). Depth is not part of QoS matching; a reader
 queue of one second at 1 kHz lets the recorder stall briefly (a checkpoint, a busy core) without DDS
 overwriting samples it has not taken. /clock: best-effort, keep-last 1000 (best-effort matches any publisher, as time sources
 subscribe /clock; at 1 kHz a depth of 1 would drop samples whenever the recorder is busy).
@@ -146,7 +148,7 @@ from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
 from tdrive_sim.bag import published_counts, sample_gaps
-from tdrive_control.nodes.interfaces import STREAM_DEPTH, STREAM_QOS
+from tdrive_control.nodes.interfaces import STREAM_DEPTH
 from tdrive_control.nodes.ros_executor import make_executor
 
 NODE_NAME = 'recorder'
@@ -160,6 +162,8 @@ DEFAULT_TOPICS = {
     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
 STAMP_TOPICS = ('tdrive/sensors',)
+DISCOVERY_PERIOD = 0.05
+"""Steady seconds between looks at the graph for the first publisher of a topic not yet subscribed."""
 """Topics whose header stamps are checked for gaps (constant-rate samples)."""
 STORAGES = ('mcap', 'sqlite3')
 ROSBAG2_VERSION = 9
@@ -501,6 +505,20 @@ def _rosbags_qos(profile):
                avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
 
 
+def adapted_qos(offered) -> QoSProfile:
+    """The reader QoS for a topic's publishers, as ``ros2 bag record`` adapts it: reliable if every
+    publisher is reliable, else best effort; transient-local if every publisher is, else volatile
+    (a transient-local reader would not match a volatile writer); keep-last `STREAM_DEPTH`. With
+    transient-local writers (the detector's and the controller's) a recorder that matches late
+    still gets what they published before, up to their history depth."""
+    offered = list(offered)
+    reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable or not offered else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT,
                        durability=DurabilityPolicy.VOLATILE)
 
@@ -519,19 +537,17 @@ class RecorderNode(Node):
         self.incompatible_qos = 0
         self.write_error: str | None = None
         self.topics: dict[str, TopicState] = {}
-        events = SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos)
+        self._events = SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos)
         self._subscriptions_by_topic = {}
         for name, msgtype in self.topic_types.items():
             resolved = self.resolve_topic_name(name)
             state = TopicState(name, resolved, msgtype, track_stamps=name.lstrip('/') in STAMP_TOPICS)
             self.topics[resolved] = state
-            qos = CLOCK_QOS if resolved == '/clock' else STREAM_QOS
-            self._subscriptions_by_topic[resolved] = self.create_subscription(
-                self.message_classes[name], resolved, lambda data, s=state: self._on_message(s, data), qos,
-                raw=True, event_callbacks=events)
         self._diagnostics_state = self.topics.get('/diagnostics')
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._subscribe_discovered()
+        self._discovery_timer = self.create_timer(DISCOVERY_PERIOD, self._subscribe_discovered, clock=self._steady)
         self._flush_timer = self.create_timer(self.flush_every, self._on_flush, clock=self._steady)
         self._diag_timer = self.create_timer(self.diagnostics_period, self._on_diagnostics, clock=self._steady)
         self.get_logger().info(f'recording {len(self.topics)} topics to {self.bag_path} ({self.storage}, '
@@ -570,6 +586,20 @@ class RecorderNode(Node):
                     or not 1e-3 <= value <= 3600.0:
                 raise RecorderError(f'{name}: must be a number of seconds in [0.001, 3600], got {value!r}')
             setattr(self, name, float(value))
+
+    # subscribing: each topic once its first publisher is in the graph, with QoS adapted to it
+    def _subscribe_discovered(self) -> None:
+        pending = [state for state in self.topics.values() if state.resolved not in self._subscriptions_by_topic]
+        for state in pending:
+            infos = self.get_publishers_info_by_topic(state.resolved)
+            if not infos and state.resolved != '/diagnostics':
+                continue
+            qos = CLOCK_QOS if state.resolved == '/clock' else adapted_qos([info.qos_profile for info in infos])
+            self._subscriptions_by_topic[state.resolved] = self.create_subscription(
+                self.message_classes[state.name], state.resolved,
+                lambda data, s=state: self._on_message(s, data), qos, raw=True, event_callbacks=self._events)
+        if len(self._subscriptions_by_topic) == len(self.topics) and getattr(self, '_discovery_timer', None):
+            self._discovery_timer.cancel()
 
     # recording
     def _add_connection(self, state: TopicState) -> None:
