@@ -11,8 +11,8 @@ message for message (decoded fields, by stamp) with what the probe received.
 
 What "message for message" allows: every message both the bag and the probe hold is compared field
 for field and must be equal; each side must hold every published message of a topic but for at most
-`LOSS_TOLERANCE` of them (10 % for /clock, which the recorder takes best effort from a keep-last-1
-writer); and what the bag lacks of tdrive/sensors must be exactly what the recorder reports lost (its
+`LOSS_TOLERANCE` of them (10 % for /clock, whose writer keeps one message: a reader that lags loses
+what it overwrote); and what the bag lacks of tdrive/sensors must be exactly what the recorder reports lost (its
 loss accounting covers that topic only). On a loaded machine a subscriber that falls behind a reliable
 keep-last-50 writer by more than 50 messages loses messages although its own queue is 1000 deep (seen
 here: the recorder lost the same 23-sample window of every topic in a 2 s run at load 3, the probe 1-17 %

@@ -49,8 +49,8 @@ transient-local, so a recorder that matches them late still records their first 
 publisher that turns up later with a QoS the reader cannot match is reported as an incompatible-QoS
 event in the log and on /diagnostics. /diagnostics is subscribed at once (volatile, reliable). Depth is not part of QoS matching; a reader
 queue of one second at 1 kHz lets the recorder stall briefly (a checkpoint, a busy core) without DDS
-overwriting samples it has not taken. /clock: best-effort, keep-last 1000 (best-effort matches any publisher, as time sources
-subscribe /clock; at 1 kHz a depth of 1 would drop samples whenever the recorder is busy).
+overwriting samples it has not taken. /clock is adapted like the rest (the plant offers it reliable):
+a best-effort reader, as time sources use, lost 16 of 1000 clock messages at 1 kHz on a busy machine.
 
 Crash safety: checkpoints, and what a SIGKILL loses
 ---------------------------------------------------
@@ -519,10 +519,6 @@ def adapted_qos(offered) -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, reliability=ReliabilityPolicy.BEST_EFFORT,
-                       durability=DurabilityPolicy.VOLATILE)
-
-
 class RecorderNode(Node):
     """Records topics to a rosbag2 bag (see the module's doc)."""
 
@@ -594,7 +590,7 @@ class RecorderNode(Node):
             infos = self.get_publishers_info_by_topic(state.resolved)
             if not infos and state.resolved != '/diagnostics':
                 continue
-            qos = CLOCK_QOS if state.resolved == '/clock' else adapted_qos([info.qos_profile for info in infos])
+            qos = adapted_qos([info.qos_profile for info in infos])
             self._subscriptions_by_topic[state.resolved] = self.create_subscription(
                 self.message_classes[state.name], state.resolved,
                 lambda data, s=state: self._on_message(s, data), qos, raw=True, event_callbacks=self._events)
