@@ -31,12 +31,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    import yaml
-
     from tdrive_control.parameters import ParameterError
     from tdrive_sim.cli import UsageError
-    from tdrive_sim.orchestrate import DOMAIN_IDS, Stack, reserved_domain_id, wait_for
-    from tdrive_sim.scene import load_scene, resolve_scene
+    from tdrive_sim.orchestrate import DOMAIN_IDS, Stack, reserved_domain_id, wait_for, write_stack_params
+    from tdrive_sim.scene import load_scene
 
     overrides = list(args.set)
     if args.duration is not None:
@@ -58,23 +56,8 @@ def run(args: argparse.Namespace) -> int:
     run_dir = bag.parent
     run_dir.mkdir(parents=True, exist_ok=True)
 
-    document = yaml.safe_load(resolve_scene(args.scene).read_text()) or {}
-    plant = document.setdefault('plant', {'ros__parameters': {}})['ros__parameters']
-    for text in overrides:
-        name, _, value = text.partition('=')
-        if '.' not in name or name.startswith('sensors.'):
-            plant[name] = yaml.safe_load(value)
     metrics = run_dir / 'plant_metrics.json'
-    plant.update({'wait_for_subscribers': 3, 'wait_for_regime_subscribers': 2, 'wait_for_command_subscribers': 2,
-                  'exit_when_done': True, 'metrics_file': str(metrics.resolve())})
-    for node in ('stage_detector', 'preload_controller', 'recorder'):
-        section = document.setdefault(node, {'ros__parameters': {}})['ros__parameters']
-        section['use_sim_time'] = bool(scene.run.publish_clock)
-    document['recorder']['ros__parameters']['bag'] = str(bag.resolve())
-    if scene.run.lockstep:  # deterministic: every command from its own sample's regime
-        document['preload_controller']['ros__parameters'].setdefault('regime_wait', 0.1)
-    params_file = run_dir / 'params.yaml'
-    params_file.write_text(yaml.safe_dump(document, sort_keys=False))
+    params_file = write_stack_params(args.scene, scene, overrides, bag, metrics, run_dir / 'params.yaml')
 
     wall_limit = scene.run.duration / scene.run.real_time_factor * 3 + 60 if scene.run.real_time_factor else \
         scene.run.duration * 50 + 60

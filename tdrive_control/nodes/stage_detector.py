@@ -92,14 +92,13 @@ from typing import Any, Callable, Iterable, Sequence
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
@@ -107,7 +106,8 @@ from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams
 from tdrive_control.parameters import Declaration, ParameterError, build, declarations, param
 from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices, steady_ns
 from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, LATCHED_STREAM_QOS, REGIME_TOPIC,
-                                             SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC)
+                                             SENSORS_TOPIC, STREAM_QOS)
+from tdrive_control.nodes.ros_parameters import describe, final_descriptor, parameter_value, typed_parameter
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'stage_detector'
@@ -225,44 +225,6 @@ def with_params(old, params, derived: Iterable[str]):
 
 # --- shared: parameters ---------------------------------------------------------------------------
 
-ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
-             bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING,
-             tuple: ParameterType.PARAMETER_DOUBLE_ARRAY}
-PARAMETER_TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
-                   str: Parameter.Type.STRING, tuple: Parameter.Type.DOUBLE_ARRAY}
-
-
-def describe(decl: Declaration) -> str:
-    """A parameter's description: its doc, unit and allowed range (the plant's wording)."""
-    unit = f' [{decl.unit}]' if decl.unit and decl.unit != '1' else ''
-    return f'{decl.doc}{unit}; {decl.describe_range()}'
-
-
-def final_descriptor(name: str, decl: Declaration, read_only: bool = False) -> ParameterDescriptor:
-    """The descriptor a parameter keeps: static type, description, range."""
-    descriptor = ParameterDescriptor(name=name, type=ROS_TYPES[decl.kind], description=describe(decl),
-                                     read_only=read_only)
-    if decl.kind is float:
-        descriptor.floating_point_range = [FloatingPointRange(from_value=float(decl.low), to_value=float(decl.high),
-                                                              step=0.0)]
-    elif decl.kind is int:
-        descriptor.integer_range = [IntegerRange(from_value=int(decl.low), to_value=int(decl.high), step=1)]
-    if decl.kind in (tuple, str) and (decl.choices or decl.kind is tuple):
-        descriptor.additional_constraints = decl.describe_range()
-    return descriptor
-
-
-def typed_parameter(name: str, decl: Declaration, value: Any) -> Parameter:
-    """A Parameter of the declared type (an int given for a double becomes a double)."""
-    if decl.kind is tuple:
-        value = [float(v) for v in value]
-    return Parameter(name, PARAMETER_TYPES[decl.kind], value)
-
-
-def parameter_value(parameter: Parameter) -> Any:
-    return None if parameter.type_ == Parameter.Type.NOT_SET else parameter.value
-
-
 class ParameterBinding:
     """The fields of parameter dataclasses declared as ROS parameters of `node` and kept valid.
 
@@ -313,7 +275,7 @@ class ParameterBinding:
                 self._node.declare_parameter(name, default, descriptor)
             except InvalidParameterValueException as error:
                 raise ParameterError(self._last_rejection or str(error)) from None
-        return {name: decl.validate(parameter_value(self._node.get_parameter(name)))
+        return {name: decl.validate(parameter_value(self._node.get_parameter(name), decl))
                 for name, decl in self.decls.items()}
 
     def _warn_unknown_overrides(self) -> None:
@@ -333,7 +295,7 @@ class ParameterBinding:
                 out.append(parameter)
                 continue
             try:
-                value = decl.validate(parameter_value(parameter))
+                value = decl.validate(parameter_value(parameter, decl))
             except ParameterError as error:
                 self._pending_rejections[parameter.name] = str(error)
                 out.append(self._node.get_parameter(parameter.name))
@@ -350,7 +312,7 @@ class ParameterBinding:
             reason = self._pending_rejections.pop(parameter.name, None)
             if reason is None:
                 try:
-                    proposed[parameter.name] = decl.validate(parameter_value(parameter))
+                    proposed[parameter.name] = decl.validate(parameter_value(parameter, decl))
                 except ParameterError as error:
                     reason = str(error)
             if reason is not None:
@@ -369,7 +331,7 @@ class ParameterBinding:
         if not changed:
             return
         for name in changed:
-            self.values[name] = self.decls[name].validate(parameter_value(self._node.get_parameter(name)))
+            self.values[name] = self.decls[name].validate(parameter_value(self._node.get_parameter(name), self.decls[name]))
         self.objects = self.build(self.values)
         self._node.get_logger().info('set ' + ', '.join(f'{n} = {self.values[n]!r}' for n in sorted(changed)))
         self._on_change(self.objects, changed)

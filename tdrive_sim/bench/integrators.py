@@ -432,7 +432,7 @@ def reference_solution(problem: Problem, method: str, rtol: float, budget: int |
             result, wall, cpu = _timed(lambda: solve_ivp(
                 reporting, (0.0, problem.window), problem.initial_state(), method=method, rtol=rtol, atol=atol,
                 t_eval=problem.grid))
-    except BudgetExceeded as stop:
+    except BudgetExceeded:
         problem.stopped = {'wall_s': time.perf_counter() - started, 't_s': report['reached']}
         return None
     if not result.success:
@@ -826,7 +826,7 @@ def reading(summary: dict, results: dict) -> list[str]:
             onset = result['onset_s']
             shares = [(run.label, run.error.get('share_at_onset')) for run in (ros2_1ms, simulator) if run is not None]
             if onset and all(share is not None for _, share in shares):
-                text += (f' The error lies where the motion is least smooth: '
+                text += (' The error lies where the motion is least smooth: '
                          + ', '.join(f'{share:.1%} of {label}\'s squared preload error' for label, share in shares)
                          + f' falls between the wheel meeting the wall ({onset[0]:g} s) and half a second after it '
                          f'starts to move ({onset[1]:g} s); this is also why ROS2\'s observed order (above) is '

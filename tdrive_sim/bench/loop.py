@@ -420,28 +420,11 @@ def stop_process(process: subprocess.Popen, grace: float = 5.0) -> int | None:
 
 def write_params_file(run_dir: Path, overrides: list[str], bag: Path, metrics: Path) -> tuple[object, Path]:
     """The scene (validated) and its params file, made as `tdrive run` makes it."""
-    import yaml
-
-    from tdrive_sim.scene import load_scene, resolve_scene
+    from tdrive_sim.orchestrate import write_stack_params
+    from tdrive_sim.scene import load_scene
 
     scene = load_scene(SCENE, overrides)
-    document = yaml.safe_load(resolve_scene(SCENE).read_text()) or {}
-    plant = document.setdefault('plant', {'ros__parameters': {}})['ros__parameters']
-    for text in overrides:
-        name, _, value = text.partition('=')
-        if '.' not in name or name.startswith('sensors.'):
-            plant[name] = yaml.safe_load(value)
-    plant.update({'wait_for_subscribers': 3, 'wait_for_regime_subscribers': 2, 'wait_for_command_subscribers': 2,
-                  'exit_when_done': True, 'metrics_file': str(metrics.resolve())})
-    for node in ('stage_detector', 'preload_controller', 'recorder'):
-        section = document.setdefault(node, {'ros__parameters': {}})['ros__parameters']
-        section['use_sim_time'] = bool(scene.run.publish_clock)
-    document['recorder']['ros__parameters']['bag'] = str(bag.resolve())
-    if scene.run.lockstep:  # as tdrive run: every command from its own sample's regime (deterministic)
-        document['preload_controller']['ros__parameters'].setdefault('regime_wait', 0.1)
-    params_file = run_dir / 'params.yaml'
-    params_file.write_text(yaml.safe_dump(document, sort_keys=False))
-    return scene, params_file
+    return scene, write_stack_params(SCENE, scene, overrides, bag, metrics, run_dir / 'params.yaml')
 
 
 def _int(values: dict, key: str) -> int | None:
@@ -918,7 +901,7 @@ def add_ratios(run: dict) -> None:
     anchor = run.get('anchor')
     if not anchor or 'plant_metrics' not in run:
         return
-    ping, echo = anchor.get('ping') or {}, anchor.get('echo') or {}
+    ping = anchor.get('ping') or {}
     lat = run['plant_metrics']['latency_ms']
     rtt = ping.get('rtt_ms', {})
     cpu = run.get('cpu_percent', {})

@@ -52,7 +52,8 @@ Topics (QoS chosen on purpose)
 ------------------------------
 * ``tdrive/sensors`` (sensor_msgs/JointState), ``tdrive/sim/truth`` (diagnostic_msgs/DiagnosticArray)
   and the ``tdrive/thrust_cmd`` subscription (geometry_msgs/WrenchStamped): reliable, keep-last
-  `STREAM_DEPTH` (1000 = 1 s at 1 kHz: a subscriber that falls behind for a moment loses nothing; a reliable writer drops what falls out of its own history),
+  `STREAM_DEPTH` (1000 = 1 s at 1 kHz: a subscriber that falls behind for a moment loses nothing; a
+  reliable writer drops what falls out of its own history; `tdrive_control.nodes.interfaces`),
   volatile. Default-QoS publishers and subscribers (reliable, depth 10) match them; a best-effort
   thrust publisher does not, and an incompatible-QoS event is logged and shown on /diagnostics.
 * ``/clock`` (rosgraph_msgs/Clock), when ``publish_clock``: one message every ``clock_period`` of sim
@@ -117,7 +118,7 @@ import rclpy.executors
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterValueException
@@ -131,14 +132,15 @@ from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
-from tdrive_control.parameters import Declaration, ParameterError, build, declarations
+from tdrive_control.parameters import ParameterError, build, declarations
 from tdrive_sim.physics.params import PlantParams
 from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
 from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices, steady_ns
 from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, REGIME_TOPIC, SENSORS_TOPIC,
-                                             STREAM_DEPTH, STREAM_QOS, THRUST_TOPIC)
+                                             STREAM_QOS, THRUST_TOPIC)
+from tdrive_control.nodes.ros_parameters import describe, final_descriptor, parameter_value, typed_parameter
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'plant'
@@ -180,48 +182,7 @@ MUTABLE = frozenset({'real_time_factor', 'command_timeout'}
                        if name.endswith('_noise') or name.endswith('_resolution')})
 """Parameters that may change while the node runs; every other one is read-only."""
 
-ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
-             bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING,
-             tuple: ParameterType.PARAMETER_DOUBLE_ARRAY}
-PARAMETER_TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
-                   str: Parameter.Type.STRING, tuple: Parameter.Type.DOUBLE_ARRAY}
-
-
 # --- parameters ---------------------------------------------------------------------------------
-
-def describe(decl: Declaration, name: str) -> str:
-    unit = f' [{decl.unit}]' if decl.unit and decl.unit != '1' else ''
-    return f'{decl.doc}{unit}; {decl.describe_range()}'
-
-
-def final_descriptor(name: str, decl: Declaration) -> ParameterDescriptor:
-    """The descriptor the parameter keeps: static type, range, choices, read-only."""
-    descriptor = ParameterDescriptor(name=name, type=ROS_TYPES[decl.kind], description=describe(decl, name),
-                                     read_only=name not in MUTABLE)
-    if decl.kind is float:
-        descriptor.floating_point_range = [FloatingPointRange(from_value=float(decl.low), to_value=float(decl.high),
-                                                              step=0.0)]
-    elif decl.kind is int:
-        descriptor.integer_range = [IntegerRange(from_value=int(decl.low), to_value=int(decl.high), step=1)]
-    if decl.kind in (tuple, str) and (decl.choices or decl.kind is tuple):
-        descriptor.additional_constraints = decl.describe_range()
-    return descriptor
-
-
-def typed_parameter(name: str, decl: Declaration, value: Any) -> Parameter:
-    """A Parameter of the declared type (explicit: rclpy would type an empty list as byte[])."""
-    if decl.kind is tuple:
-        value = [float(v) for v in value]
-    return Parameter(name, PARAMETER_TYPES[decl.kind], value)
-
-
-def parameter_value(parameter: Parameter, decl: Declaration) -> Any:
-    """The Python value of a parameter, None when it has none; for a list parameter, no value is
-    the empty list (rcl reads ``thrust_times: []`` in a params file as a parameter without a value)."""
-    if parameter.type_ == Parameter.Type.NOT_SET:
-        return () if decl.kind is tuple else None
-    return parameter.value
-
 
 def build_params(values: dict[str, Any]) -> tuple[PlantParams, RunParams, SensorParams]:
     """The parameter dataclasses from flat plant-node values (ParameterError if not valid)."""
@@ -360,7 +321,7 @@ class PlantNode(Node):
             default = list(decl.default) if decl.kind is tuple else decl.default
             # Dynamically typed while declaring, so an integer override for a double reaches our
             # check instead of rclpy's type error; no range yet, so our check words the rejection.
-            descriptor = ParameterDescriptor(name=name, dynamic_typing=True, description=describe(decl, name))
+            descriptor = ParameterDescriptor(name=name, dynamic_typing=True, description=describe(decl))
             self._last_rejection = None
             try:
                 self.declare_parameter(name, default, descriptor)
@@ -370,7 +331,7 @@ class PlantNode(Node):
                   for name, decl in self._decls.items()}
         build_params(values)  # relations between parameters (thrust_times against thrust_values, ...)
         for name, decl in self._decls.items():
-            self.set_descriptor(name, final_descriptor(name, decl),
+            self.set_descriptor(name, final_descriptor(name, decl, read_only=name not in MUTABLE),
                                 typed_parameter(name, decl, values[name]).get_parameter_value())
         return values
 
