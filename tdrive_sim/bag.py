@@ -582,6 +582,45 @@ def sample_gaps(stamps_ns) -> dict:
             'out_of_order': int(np.sum(diffs <= 0)), 'period_s': period * 1e-9}
 
 
+class StampGaps:
+    """`sample_gaps` of a stream kept as it arrives, in bounded memory: the count of each interval
+    between consecutive stamps (a constant-rate stream has a handful of distinct intervals), not the
+    stamps themselves, which at 1 kHz grew a recorder by 4.8 MB in 10 minutes."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.intervals: dict[int, int] = {}
+        self._last: int | None = None
+
+    def add(self, stamp_ns: int) -> None:
+        if self._last is not None:
+            interval = stamp_ns - self._last
+            self.intervals[interval] = self.intervals.get(interval, 0) + 1
+        self._last = stamp_ns
+        self.count += 1
+
+    def summary(self) -> dict:
+        """The same figures as `sample_gaps` of every stamp added."""
+        out_of_order = sum(n for d, n in self.intervals.items() if d <= 0)
+        if self.count < 3:
+            return {'gaps': 0, 'missing': 0, 'out_of_order': 0, 'period_s': None}
+        positive = sorted((d, n) for d, n in self.intervals.items() if d > 0)
+        if not positive:
+            return {'gaps': 0, 'missing': 0, 'out_of_order': out_of_order, 'period_s': None}
+        values = np.array([d for d, _ in positive], dtype=np.float64)
+        counts = np.array([n for _, n in positive], dtype=np.int64)
+        # numpy's default (linear) 10th percentile of the expanded intervals, from the counts
+        cumulative = np.cumsum(counts)
+        rank = 0.1 * (cumulative[-1] - 1)
+        below, above = (values[np.searchsorted(cumulative, r, side='right')] for r in (math.floor(rank),
+                                                                                       math.ceil(rank)))
+        period = float(below + (above - below) * (rank - math.floor(rank)))
+        long = values > GAP_FACTOR * period
+        return {'gaps': int(counts[long].sum()),
+                'missing': int(np.sum(counts[long] * (np.rint(values[long] / period) - 1))),
+                'out_of_order': out_of_order, 'period_s': period * 1e-9}
+
+
 PUBLISHED_PREFIX = 'published:'
 PUBLISHED_ALIASES = {('plant: thrust command', 'samples_published'): SENSORS}
 """Counts of published messages that nodes report under other names: the plant's sensor samples."""

@@ -7,11 +7,14 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from tdrive_control.model.reference import TABLE1
 from tdrive_control.model.regimes import REGIMES, regime_of_stage
+from tdrive_sim.bag import StampGaps, sample_gaps
 from tdrive_sim.cli import main as tdrive
 
 pytestmark = pytest.mark.timeout(120)
@@ -223,3 +226,29 @@ def test_report_of_a_path_that_is_not_a_bag(tmp_path, capsys, kind):
     assert tdrive(['report', str(path), '--out', str(tmp_path / 'out')]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith('tdrive report: error: ') and '\n' not in err and str(path) in err, err
+
+
+# --- gaps in a stamp stream: kept incrementally (the recorder) or from all stamps (the report) --------
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from([1_000_000] * 12 + [2_000_000, 3_000_000, 0, -1_000_000, 7_000_000, 999_999]),
+                max_size=300),
+       st.integers(min_value=0, max_value=10**12))
+def test_stamp_gaps_kept_as_they_arrive_equal_the_gaps_of_all_stamps(steps, start):
+    stamps = np.concatenate([[start], start + np.cumsum(steps, dtype=np.int64)]).astype(np.int64)
+    kept = StampGaps()
+    for stamp in stamps:
+        kept.add(int(stamp))
+    expected, got = sample_gaps(stamps), kept.summary()
+    assert {k: v for k, v in got.items() if k != 'period_s'} == {k: v for k, v in expected.items() if k != 'period_s'}
+    assert (got['period_s'] is None) == (expected['period_s'] is None)
+    if expected['period_s'] is not None:
+        assert got['period_s'] == pytest.approx(expected['period_s'], rel=1e-12)
+
+
+def test_stamp_gaps_memory_does_not_grow_with_a_steady_stream():
+    kept = StampGaps()
+    for k in range(100_000):
+        kept.add(k * 1_000_000 + (2_000_000 if k > 50_000 else 0))   # one gap of 2 samples
+    assert len(kept.intervals) == 2
+    assert kept.summary() == {'gaps': 1, 'missing': 2, 'out_of_order': 0, 'period_s': 1e-3}

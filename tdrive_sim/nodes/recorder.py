@@ -128,7 +128,6 @@ import signal
 import struct
 import sys
 import time
-from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -147,7 +146,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
-from tdrive_sim.bag import published_counts, sample_gaps
+from tdrive_sim.bag import StampGaps, published_counts
 from tdrive_control.nodes.interfaces import STREAM_DEPTH
 from tdrive_control.nodes.ros_executor import make_executor
 
@@ -470,11 +469,11 @@ class TopicState:
     bytes: int = 0
     published: int | None = None
     track_stamps: bool = False
-    stamps: array = field(default_factory=lambda: array('q'))
+    stamp_gaps: StampGaps = field(default_factory=StampGaps)
     hash_mismatch: str | None = None
 
     def gaps(self) -> dict | None:
-        return sample_gaps(self.stamps) if self.track_stamps else None
+        return self.stamp_gaps.summary() if self.track_stamps else None
 
     def lost(self) -> int | None:
         return None if self.published is None else max(self.published - self.received, 0)
@@ -625,7 +624,7 @@ class RecorderNode(Node):
         state.received += 1
         state.bytes += len(data)
         if state.track_stamps:
-            state.stamps.append(header_stamp_ns(data))
+            state.stamp_gaps.add(header_stamp_ns(data))
         if state is self._diagnostics_state:
             self._read_published(data)
 
