@@ -35,8 +35,9 @@ from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes import preload_controller, stage_detector
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.interfaces import LATCHED_STREAM_QOS
+from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_control.nodes.stage_detector import (DETECTOR_DERIVED, STREAM_QOS, DetectorNodeParams,
-                                                 StageDetectorNode, make_executor, stamp_seconds, with_params)
+                                                 StageDetectorNode, stamp_seconds, with_params)
 from tdrive_control.parameters import ParameterError, declarations
 
 pytestmark = pytest.mark.timeout(60)

@@ -29,8 +29,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from tdrive_control.parameters import ParameterError
+from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
 from tdrive_sim.nodes.plant import (COMMAND_STATUS, JOINT_NAMES, SIM_STATUS, STREAM_QOS, TRUTH_KEYS, TRUTH_STATUS,
-                                    PlantNode, make_executor, spin_in_slices)
+                                    PlantNode)
 from tdrive_sim.scene import load_scene
 
 REPO = Path(__file__).resolve().parents[1]

@@ -52,7 +52,8 @@ from tdrive_control.model.contact import HertzContact
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.stage_detector import StageDetectorNode
 from tdrive_sim.bag import read_bag
-from tdrive_sim.nodes.plant import COMMAND_STATUS, SIM_STATUS, PlantNode, make_executor
+from tdrive_control.nodes.ros_executor import make_executor
+from tdrive_sim.nodes.plant import COMMAND_STATUS, SIM_STATUS, PlantNode
 from tdrive_sim.orchestrate import Stack, reserved_domain_id
 from tdrive_sim.scene import load_scene, resolve_scene
 
@@ -520,7 +521,7 @@ def test_out_of_range_parameters_rejected_with_reason_old_value_kept(probe):
     detector = probe.add(StageDetectorNode(namespace=ns, context=probe.context, parameter_overrides=sim_time))
     controller = probe.add(PreloadControllerNode(namespace=ns, context=probe.context, parameter_overrides=sim_time))
     # running: spin the executor on a thread, as the executables do (EventsExecutor in slices)
-    from tdrive_sim.nodes.plant import spin_in_slices
+    from tdrive_control.nodes.ros_executor import spin_in_slices
     stop = Future()
     errors: list[BaseException] = []
 

@@ -39,7 +39,8 @@ from tdrive_control.controller import ControlInput, ControllerParams, PreloadCon
 from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.stage_detector import StageDetectorNode
-from tdrive_sim.nodes.plant import COMMAND_STATUS, SIM_STATUS, PlantNode, make_executor
+from tdrive_control.nodes.ros_executor import make_executor
+from tdrive_sim.nodes.plant import COMMAND_STATUS, SIM_STATUS, PlantNode
 from tdrive_sim.orchestrate import reserved_domain_id
 from tdrive_sim.scene import load_scene
 

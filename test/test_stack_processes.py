@@ -100,7 +100,7 @@ class Probe:
             topic: self.node.create_subscription(cls, topic, self._keeper(topic),
                                                  100 if topic == '/diagnostics' else PROBE_QOS)
             for topic, cls in self.TOPICS.items()}
-        from tdrive_sim.nodes.plant import make_executor
+        from tdrive_control.nodes.ros_executor import make_executor
         self.executor = make_executor(self.context)
         self.executor.add_node(self.node)
         self._never = Future()   # spun in slices (the EventsExecutor pitfall): C++ takes a slice's messages

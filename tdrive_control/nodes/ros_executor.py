@@ -1,4 +1,5 @@
-"""The executor every tdrive node spins, and how it spins (shared by the node shells).
+"""The process shell of every tdrive node: how it starts (`node_main`), the executor it spins and
+how it spins it.
 
 `rclpy.experimental.EventsExecutor` was measured far cheaper than the SingleThreadedExecutor here
 (ROS-NOTES: 86k against 7.2k messages/s); the latter is the fall-back if the former cannot be made.
@@ -8,10 +9,21 @@ with a timeout it keeps time. So every node spins on a future in short slices.
 """
 from __future__ import annotations
 
+import re
+import signal
+import sys
+import threading
 import time
+from typing import Callable
 
+import rclpy
 import rclpy.executors
+from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
+from rclpy.utilities import remove_ros_args
+
+from tdrive_control.parameters import ParameterError
 
 SPIN_SLICE_S = 0.5
 
@@ -35,3 +47,72 @@ def spin_in_slices(executor, context, stop: Future | None = None, slice_s: float
     stop = Future() if stop is None else stop
     while context.ok() and not stop.done():
         executor.spin_until_future_complete(stop, timeout_sec=slice_s)
+
+
+def one_line(error: BaseException) -> str:
+    """An rcl error's first line without its source locations (', at /path/file.c:123')."""
+    text = (str(error) or repr(error)).splitlines()[0]
+    return re.sub(r', at [^,]*:\d+', '', text)
+
+
+def node_main(parser, args: list[str] | None, make_node: Callable[[Future], object], *,
+              start_errors: tuple[type[BaseException], ...] = (ParameterError,),
+              on_stop: Callable[[object], None] | None = None,
+              exit_code: Callable[[Future, object], int] | None = None) -> int:
+    """The body of a node's main(). --help and bad arguments from `parser` (the non-ROS arguments);
+    a start-up error (rcl refusing the ROS arguments, ROS not starting, one of `start_errors` from
+    `make_node(stop)`) is one line on stderr and exit status 2. Then the node spins until SIGINT or
+    SIGTERM, or until something completes `stop` (the plant at its end). Not rclpy's signal handlers:
+    they raise KeyboardInterrupt inside whichever callback runs (the plant's 1 kHz timer, a bag
+    write), which the EventsExecutor reports as a FATAL callback exception; ours complete `stop` and
+    the spin returns between callbacks. At the end `on_stop(node)` (metrics, a bag closed), the
+    executor and the node are shut down, and the status is `exit_code(stop, node)` (default 0)."""
+    prog = parser.prog
+    argv = list(sys.argv if args is None else args)
+    try:
+        cli_args = remove_ros_args(args=argv)[1:]
+    except Exception as error:  # noqa: BLE001 - rcl rejects the ROS arguments (e.g. an unreadable params file)
+        print(f'{prog}: {one_line(error)}', file=sys.stderr)
+        return 2
+    parser.parse_args(cli_args)  # --help exits 0; an unknown argument exits 2 with the usage
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as error:  # noqa: BLE001
+        print(f'{prog}: cannot start ROS: {one_line(error)}', file=sys.stderr)
+        return 2
+    stop = Future()
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        if not stop.done():
+            stop.set_result(signum)
+
+    # signal handlers belong to the main thread (a main() run on another thread, as a test may, is
+    # stopped by a shutdown of the context instead)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = ({sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+                if in_main_thread else {})
+    node = executor = None
+    try:
+        try:
+            node = make_node(stop)
+        except start_errors as error:
+            print(f'{prog}: {one_line(error)}', file=sys.stderr)
+            return 2
+        executor = make_executor()
+        executor.add_node(node)
+        spin_in_slices(executor, node.context, stop)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        try:
+            if node is not None and on_stop is not None:
+                on_stop(node)
+        finally:
+            if executor is not None:
+                executor.shutdown(timeout_sec=1.0)
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+    return exit_code(stop, node) if exit_code is not None else 0

@@ -84,27 +84,22 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import sys
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
-import rclpy
-import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
 from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams, Reading, StageDetector
 from tdrive_control.parameters import Declaration, ParameterError, build, declarations, param
-from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices, steady_ns
+from tdrive_control.nodes.ros_executor import node_main, steady_ns
 from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, LATCHED_STREAM_QOS, REGIME_TOPIC,
                                              SENSORS_TOPIC, STREAM_QOS)
 from tdrive_control.nodes.ros_parameters import describe, final_descriptor, parameter_value, typed_parameter
@@ -482,47 +477,9 @@ class ControlNode(Node):
 
 # --- shared: the executable -----------------------------------------------------------------------
 
-def _one_line(error: BaseException) -> str:
-    """An rcl error's first line without its source locations (', at /path/file.c:123')."""
-    text = (str(error) or repr(error)).splitlines()[0]
-    return re.sub(r', at [^,]*:\d+', '', text)
-
-
 def run_node(node_class: Callable[[], Node], parser: argparse.ArgumentParser, args: list[str] | None) -> int:
-    """The body of a node's main(): --help from the non-ROS arguments, start-up errors as one line
-    on stderr and exit status 2, spin, clean shutdown on Ctrl-C or an external shutdown."""
-    prog = parser.prog
-    argv = list(sys.argv if args is None else args)
-    try:
-        cli_args = remove_ros_args(args=argv)[1:]
-    except Exception as error:  # noqa: BLE001 - rcl rejects the ROS arguments
-        print(f'{prog}: {_one_line(error)}', file=sys.stderr)
-        return 2
-    parser.parse_args(cli_args)  # --help exits 0; an unknown argument exits 2 with the usage
-    try:
-        rclpy.init(args=argv)
-    except Exception as error:  # noqa: BLE001
-        print(f'{prog}: cannot start ROS: {_one_line(error)}', file=sys.stderr)
-        return 2
-    node = executor = None
-    try:
-        try:
-            node = node_class()
-        except ParameterError as error:
-            print(f'{prog}: {error}', file=sys.stderr)
-            return 2
-        executor = make_executor()
-        executor.add_node(node)
-        spin_in_slices(executor, node.context)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """The main() of a control node (`node_main`)."""
+    return node_main(parser, args, lambda stop: node_class())
 
 
 # --- the stage detector ---------------------------------------------------------------------------

@@ -243,7 +243,8 @@ def anchor_main(argv: list[str]) -> int:
     from rclpy.task import Future
     from sensor_msgs.msg import JointState
 
-    from tdrive_sim.nodes.plant import JOINT_NAMES, STREAM_QOS, make_executor, spin_in_slices, stamp_msg
+    from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
+    from tdrive_sim.nodes.plant import JOINT_NAMES, STREAM_QOS, stamp_msg
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = Future()

@@ -106,15 +106,11 @@ from __future__ import annotations
 
 import argparse
 import math
-from array import array
-import re
-import signal
 import sys
+from array import array
 from pathlib import Path
 from typing import Any
 
-import rclpy
-import rclpy.executors
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
@@ -122,13 +118,9 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
-from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
@@ -137,7 +129,7 @@ from tdrive_sim.physics.params import PlantParams
 from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
-from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices, steady_ns
+from tdrive_control.nodes.ros_executor import node_main, steady_ns
 from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, REGIME_TOPIC, SENSORS_TOPIC,
                                              STREAM_QOS, THRUST_TOPIC)
 from tdrive_control.nodes.ros_parameters import describe, final_descriptor, parameter_value, typed_parameter
@@ -812,57 +804,18 @@ def build_arg_parser() -> argparse.ArgumentParser:
                'Bad parameters: a one-line reason on stderr and exit status 2.')
 
 
-def _one_line(error: BaseException) -> str:
-    """An rcl error's first line without its source locations (', at /path/file.c:123')."""
-    text = (str(error) or repr(error)).splitlines()[0]
-    return re.sub(r', at [^,]*:\d+', '', text)
-
-
 def main(args: list[str] | None = None) -> int:
-    argv = list(sys.argv if args is None else args)
-    try:
-        cli_args = remove_ros_args(args=argv)[1:]
-    except Exception as error:  # noqa: BLE001 - rcl rejects the ROS arguments (e.g. an unreadable params file)
-        print(f'plant: {_one_line(error)}', file=sys.stderr)
-        return 2
-    build_arg_parser().parse_args(cli_args)
-    try:
-        # rclpy's SIGINT handler raises KeyboardInterrupt inside whichever callback runs (the
-        # stepping timer, at 1 kHz), which the EventsExecutor logs as a FATAL callback exception.
-        # Our own handler completes a future instead, and the spin returns between callbacks.
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as error:  # noqa: BLE001
-        print(f'plant: cannot start ROS: {_one_line(error)}', file=sys.stderr)
-        return 2
-    stop = Future()
-
-    def on_signal(signum, frame):  # noqa: ARG001
-        if not stop.done():
-            stop.set_result(signum)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = None
-    try:
-        try:
-            node = PlantNode()
-        except ParameterError as error:
-            print(f'plant: {error}', file=sys.stderr)
-            return 2
+    def make_node(stop):
+        node = PlantNode()
         node.on_done = lambda state: stop.done() or stop.set_result(state)
-        executor = make_executor()
-        executor.add_node(node)
-        spin_in_slices(executor, node.context, stop)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        if node is not None:
-            node.write_metrics()
-            node.flush_publishers()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 1 if stop.done() and stop.result() == 'failed' else 0
+        return node
+
+    def on_stop(node) -> None:
+        node.write_metrics()
+        node.flush_publishers()
+
+    return node_main(build_arg_parser(), args, make_node, on_stop=on_stop,
+                     exit_code=lambda stop, node: 1 if stop.done() and stop.result() == 'failed' else 0)
 
 
 if __name__ == '__main__':

@@ -124,31 +124,24 @@ import importlib
 import io
 import math
 import re
-import signal
 import struct
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import rclpy
-import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
-from rclpy.utilities import remove_ros_args
 
 from tdrive_sim.bag import StampGaps, published_counts
 from tdrive_control.nodes.interfaces import STREAM_DEPTH
-from tdrive_control.nodes.ros_executor import make_executor
+from tdrive_control.nodes.ros_executor import node_main
 
 NODE_NAME = 'recorder'
 
@@ -757,78 +750,17 @@ def build_arg_parser() -> argparse.ArgumentParser:
                '(at most flush_every seconds lost). Bad parameters: a one-line reason on stderr, exit 2.')
 
 
-def _one_line(error: BaseException) -> str:
-    text = (str(error) or repr(error)).splitlines()[0]
-    return re.sub(r', at [^,]*:\d+', '', text)
-
-
-SPIN_SLICE_S = 0.2
-
-
-def spin_until_stopped(executor, context, stop: Future) -> None:
-    """Spin in slices with a timeout until `stop` completes or the context shuts down.
-
-    rclpy 7.1.6's EventsExecutor spun without a timeout (`spin()`) fires a periodic timer once and
-    then stalls (the checkpoints are timers); spun with a timeout it keeps time.
-    """
-    while context.ok() and not stop.done():
-        executor.spin_until_future_complete(stop, timeout_sec=SPIN_SLICE_S)
-
-
 def main(args: list[str] | None = None) -> int:
     """Run the recorder; SIGINT and SIGTERM close the bag and print the recording summary."""
-    argv = list(sys.argv if args is None else args)
-    try:
-        cli_args = remove_ros_args(args=argv)[1:]
-    except Exception as error:  # noqa: BLE001 - rcl rejects the ROS arguments
-        print(f'recorder: {_one_line(error)}', file=sys.stderr)
-        return 2
-    build_arg_parser().parse_args(cli_args)  # --help exits 0
-    try:
-        # Not rclpy's signal handlers: they raise KeyboardInterrupt inside whichever callback runs
-        # (possibly in the middle of a write). Ours complete a future; the spin returns between
-        # callbacks and the bag is closed in order.
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as error:  # noqa: BLE001
-        print(f'recorder: cannot start ROS: {_one_line(error)}', file=sys.stderr)
-        return 2
-    stop = Future()
-
-    def on_signal(signum, frame):  # noqa: ARG001
-        if not stop.done():
-            stop.set_result(signum)
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = executor = None
-    try:
+    def on_stop(node) -> None:
         try:
-            node = RecorderNode()
-        except RecorderError as error:
-            print(f'recorder: {error}', file=sys.stderr)
-            return 2
-        except ParameterException as error:
-            print(f'recorder: {_one_line(error)}', file=sys.stderr)
-            return 2
-        executor = make_executor()
-        executor.add_node(node)
-        spin_until_stopped(executor, node.context, stop)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        try:
-            if node is not None:
-                try:
-                    node.close()
-                finally:
-                    print(node.summary_text(), flush=True)
-                    if executor is not None:
-                        executor.shutdown(timeout_sec=1.0)
-                    node.destroy_node()
+            node.close()
         finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-            rclpy.try_shutdown()
-    return 1 if node is not None and node.write_error else 0
+            print(node.summary_text(), flush=True)
+
+    return node_main(build_arg_parser(), args, lambda stop: RecorderNode(),
+                     start_errors=(RecorderError, ParameterException), on_stop=on_stop,
+                     exit_code=lambda stop, node: 1 if node is not None and node.write_error else 0)
 
 
 if __name__ == '__main__':
