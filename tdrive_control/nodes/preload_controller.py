@@ -67,7 +67,7 @@ Parameters
 ----------
 Every field of `ControllerParams` is a ROS parameter with a descriptor (doc, unit, range as
 ``floating_point_range`` / ``integer_range``), validated by `tdrive_control.parameters` exactly as
-in the detector node (see `ParameterBinding` there: on-set callback registered before declaring,
+in the detector node (`tdrive_control.nodes.ros_parameters.ParameterBinding`: on-set callback registered before declaring,
 ints accepted for doubles, `build` with the cross-field `check()`, a rejection returns the one-line
 reason and keeps the old value, bad start-up values exit with status 2). Every parameter can change
 while running: the new `ControllerParams` goes to `PreloadController.set_params`, which rebuilds what

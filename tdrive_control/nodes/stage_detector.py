@@ -7,8 +7,10 @@ Run it the standard way::
 Each sensor sample is turned into a `Reading`, classified, and answered with one regime message of
 the same stamp. No physics and no classification logic here: that is the pure detector's.
 
-This module also holds the shell that both control nodes share (`ControlNode`, `ParameterBinding`,
-`read_joints`, `run_node`, the QoS profiles); `preload_controller` imports them from here.
+This module also holds the shell that both control nodes share (`ControlNode`, `read_joints`,
+`run_node`); `preload_controller` imports them from here. Their parameters are bound by
+`tdrive_control.nodes.ros_parameters.ParameterBinding`, their topics and QoS are in
+`tdrive_control.nodes.interfaces`.
 
 Topics (QoS chosen on purpose)
 ------------------------------
@@ -89,20 +91,17 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams, Reading, StageDetector
-from tdrive_control.parameters import Declaration, ParameterError, build, declarations, param
+from tdrive_control.parameters import param
 from tdrive_control.nodes.ros_executor import node_main, steady_ns
 from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, LATCHED_STREAM_QOS, REGIME_TOPIC,
                                              SENSORS_TOPIC, STREAM_QOS)
-from tdrive_control.nodes.ros_parameters import describe, final_descriptor, parameter_value, typed_parameter
+from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'stage_detector'
@@ -220,118 +219,6 @@ def with_params(old, params, derived: Iterable[str]):
 
 # --- shared: parameters ---------------------------------------------------------------------------
 
-class ParameterBinding:
-    """The fields of parameter dataclasses declared as ROS parameters of `node` and kept valid.
-
-    `objects` maps each dataclass to its current instance. After an accepted set at run time,
-    `on_change(objects, changed_names)` is called with the new instances (post-set callback).
-    Raises ParameterError at construction when the start-up values are not valid.
-    """
-
-    def __init__(self, node: Node, classes: Sequence[type], on_change: Callable[[dict, set], None]):
-        self._node = node
-        self._on_change = on_change
-        self.decls: dict[str, Declaration] = {}
-        self._owner: dict[str, type] = {}
-        for cls in classes:
-            for name, decl in declarations(cls).items():
-                if name in self.decls:
-                    raise ValueError(f'parameter {name} declared by both {self._owner[name].__name__} and {cls.__name__}')
-                self.decls[name], self._owner[name] = decl, cls
-        self._classes = tuple(classes)
-        self._declaring = True
-        self._last_rejection: str | None = None
-        self._pending_rejections: dict[str, str] = {}
-        # Before declaring: declare_parameter runs the on-set callbacks on the override (ROS-NOTES).
-        node.add_on_set_parameters_callback(self._on_set)
-        self.values = self._declare()
-        self.objects = self.build(self.values)
-        for name, decl in self.decls.items():
-            node.set_descriptor(name, final_descriptor(name, decl),
-                                typed_parameter(name, decl, self.values[name]).get_parameter_value())
-        self._declaring = False
-        node.add_pre_set_parameters_callback(self._pre_set)
-        node.add_post_set_parameters_callback(self._post_set)
-        self._warn_unknown_overrides()
-
-    def build(self, values: dict[str, Any]) -> dict[type, Any]:
-        """The dataclass instances for flat values (ParameterError naming the parameter if not valid)."""
-        return {cls: build(cls, {n: v for n, v in values.items() if self._owner.get(n) is cls})
-                for cls in self._classes}
-
-    def _declare(self) -> dict[str, Any]:
-        for name, decl in self.decls.items():
-            default = list(decl.default) if decl.kind is tuple else decl.default
-            # Dynamically typed while declaring, so an integer override for a double reaches our
-            # check instead of rclpy's type error; no range yet, so our check words any rejection.
-            descriptor = ParameterDescriptor(name=name, dynamic_typing=True, description=describe(decl))
-            self._last_rejection = None
-            try:
-                self._node.declare_parameter(name, default, descriptor)
-            except InvalidParameterValueException as error:
-                raise ParameterError(self._last_rejection or str(error)) from None
-        return {name: decl.validate(parameter_value(self._node.get_parameter(name), decl))
-                for name, decl in self.decls.items()}
-
-    def _warn_unknown_overrides(self) -> None:
-        overrides = getattr(self._node, '_parameter_overrides', {}) or {}  # rclpy keeps them privately
-        unknown = sorted(name for name in overrides if not self._node.has_parameter(name))
-        if unknown:
-            self._node.get_logger().warning(f'ignoring parameters this node does not have: {", ".join(unknown)}')
-
-    def _pre_set(self, parameters: list[Parameter]) -> list[Parameter]:
-        """Convert to the declared type; for a bad value note the reason and pass the current value
-        on in its place, so that the on-set callback rejects it in our words (not rclpy's)."""
-        self._pending_rejections = {}
-        out = []
-        for parameter in parameters:
-            decl = self.decls.get(parameter.name)
-            if decl is None or not self._node.has_parameter(parameter.name):
-                out.append(parameter)
-                continue
-            try:
-                value = decl.validate(parameter_value(parameter, decl))
-            except ParameterError as error:
-                self._pending_rejections[parameter.name] = str(error)
-                out.append(self._node.get_parameter(parameter.name))
-                continue
-            out.append(typed_parameter(parameter.name, decl, value))
-        return out
-
-    def _on_set(self, parameters: list[Parameter]) -> SetParametersResult:
-        proposed = {}
-        for parameter in parameters:
-            decl = self.decls.get(parameter.name)
-            if decl is None:
-                continue
-            reason = self._pending_rejections.pop(parameter.name, None)
-            if reason is None:
-                try:
-                    proposed[parameter.name] = decl.validate(parameter_value(parameter, decl))
-                except ParameterError as error:
-                    reason = str(error)
-            if reason is not None:
-                self._last_rejection = reason
-                self._pending_rejections = {}
-                return SetParametersResult(successful=False, reason=reason)
-        if not self._declaring and proposed:
-            try:  # the cross-field rules (check()) with the other current values
-                self.build({**self.values, **proposed})
-            except ParameterError as error:
-                return SetParametersResult(successful=False, reason=str(error))
-        return SetParametersResult(successful=True)
-
-    def _post_set(self, parameters: list[Parameter]) -> None:
-        changed = {p.name for p in parameters if p.name in self.decls}
-        if not changed:
-            return
-        for name in changed:
-            self.values[name] = self.decls[name].validate(parameter_value(self._node.get_parameter(name), self.decls[name]))
-        self.objects = self.build(self.values)
-        self._node.get_logger().info('set ' + ', '.join(f'{n} = {self.values[n]!r}' for n in sorted(changed)))
-        self._on_change(self.objects, changed)
-
-
 # --- shared: the node shell -----------------------------------------------------------------------
 
 def subscription_events(node: 'ControlNode') -> SubscriptionEventCallbacks:
@@ -350,7 +237,7 @@ class ControlNode(Node):
         super().__init__(node_name, **kwargs)
         self.throttled_log = ThrottledLog(self.get_logger())
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.parameters = ParameterBinding(self, classes, self._on_parameters)
+        self.parameters = ParameterBinding.for_classes(self, classes, self._on_parameters)
         self.stale_timeout = 0.0
         self.received = 0
         self.lost = 0

@@ -18,6 +18,7 @@ and exits with status 2.
   (``sensors.*_noise``, ``sensors.*_resolution``; the noise stream goes on from the same generator;
   levels matter only where ``sensors.noise`` is true). Everything else describes the device, the
   tube, the integrator or the run's structure and is ``read_only``.
+* The handling below is `tdrive_control.nodes.ros_parameters.ParameterBinding`, as in the control nodes.
 * An integer given for a double (``load: 60`` in YAML, ``ros2 param set /plant real_time_factor 2``),
   or integers in a double list, is accepted on purpose and stored as a double: the parameters are
   declared dynamically typed, checked by our callback (registered before declaring, so a start-up
@@ -114,12 +115,9 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -132,7 +130,7 @@ from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
 from tdrive_control.nodes.ros_executor import node_main, steady_ns
 from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, REGIME_TOPIC, SENSORS_TOPIC,
                                              STREAM_QOS, THRUST_TOPIC)
-from tdrive_control.nodes.ros_parameters import describe, final_descriptor, parameter_value, typed_parameter
+from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'plant'
@@ -209,19 +207,10 @@ class PlantNode(Node):
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
         self.throttled_log = ThrottledLog(self.get_logger())
-        self._decls = plant_declarations()
-        self._declaring = True
-        self._last_rejection: str | None = None
-        self._pending_rejections: dict[str, str] = {}
-        # Before declaring: declare_parameter runs the on-set callbacks on the override.
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._values = self._declare_parameters()
-        self._declaring = False
-        self.add_pre_set_parameters_callback(self._pre_set_parameters)
-        self.add_post_set_parameters_callback(self._post_set_parameters)
-        self._warn_unknown_overrides()
-
-        self.plant, self.run, self.sensor_params = build_params(self._values)
+        decls = plant_declarations()
+        self.parameters = ParameterBinding(self, decls, build_params, self._on_parameters,
+                                           read_only=set(decls) - MUTABLE)
+        self.plant, self.run, self.sensor_params = self.parameters.objects
         run = self.run
         self.sim = PlantSimulator(self.plant, self.sensor_params, period=run.period, integrator=run.integrator,
                                   substeps=run.substeps)
@@ -307,82 +296,9 @@ class PlantNode(Node):
 
     # --- parameters -----------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> dict[str, Any]:
-        """Declare every plant parameter and return their validated values (ParameterError if not)."""
-        for name, decl in self._decls.items():
-            default = list(decl.default) if decl.kind is tuple else decl.default
-            # Dynamically typed while declaring, so an integer override for a double reaches our
-            # check instead of rclpy's type error; no range yet, so our check words the rejection.
-            descriptor = ParameterDescriptor(name=name, dynamic_typing=True, description=describe(decl))
-            self._last_rejection = None
-            try:
-                self.declare_parameter(name, default, descriptor)
-            except InvalidParameterValueException as error:
-                raise ParameterError(self._last_rejection or str(error)) from None
-        values = {name: decl.validate(parameter_value(self.get_parameter(name), decl))
-                  for name, decl in self._decls.items()}
-        build_params(values)  # relations between parameters (thrust_times against thrust_values, ...)
-        for name, decl in self._decls.items():
-            self.set_descriptor(name, final_descriptor(name, decl, read_only=name not in MUTABLE),
-                                typed_parameter(name, decl, values[name]).get_parameter_value())
-        return values
-
-    def _warn_unknown_overrides(self) -> None:
-        # rclpy keeps the overrides privately; only used for this warning.
-        overrides = getattr(self, '_parameter_overrides', {}) or {}
-        unknown = sorted(name for name in overrides if not self.has_parameter(name))
-        if unknown:
-            self.get_logger().warning(f'ignoring parameters the plant does not have: {", ".join(unknown)}')
-
-    def _pre_set_parameters(self, parameters: list[Parameter]) -> list[Parameter]:
-        """Convert to the declared type (an int for a double); note a bad value's reason and pass the
-        current value on in its place, so the on-set callback can reject it with our wording."""
-        self._pending_rejections = {}
-        out = []
-        for parameter in parameters:
-            decl = self._decls.get(parameter.name)
-            if decl is None or not self.has_parameter(parameter.name):
-                out.append(parameter)
-                continue
-            try:
-                value = decl.validate(parameter_value(parameter, decl))
-            except ParameterError as error:
-                self._pending_rejections[parameter.name] = str(error)
-                out.append(self.get_parameter(parameter.name))
-                continue
-            out.append(typed_parameter(parameter.name, decl, value))
-        return out
-
-    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        proposed = {}
-        for parameter in parameters:
-            decl = self._decls.get(parameter.name)
-            if decl is None:
-                continue
-            reason = self._pending_rejections.pop(parameter.name, None)
-            if reason is None:
-                try:
-                    proposed[parameter.name] = decl.validate(parameter_value(parameter, decl))
-                except ParameterError as error:
-                    reason = str(error)
-            if reason is not None:
-                self._last_rejection = reason
-                return SetParametersResult(successful=False, reason=reason)
-        if not self._declaring and proposed:
-            try:
-                build_params({**self._values, **proposed})
-            except ParameterError as error:
-                return SetParametersResult(successful=False, reason=str(error))
-        return SetParametersResult(successful=True)
-
-    def _post_set_parameters(self, parameters: list[Parameter]) -> None:
-        changed = {p.name for p in parameters if p.name in self._decls}
-        if not changed:
-            return
-        for name in changed:
-            decl = self._decls[name]
-            self._values[name] = decl.validate(parameter_value(self.get_parameter(name), decl))
-        self.plant, run, sensors = build_params(self._values)
+    def _on_parameters(self, objects: tuple[PlantParams, RunParams, SensorParams], changed: set) -> None:
+        """An accepted run-time change (only the MUTABLE parameters can change)."""
+        self.plant, run, sensors = objects
         old_run, self.run = self.run, run
         if sensors != self.sensor_params:
             self.sensor_params = sensors
@@ -393,7 +309,6 @@ class PlantNode(Node):
             self.sim.sensor_model = model
         if run.real_time_factor != old_run.real_time_factor and self._state == 'running':
             self._start_stepping()
-        self.get_logger().info('set ' + ', '.join(f'{n} = {self._values[n]!r}' for n in sorted(changed)))
 
     # --- stepping -------------------------------------------------------------------------------
 
