@@ -39,6 +39,7 @@ from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_control.nodes.stage_detector import (DETECTOR_DERIVED, STREAM_QOS, DetectorNodeParams,
                                                  StageDetectorNode, stamp_seconds, with_params)
 from tdrive_control.parameters import ParameterError, declarations
+from ros_messages import level, values_of
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -106,14 +107,6 @@ def phase(start: int, count: int, **kwargs) -> list[Sample]:
 
 def stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def values_of(status: DiagnosticStatus) -> dict[str, str]:
-    return {kv.key: kv.value for kv in status.values}
-
-
-def level(status: DiagnosticStatus) -> int:
-    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
 
 
 OK, WARN, ERROR = 0, 1, 2

@@ -33,6 +33,7 @@ from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
 from tdrive_sim.nodes.plant import (COMMAND_STATUS, JOINT_NAMES, SIM_STATUS, STREAM_QOS, TRUTH_KEYS, TRUTH_STATUS,
                                     PlantNode)
 from tdrive_sim.scene import load_scene
+from ros_messages import level, overrides, values_of
 
 REPO = Path(__file__).resolve().parents[1]
 PERIOD_NS = 1_000_000  # rate 1000 Hz in every scene here
@@ -40,18 +41,6 @@ WAIT_S = 20.0          # generous bound for any wait (the machine is shared); a 
 NOMINAL_ARM = math.radians(30.0)
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def overrides(**values) -> list[Parameter]:
-    """Parameter overrides; an empty list is typed double[] (rclpy would guess byte[])."""
-    out = []
-    for name, value in values.items():
-        name = name.replace('__', '.')
-        if isinstance(value, list) and not value:
-            out.append(Parameter(name, Parameter.Type.DOUBLE_ARRAY, []))
-        else:
-            out.append(Parameter(name, value=value))
-    return out
 
 
 # The prototype scene, free-running and noise-free.
@@ -66,14 +55,6 @@ def status_of(msg: DiagnosticArray, name: str) -> DiagnosticStatus | None:
         if status.name == name:
             return status
     return None
-
-
-def values_of(status: DiagnosticStatus) -> dict[str, str]:
-    return {kv.key: kv.value for kv in status.values}
-
-
-def level(status: DiagnosticStatus) -> int:
-    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
 
 
 def stamp_ns(stamp) -> int:

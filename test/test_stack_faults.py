@@ -34,7 +34,7 @@ import pytest
 import rclpy
 import yaml
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
@@ -56,6 +56,7 @@ from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_sim.nodes.plant import COMMAND_STATUS, SIM_STATUS, PlantNode
 from tdrive_sim.orchestrate import Stack, reserved_domain_id
 from tdrive_sim.scene import load_scene, resolve_scene
+from ros_messages import joint, level, overrides, values_of
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
@@ -79,32 +80,9 @@ def time_msg(ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def level(status: DiagnosticStatus) -> int:
-    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
-
-
-def values_of(status: DiagnosticStatus) -> dict[str, str]:
-    return {kv.key: kv.value for kv in status.values}
-
-
-def joint(msg: JointState, name: str, field: str) -> float:
-    return float(getattr(msg, field)[list(msg.name).index(name)])
-
-
 MEANINGFUL = (('axial', 'position'), ('axial', 'velocity'), ('wheel', 'position'), ('wheel', 'velocity'),
               ('arm', 'position'), ('embedment', 'position'), ('preload', 'effort'))
 """The sensor channels that carry a value (the other entries of the JointState arrays are NaN by design)."""
-
-
-def overrides(**values) -> list[Parameter]:
-    out = []
-    for name, value in values.items():
-        name = name.replace('__', '.')
-        if isinstance(value, list) and not value:
-            out.append(Parameter(name, Parameter.Type.DOUBLE_ARRAY, []))
-        else:
-            out.append(Parameter(name, value=value))
-    return out
 
 
 @contextlib.contextmanager

@@ -43,6 +43,7 @@ from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_sim.nodes.plant import COMMAND_STATUS, SIM_STATUS, PlantNode
 from tdrive_sim.orchestrate import reserved_domain_id
 from tdrive_sim.scene import load_scene
+from ros_messages import joint, level, values_of
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
@@ -68,18 +69,6 @@ ORDER = (Regime.UNLOADED, Regime.STATIC, Regime.STEADY_ROLLING, Regime.TRANSITIO
 
 def stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def level(status: DiagnosticStatus) -> int:
-    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
-
-
-def values_of(status: DiagnosticStatus) -> dict[str, str]:
-    return {kv.key: kv.value for kv in status.values}
-
-
-def joint(msg: JointState, name: str, field: str) -> float:
-    return float(getattr(msg, field)[list(msg.name).index(name)])
 
 
 def plant_overrides(scene) -> list[Parameter]:
