@@ -1158,6 +1158,8 @@ def budget(summary: dict) -> dict | None:
 
 def findings(summary: dict) -> list[str]:
     """Plain-language reading of the figures (what dominates, what failed and why)."""
+    from tdrive_control.nodes.interfaces import STREAM_DEPTH
+
     out = []
     cores = summary['machine'].get('cores_usable') or 1
     for r in summary['runs']:
@@ -1195,8 +1197,8 @@ def findings(summary: dict) -> list[str]:
                        'with the regime of their own stamp.')
         lost = (d.get('transport') or {}).get('samples_not_received_by_detector') or 0
         if r.get('lockstep') and lost > 1:
-            out.append(f"{label}: the detector never received {lost} samples (keep-last 50: it fell more than 50 "
-                       'samples behind the plant, which waits for the thrust command only).')
+            out.append(f"{label}: the detector never received {lost} samples (keep-last {STREAM_DEPTH}: it fell more "
+                       f'than {STREAM_DEPTH} samples behind the plant, which waits for the thrust command only).')
     ls = summary.get('lockstep')
     if ls and not ls['determinism'].get('identical'):
         causes = []
