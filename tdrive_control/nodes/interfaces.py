@@ -17,6 +17,7 @@ writer, so whoever feeds the controller regimes publishes them with `LATCHED_STR
 """
 from __future__ import annotations
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 SENSORS_TOPIC = 'tdrive/sensors'
@@ -30,3 +31,14 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH, rel
 DIAGNOSTICS_QOS = 10  # the default profile: reliable, keep-last 10, volatile
 LATCHED_STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                                 reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def publish_diagnostics(node, publisher, statuses: list) -> tuple | None:
+    """`statuses` on /diagnostics, stamped with the node's clock; their levels, or None (nothing
+    sent) once the node's context is shut down."""
+    if not node.context.ok():
+        return None
+    msg = DiagnosticArray(status=statuses)
+    msg.header.stamp = node.get_clock().now().to_msg()
+    publisher.publish(msg)
+    return tuple(s.level for s in statuses)

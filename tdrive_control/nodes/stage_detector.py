@@ -100,7 +100,7 @@ from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams
 from tdrive_control.parameters import param
 from tdrive_control.nodes.ros_executor import node_main, steady_ns
 from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, LATCHED_STREAM_QOS, REGIME_TOPIC,
-                                             SENSORS_TOPIC, STREAM_QOS)
+                                             SENSORS_TOPIC, STREAM_QOS, publish_diagnostics)
 from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
@@ -354,12 +354,9 @@ class ControlNode(Node):
             self._reset_window()
 
     def _send_diagnostics(self, statuses: list[DiagnosticStatus]) -> None:
-        if not self.context.ok():
-            return
-        msg = DiagnosticArray(status=statuses)
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self._last_levels = tuple(s.level for s in statuses)
-        self._diagnostics_pub.publish(msg)
+        levels = publish_diagnostics(self, self._diagnostics_pub, statuses)
+        if levels is not None:
+            self._last_levels = levels
 
 
 # --- shared: the executable -----------------------------------------------------------------------

@@ -58,10 +58,12 @@ Topics (QoS chosen on purpose)
   volatile. Default-QoS publishers and subscribers (reliable, depth 10) match them; a best-effort
   thrust publisher does not, and an incompatible-QoS event is logged and shown on /diagnostics.
 * ``/clock`` (rosgraph_msgs/Clock), when ``publish_clock``: one message every ``clock_period`` of sim
-  time (default 10 ms; 0: every step), on the step that reaches it, and on the last step. Every node on sim time takes each
-  /clock message, so at 1 kHz a clock per step would double the messages the detector takes and add
-  a third of the controller's; 10 ms is finer than any timeout or timer the nodes keep on ROS time,
-  and a node's "now" then trails the newest sample by less than 10 ms. Reliable, keep-last 1, volatile. Time sources subscribe best-effort depth 1 (the ROS convention), and a reliable
+  time (default 10 ms; 0: every step), on the step that reaches it, and on the last step. Every
+  node on sim time takes each /clock message, so at 1 kHz a clock per step would double the
+  messages the detector takes and add a third of the controller's; 10 ms is finer than any timeout
+  or timer the nodes keep on ROS time, and a node's "now" then trails the newest sample by less
+  than 10 ms. Reliable, keep-last 1, volatile. Time sources subscribe best-effort depth 1 (the ROS
+  convention), and a reliable
   publisher serves best-effort and reliable subscribers alike.
 * ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): default QoS (reliable, depth 10), as
   diagnostic_aggregator expects; published every `DIAGNOSTICS_PERIOD` s of wall time and at once
@@ -129,7 +131,7 @@ from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
 from tdrive_control.nodes.ros_executor import node_main, steady_ns
 from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, REGIME_TOPIC, SENSORS_TOPIC,
-                                             STREAM_QOS, THRUST_TOPIC)
+                                             STREAM_QOS, THRUST_TOPIC, publish_diagnostics)
 from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
@@ -496,7 +498,7 @@ class PlantNode(Node):
             del self._published_at[next(iter(self._published_at))]
         if self.run.lockstep and self._state == 'running':
             self._awaiting = sample.stamp
-            self._awaiting_since_ns = steady_ns()
+            self._awaiting_since_ns = now
 
     # --- thrust commands ------------------------------------------------------------------------
 
@@ -694,12 +696,9 @@ class PlantNode(Node):
             self._window_rejected = self._window_clamped = 0
 
     def _send_diagnostics(self, statuses: list[DiagnosticStatus]) -> None:
-        if not self.context.ok():
-            return
-        msg = DiagnosticArray(status=statuses)
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self._last_levels = tuple(s.level for s in statuses)
-        self._diagnostics_pub.publish(msg)
+        levels = publish_diagnostics(self, self._diagnostics_pub, statuses)
+        if levels is not None:
+            self._last_levels = levels
 
 
 # --- the executable -----------------------------------------------------------------------------

@@ -47,9 +47,9 @@ if every publisher is reliable (else best effort), transient-local if every publ
 volatile), keep-last `STREAM_DEPTH` (1000). The stack's regime and command writers are
 transient-local, so a recorder that matches them late still records their first messages; a
 publisher that turns up later with a QoS the reader cannot match is reported as an incompatible-QoS
-event in the log and on /diagnostics. /diagnostics is subscribed at once (volatile, reliable). Depth is not part of QoS matching; a reader
-queue of one second at 1 kHz lets the recorder stall briefly (a checkpoint, a busy core) without DDS
-overwriting samples it has not taken. /clock is adapted like the rest (the plant offers it reliable):
+event in the log and on /diagnostics. /diagnostics is subscribed at once (volatile, reliable).
+Depth is not part of QoS matching; a reader queue of one second at 1 kHz lets the recorder stall
+briefly (a checkpoint, a busy core) without DDS overwriting samples it has not taken. /clock is adapted like the rest (the plant offers it reliable):
 a best-effort reader, as time sources use, lost 16 of 1000 clock messages at 1 kHz on a busy machine.
 
 Crash safety: checkpoints, and what a SIGKILL loses
@@ -504,10 +504,10 @@ def adapted_qos(offered) -> QoSProfile:
     transient-local writers (the detector's and the controller's) a recorder that matches late
     still gets what they published before, up to their history depth."""
     offered = list(offered)
-    reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)  # no publisher: reliable
     latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable or not offered else ReliabilityPolicy.BEST_EFFORT,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
@@ -534,8 +534,8 @@ class RecorderNode(Node):
         self._diagnostics_state = self.topics.get('/diagnostics')
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._subscribe_discovered()
         self._discovery_timer = self.create_timer(DISCOVERY_PERIOD, self._subscribe_discovered, clock=self._steady)
+        self._subscribe_discovered()
         self._flush_timer = self.create_timer(self.flush_every, self._on_flush, clock=self._steady)
         self._diag_timer = self.create_timer(self.diagnostics_period, self._on_diagnostics, clock=self._steady)
         self.get_logger().info(f'recording {len(self.topics)} topics to {self.bag_path} ({self.storage}, '
@@ -586,7 +586,7 @@ class RecorderNode(Node):
             self._subscriptions_by_topic[state.resolved] = self.create_subscription(
                 self.message_classes[state.name], state.resolved,
                 lambda data, s=state: self._on_message(s, data), qos, raw=True, event_callbacks=self._events)
-        if len(self._subscriptions_by_topic) == len(self.topics) and getattr(self, '_discovery_timer', None):
+        if len(self._subscriptions_by_topic) == len(self.topics):
             self._discovery_timer.cancel()
 
     # recording
