@@ -311,3 +311,19 @@ def test_bench_rejects_bad_input_in_one_line(capsys):
     assert cli.main(['bench', 'detector', '--jobs', '0']) == 2
     err = capsys.readouterr().err.strip()
     assert '\n' not in err and '--jobs must be at least 1' in err
+
+
+def test_the_bench_pools_the_delays_of_both_detectors_over_runs():
+    """`tdrive bench detector` keeps only counts of the threshold classifier's changes, yet its pooled
+    delay must still be the median over every reported change of every run."""
+    from tdrive_sim.bench.detector import aggregate, score
+    t = np.arange(8) * 1e-3
+    true = np.array([0, 0, 1, 1, 1, 2, 2, 2])
+    late = np.array([0, 0, 0, 1, 1, 1, 1, 2])    # 1 ms late, then 2 ms late
+    on_time = true.copy()
+    runs = [{'threshold': score(true, late, t)}, {'threshold': score(true, on_time, t)}]
+    for run in runs:
+        del run['threshold']['changes']            # as the bench stores the threshold classifier
+    pooled = aggregate(runs, 'threshold')
+    assert pooled['pooled_delay_median_ms'] == pytest.approx(np.median([1.0, 2.0, 0.0, 0.0]))
+    assert pooled['pooled_delay_p90_ms'] == pytest.approx(np.percentile([1.0, 2.0, 0.0, 0.0], 90))

@@ -129,6 +129,7 @@ def score(true, detected, t, true_stage=None, detected_stage=None) -> dict:
         'delay_p90_ms': _percentile_ms(reported, 90),
         'delay_max_ms': max(reported) * 1e3 if reported else 0.0,
         'delay_median_with_missed_ms': _percentile_ms(bounded, 50),
+        'delays_ms': [round(delay * 1e3, 3) for delay in reported],
         'changes': [{**c, 'delay_ms': None if c['delay_s'] is None else round(c['delay_s'] * 1e3, 3)}
                     for c in changes],
     }
@@ -236,7 +237,7 @@ def evaluate(run: dict) -> dict:
 def aggregate(results: list[dict], detector: str) -> dict:
     if not results:
         return {}
-    delays = [c['delay_ms'] for r in results for c in r[detector]['changes'] if c['delay_ms'] is not None]
+    delays = [delay for r in results for delay in r[detector]['delays_ms']]
     return {
         'runs': len(results),
         'accuracy_min': min(r[detector]['accuracy'] for r in results),
