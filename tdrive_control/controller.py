@@ -18,7 +18,10 @@ Each sample, from the detected regime and the readings:
    step), with alpha from the arm angle, the arm's return spring as F_t at the clamping angle gamma,
    the arm's weight as F_gz, and the friction the contact actually transmits (D over the preload) as
    eq. 49's coefficient.
-4. A PI correction on the measured preload, a rate limit and the thrust limits.
+4. A PI correction on the measured preload, rate limits and the thrust limits. The command rises
+   fast (`thrust_rate_max`: grip when the regime asks for it) and falls slowly
+   (`thrust_release_rate_max`): the preload that carried the wheel over a step is let go over about
+   a second, while the wheel settles on the next tube and the regime may still flip back.
 
 In a transition, beta follows the model of the step: it rises and falls as ``beta_max sin(pi s / L)``
 with s the axial travel since the transition was detected and L the transit length (the inclination
@@ -69,7 +72,7 @@ class ControllerParams:
     thrust_max: float = param(120.0, 'N', 0.0, 1e5, 'largest thrust of the preload motor')
     relaxation_time: float = param(0.05, 's', 1e-7, 10.0, 'rubber relaxation time (eq. 40)')
     # --- the control law -------------------------------------------------------------------------
-    traction_margin: float = param(2.0, '1', 1.0, 10.0, 'available over needed traction')
+    traction_margin: float = param(1.9, '1', 1.0, 10.0, 'available over needed traction')
     jam_margin: float = param(1.3, '1', 1.0, 10.0, 'torque limit over the torque a step needs')
     engage_preload: float = param(30.0, 'N', 0.0, 1e4, 'preload target before the wheel moves')
     preload_min: float = param(10.0, 'N', 0.0, 1e4, 'lowest preload target (keeps the contact)')
@@ -86,7 +89,8 @@ class ControllerParams:
                                    'back with it, not slide)')
     feedback_gain: float = param(0.5, '1', 0.0, 100.0, 'proportional gain on the preload error (N/N)')
     integral_time: float = param(0.2, 's', 1e-3, 100.0, 'integral time of the preload correction')
-    thrust_rate_max: float = param(400.0, 'N/s', 1.0, 1e6, 'largest rate of change of the command')
+    thrust_rate_max: float = param(400.0, 'N/s', 1.0, 1e6, 'largest rate at which the command rises')
+    thrust_release_rate_max: float = param(20.0, 'N/s', 1.0, 1e6, 'largest rate at which the command falls')
     stale_timeout: float = param(0.05, 's', 1e-3, 10.0, 'a reading older than this is stale')
     regime_wait: float = param(0.0, 's', 0.0, 1.0,
                                "node: wait up to this long (wall time) for the regime of a sample's own stamp "
@@ -277,9 +281,9 @@ class PreloadController:
         else:
             self.integral = 0.0
         wanted = feedforward + p.feedback_gain * (error + self.integral)
-        step = p.thrust_rate_max * dt
-        # the rate limit holds from the second sample on (a repeated stamp allows no change at all)
-        limited = wanted if first else min(max(wanted, self.thrust - step), self.thrust + step)
+        # the rate limits hold from the second sample on (a repeated stamp allows no change at all)
+        limited = wanted if first else min(max(wanted, self.thrust - p.thrust_release_rate_max * dt),
+                                           self.thrust + p.thrust_rate_max * dt)
         command = min(max(limited, 0.0), p.thrust_max)
         if command != wanted:
             note = note or 'limited: thrust rate or range'

@@ -2,6 +2,7 @@
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
@@ -92,6 +93,18 @@ def test_rate_limit_holds_for_a_repeated_stamp():
     before = c.thrust
     out = c.update(sample(0.0, preload=0.0))  # same stamp, a large error: no time to change
     assert out.thrust == before
+
+
+def test_the_command_rises_and_falls_at_its_own_rate_limits():
+    c = PreloadController(dataclasses.replace(ControllerParams(), thrust_rate_max=300.0,
+                                              thrust_release_rate_max=20.0))
+    c.update(sample(0.0, preload=30.0))
+    start = c.thrust
+    rising = [c.update(sample(k * 1e-3, preload=0.0)).thrust for k in range(1, 11)]  # far below target
+    assert np.allclose(np.diff([start] + rising), 0.3)
+    top = rising[-1]
+    falling = [c.update(sample(0.010 + k * 1e-3, preload=200.0)).thrust for k in range(1, 11)]  # far above
+    assert np.allclose(np.diff([top] + falling), -0.02)
 
 
 def test_integral_does_not_wind_up_while_the_thrust_is_pinned():

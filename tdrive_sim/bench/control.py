@@ -120,7 +120,7 @@ def curves(out_dir: Path) -> dict:
             left.plot(record.preload[mask][::50], record.columns['mu'][mask][::50], '.', ms=3,
                       color=line.get_color(), alpha=0.5)
     left.set(xlabel='radial preload F_y (N)', ylabel='friction coefficient',
-             title='Combined coefficient against preload (lines: model eq. 44-47; dots: closed-loop plant)')
+             title='Combined coefficient against preload\n(lines: model eq. 44-47; dots: closed-loop plant)')
     left.legend(fontsize=8)
     for stage in range(2, 7):
         mask = record.true_stage == stage
@@ -128,7 +128,7 @@ def curves(out_dir: Path) -> dict:
             right.plot(record.preload[mask][::20], np.abs(record.columns['traction'][mask][::20]), '.', ms=3,
                        label=f'stage {stage}')
     right.set(xlabel='radial preload F_y (N)', ylabel='friction (traction) force (N)',
-              title='Friction force against preload per stage, closed-loop prototype (cf. Fig. 22)')
+              title='Friction force against preload per stage\n(closed-loop prototype; cf. Fig. 22)')
     right.legend(fontsize=8)
     fig.tight_layout()
     path = out_dir / 'friction_curves.png'

@@ -70,8 +70,11 @@ class PlantParams:
     drive_start: float = param(0.8, 's', 0.0, 1e4, 'time the drive starts')
     drive_ramp: float = param(0.2, 's', 1e-3, 100.0, 'time the speed set point takes to reach drive_speed')
     motor_torque_max: float = param(1.0, 'N m', 0.0, 100.0, 'torque limit of the drive motor at the wheel')
-    speed_gain: float = param(2.0, 'N m s/rad', 1e-4, 1e3, 'proportional gain of the speed loop')
-    speed_integral_time: float = param(0.05, 's', 1e-4, 100.0, 'integral time of the speed loop')
+    # The speed loop is mostly proportional: the wheel slows under the step's load and the slow
+    # integral then carries it past the set point once the step is climbed - the ADAMS trace (6 ->
+    # 4.8 -> 7.9 mm/s) and Table 1's speeds, to which these two gains are fitted (docs: Table 1).
+    speed_gain: float = param(1.5, 'N m s/rad', 1e-4, 1e3, 'proportional gain of the speed loop')
+    speed_integral_time: float = param(0.7, 's', 1e-4, 100.0, 'integral time of the speed loop')
     travel: float = param(0.13, 'm', 1e-3, 100.0, 'axial travel at which the deployment is complete')
 
     def check(self) -> None:
