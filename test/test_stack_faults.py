@@ -326,9 +326,10 @@ def sample(k: int, x0: float = 0.0, v: float = 0.005, preload: float = 30.0) -> 
 
 def test_sensor_dropout_controller_holds_and_reports_stale(probe):
     ns = '/dropout'
-    # stale after 0.5 s (wall for the input watchdog, sim time for a reading): a loaded machine may pause
-    # the feeding loop for a moment without that counting as a dropout
-    stale = overrides(use_sim_time=True, stale_timeout=0.5)
+    # stale after 1 s (wall for the input watchdog, sim time for a reading): a loaded machine may pause
+    # the feeding loop for a moment without that counting as a dropout (at 0.5 s this test failed in one
+    # of eight suite runs on 2 shared cores)
+    stale = overrides(use_sim_time=True, stale_timeout=1.0)
     controller = probe.add(PreloadControllerNode(namespace=ns, context=probe.context, parameter_overrides=stale))
     detector = probe.add(StageDetectorNode(namespace=ns, context=probe.context, parameter_overrides=stale))
     node = probe.node
