@@ -18,10 +18,13 @@ Each sample, from the detected regime and the readings:
    step), with alpha from the arm angle, the arm's return spring as F_t at the clamping angle gamma,
    the arm's weight as F_gz, and the friction the contact actually transmits (D over the preload) as
    eq. 49's coefficient.
-4. A PI correction on the measured preload, rate limits and the thrust limits. The command rises
-   fast (`thrust_rate_max`: grip when the regime asks for it) and falls slowly
-   (`thrust_release_rate_max`): the preload that carried the wheel over a step is let go over about
-   a second, while the wheel settles on the next tube and the regime may still flip back.
+4. A PI correction on the measured preload, a rate limit and the thrust limits.
+
+The target rises at once when the regime asks for more grip, but falls by at most
+`preload_release_rate_max`: the preload that carried the wheel over a step is let go over a couple
+of seconds, while the wheel settles on the next tube and the regime may still flip back. Limiting
+the target, not the command, keeps the PI correction tracking it (a release-limited command would
+run past the falling target and undershoot it). A jam limit at a step acts at once.
 
 In a transition, beta follows the model of the step: it rises and falls as ``beta_max sin(pi s / L)``
 with s the axial travel since the transition was detected and L the transit length (the inclination
@@ -49,6 +52,7 @@ from tdrive_control.model.regimes import Regime
 from tdrive_control.parameters import ParameterError, param
 
 DEG = math.pi / 180.0
+JAM_LIMITED = 'limited: drive torque (jam)'
 
 
 @dataclass(frozen=True)
@@ -89,8 +93,9 @@ class ControllerParams:
                                    'back with it, not slide)')
     feedback_gain: float = param(0.5, '1', 0.0, 100.0, 'proportional gain on the preload error (N/N)')
     integral_time: float = param(0.2, 's', 1e-3, 100.0, 'integral time of the preload correction')
-    thrust_rate_max: float = param(400.0, 'N/s', 1.0, 1e6, 'largest rate at which the command rises')
-    thrust_release_rate_max: float = param(20.0, 'N/s', 1.0, 1e6, 'largest rate at which the command falls')
+    thrust_rate_max: float = param(400.0, 'N/s', 1.0, 1e6, 'largest rate of change of the command')
+    preload_release_rate_max: float = param(7.5, 'N/s', 0.01, 1e6,
+                                            'largest rate at which the preload target falls')
     stale_timeout: float = param(0.05, 's', 1e-3, 10.0, 'a reading older than this is stale')
     regime_wait: float = param(0.0, 's', 0.0, 1.0,
                                "node: wait up to this long (wall time) for the regime of a sample's own stamp "
@@ -152,6 +157,7 @@ class PreloadController:
         self._slipping = False
         self._last_regime: Regime | None = None
         self._transition_start: tuple[float, float] | None = None
+        self._last_target = 0.0
 
     # --- the model ---------------------------------------------------------------------------------
     def demand(self, preload: float, speed: float) -> float:
@@ -190,7 +196,7 @@ class PreloadController:
             torque_room = p.motor_torque_max / p.wheel_radius / p.jam_margin * math.cos(beta) - base
             jam_limit = torque_room / (math.sin(beta) + rho)
             if target > jam_limit:
-                target, note = max(jam_limit, p.preload_min), 'limited: drive torque (jam) at the step'
+                target, note = max(jam_limit, p.preload_min), f'{JAM_LIMITED} at the step'
         return target, note
 
     def _carrying_preload(self, law: Regime, speed: float, beta: float) -> tuple[float, str]:
@@ -250,6 +256,14 @@ class PreloadController:
         progress = min(max((sample.axial_position - x0) / p.step_transit, 0.0), 1.0)
         return p.step_inclination * math.sin(math.pi * progress), abs(sample.arm_angle - arm0)
 
+    def _released(self, target: float, note: str, dt: float) -> float:
+        """The target, falling no faster than `preload_release_rate_max` (a jam limit at once)."""
+        floor = self._last_target - self.params.preload_release_rate_max * dt
+        if target < floor and not note.startswith(JAM_LIMITED):
+            target = floor
+        self._last_target = target
+        return target
+
     def hold(self, stamp: float, reason: str) -> Command:
         return Command(stamp, self.thrust, math.nan, math.nan, 0.0, 0.0, math.nan, f'held: {reason}')
 
@@ -268,6 +282,7 @@ class PreloadController:
         speed = sample.axial_velocity
         beta, gamma = self._track(sample, dt)
         target, note = self.preload_target(sample.regime, speed, beta)
+        target = self._released(target, note, dt)
         law = Regime.STEADY_ROLLING if sample.regime in (Regime.STATIC, Regime.UNLOADED) else sample.regime
         try:
             feedforward = self.thrust_for(target, sample.arm_angle, law, speed, beta, gamma)
@@ -281,9 +296,9 @@ class PreloadController:
         else:
             self.integral = 0.0
         wanted = feedforward + p.feedback_gain * (error + self.integral)
-        # the rate limits hold from the second sample on (a repeated stamp allows no change at all)
-        limited = wanted if first else min(max(wanted, self.thrust - p.thrust_release_rate_max * dt),
-                                           self.thrust + p.thrust_rate_max * dt)
+        step = p.thrust_rate_max * dt
+        # the rate limit holds from the second sample on (a repeated stamp allows no change at all)
+        limited = wanted if first else min(max(wanted, self.thrust - step), self.thrust + step)
         command = min(max(limited, 0.0), p.thrust_max)
         if command != wanted:
             note = note or 'limited: thrust rate or range'

@@ -95,16 +95,27 @@ def test_rate_limit_holds_for_a_repeated_stamp():
     assert out.thrust == before
 
 
-def test_the_command_rises_and_falls_at_its_own_rate_limits():
-    c = PreloadController(dataclasses.replace(ControllerParams(), thrust_rate_max=300.0,
-                                              thrust_release_rate_max=20.0))
-    c.update(sample(0.0, preload=30.0))
-    start = c.thrust
-    rising = [c.update(sample(k * 1e-3, preload=0.0)).thrust for k in range(1, 11)]  # far below target
-    assert np.allclose(np.diff([start] + rising), 0.3)
-    top = rising[-1]
-    falling = [c.update(sample(0.010 + k * 1e-3, preload=200.0)).thrust for k in range(1, 11)]  # far above
-    assert np.allclose(np.diff([top] + falling), -0.02)
+def test_the_target_rises_at_once_and_falls_at_the_release_rate():
+    c = PreloadController(dataclasses.replace(ControllerParams(), preload_release_rate_max=100.0))
+    rolling = c.update(sample(0.0)).preload_target
+    over_step = c.update(sample(0.001, Regime.TRANSITIONAL_ROLLING, x=0.0)).preload_target
+    peak = c.update(sample(0.011, Regime.TRANSITIONAL_ROLLING, x=0.0105)).preload_target  # mid-step: beta largest
+    assert peak > over_step > rolling, 'more grip as the reaction leans back: at once'
+    # back on the same tube (short of half the step's transit, so the stage and its load stay)
+    after = [c.update(sample(0.011 + k * 1e-3, x=0.005)).preload_target for k in range(1, 301)]
+    falling = [t for t in after if t > rolling + 1e-9]
+    assert 100 < len(falling) < 250
+    assert np.allclose(np.diff([peak] + falling), -0.1), 'then down by 100 N/s'
+    assert after[-1] == pytest.approx(rolling, rel=1e-3), 'back to the rolling target once released'
+
+
+def test_a_jam_limit_lowers_the_target_at_once():
+    c = PreloadController(dataclasses.replace(ControllerParams(), preload_release_rate_max=0.01, motor_torque_max=0.45))
+    c.update(sample(0.0, Regime.STATIC, v=0.0))
+    c.update(sample(0.001, Regime.TRANSITIONAL_ROLLING, x=0.0))
+    out = c.update(sample(0.011, Regime.TRANSITIONAL_ROLLING, x=0.0105))
+    assert out.status.startswith('limited: drive torque (jam)')
+    assert out.preload_target < c.update(sample(0.0, Regime.STATIC, v=0.0)).preload_target - 1.0
 
 
 def test_integral_does_not_wind_up_while_the_thrust_is_pinned():
@@ -119,7 +130,8 @@ def test_integral_does_not_wind_up_while_the_thrust_is_pinned():
 
 
 def test_a_slip_after_rolling_raises_every_target_and_it_relaxes_back():
-    c = PreloadController()
+    # the release rate out of the way: the sliding target falls back to the boosted rolling one at once
+    c = PreloadController(dataclasses.replace(ControllerParams(), preload_release_rate_max=1e6))
     c.update(sample(0.000))
     base = c.update(sample(0.001)).preload_target
     c.update(sample(0.002, Regime.SLIDING))

@@ -274,13 +274,13 @@ def test_parameters_reject_an_off_threshold_above_its_on_threshold():
 # --- closed loop --------------------------------------------------------------------------------------
 
 def test_closed_loop_through_the_first_step():
-    """8 s of the prototype scene (loading, spin-up, the first step from approach to exit) with the
-    detector driving the controller. The bound: the full 26 s training runs reach 0.989 (bench
-    report); the errors are the step's two ends, reported 20-80 ms early, which is 1-1.5 % of 8000
-    samples here, so 0.975 holds with margin and is above the issue's 0.97."""
+    """9 s of the prototype scene (loading, spin-up, the first step from approach to exit at about
+    8 s) with the detector driving the controller. The bound: the full 26 s training runs reach 0.990
+    (bench report); the errors are the step's two ends, reported 20-80 ms early, which is 1-1.5 % of
+    9000 samples here, so 0.975 holds with margin and is above the issue's 0.97."""
     from tdrive_sim.offline import run_scene
     from tdrive_sim.scene import load_scene
-    summary, record = run_scene(load_scene('prototype', ['duration=8']))
+    summary, record = run_scene(load_scene('prototype', ['duration=9']))
     assert summary['regime_accuracy'] >= 0.975
     true_changes = int(np.count_nonzero(np.diff(record.true_regime)))
     assert int(np.count_nonzero(np.diff(record.detected_regime))) == true_changes == 4

@@ -43,11 +43,15 @@ NOMINAL_ARM = math.radians(30.0)
 pytestmark = pytest.mark.timeout(60)
 
 
+# A quick drive for these short runs: the calibrated speed loop takes about 2 s to bring the wheel up to
+# speed, this one (proportional gain 2, integral time 50 ms) a tenth of a second.
+QUICK_DRIVE = dict(speed_gain=2.0, speed_integral_time=0.05)
 # The prototype scene, free-running and noise-free.
-PROTOTYPE = dict(real_time_factor=0.0, sensors__noise=False, thrust_times=[0.05, 0.25], thrust_values=[0.0, 85.0])
+PROTOTYPE = dict(real_time_factor=0.0, sensors__noise=False, thrust_times=[0.05, 0.25], thrust_values=[0.0, 85.0],
+                 **QUICK_DRIVE)
 # No open-loop profile: zero thrust and the drive held until the first command; the drive starts early.
 COMMANDED = dict(real_time_factor=0.0, sensors__noise=False, thrust_times=[], thrust_values=[], drive_start=0.05,
-                 drive_ramp=0.05)
+                 drive_ramp=0.05, **QUICK_DRIVE)
 
 
 def status_of(msg: DiagnosticArray, name: str) -> DiagnosticStatus | None:

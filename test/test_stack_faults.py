@@ -394,7 +394,7 @@ def test_sensor_dropout_controller_holds_and_reports_stale(probe):
 
     # --- a stale reading (sim time moved on, the sample is old): the last thrust, held, ERROR ---
     reports = len(probe.got['/diagnostics'])
-    now_k = fed + 1000   # sim time 1 s on: the next sample is older than stale_timeout (0.5 s)
+    now_k = fed + 2000   # sim time 2 s on: the next sample is older than stale_timeout (1 s)
     clock_pub.publish(Clock(clock=time_msg(now_k * PERIOD_NS)))
     probe.spin_until(lambda: controller.get_clock().now().nanoseconds == now_k * PERIOD_NS, 'the clock to move on')
     sensors_pub.publish(sample(fed + 1))
