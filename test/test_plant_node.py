@@ -404,6 +404,7 @@ def test_stale_commands_stop_the_drive_and_report_error_until_commands_return(gr
     # few free-running steps after the sample it answers)
     assert reported_at <= last_before_gap + 0.1 + 0.01, 'stale is reported within the timeout (sim time)'
     assert 0.1 < float(values['command_age_s']) <= 0.1 + 0.0015
+    assert float(values['last_command_stamp_s']) == pytest.approx(last_before_gap, abs=1e-6), 'where commands stopped'
     graph.wait_diagnostics(
         lambda m: float(values_of(status_of(m, SIM_STATUS))['sim_time_s']) > 0.9
         and level(status_of(m, COMMAND_STATUS)) == 0, 'an OK once commands are back')

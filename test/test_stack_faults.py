@@ -254,11 +254,15 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
         sent_before_kill = len(thrusts)
         values = values_of(error)
         simulation = next(s for s in probe.got['/diagnostics'][index].status if s.name == SIM_STATUS)
-        # the last command the plant took: one the controller sent (repr of the same double), among its
-        # last ones (what was in flight when it died may have reached the probe and not the plant)
-        last = next((t for t in reversed(thrusts[-5:]) if t.wrench.force.x == float(values['last_command_N'])), None)
-        assert last is not None, (values['last_command_N'], [t.wrench.force.x for t in thrusts[-5:]])
-        last_stamp, last_thrust = stamp_ns(last.header.stamp) * 1e-9, last.wrench.force.x
+        # the last command the plant took, by the stamp of the sample it answered: one the controller sent
+        # (the same double) if the probe heard it; what was in flight when the controller died may have
+        # reached the plant and not the probe, or the probe and not the plant - a few samples either way
+        last_stamp, last_thrust = float(values['last_command_stamp_s']), float(values['last_command_N'])
+        heard = {round(stamp_ns(t.header.stamp) * 1e-6): t.wrench.force.x for t in thrusts}
+        last_ms, newest_ms = round(last_stamp * 1e3), max(heard)
+        if last_ms in heard:
+            assert heard[last_ms] == last_thrust, (last_thrust, heard[last_ms])
+        assert abs(last_ms - newest_ms) <= 5, (last_ms, newest_ms)
         assert values['stale'] == 'true' and values['drive_held'] == 'true' and 'stale' in error.message
         assert int(values['stale_events']) == stale_events + 1
         # within its command_timeout of sim time: the command's age when reported is the timeout plus at

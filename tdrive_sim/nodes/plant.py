@@ -225,6 +225,7 @@ class PlantNode(Node):
         self._last_bad: str = ''
         self._last_command: float | None = None   # the last good (applied) command, N
         self._last_command_time = 0.0              # sim time it arrived
+        self._last_command_stamp = 0.0             # stamp of the sample it answered
         self._stale = False
         self._stale_events = 0
         self._qos_incompatible = 0
@@ -531,6 +532,7 @@ class PlantNode(Node):
             self._answered += 1
         self._last_command = applied
         self._last_command_time = self.sim.time
+        self._last_command_stamp = _seconds(msg.header.stamp)
         self._publish_if_levels_changed()
         if self._awaiting is not None and abs(_seconds(msg.header.stamp) - self._awaiting) < 0.5 * self.run.period:
             self._awaiting = None  # the answer to the last sample: take the next step now
@@ -625,6 +627,9 @@ class PlantNode(Node):
             KeyValue(key='stale', value='true' if self._stale else 'false'),
             KeyValue(key='stale_events', value=str(self._stale_events)),
             KeyValue(key='last_command_N', value='' if self._last_command is None else _f(self._last_command)),
+            # the sample the last command answered: after a dropout, where the controller stopped
+            KeyValue(key='last_command_stamp_s',
+                     value='' if self._last_command is None else f'{self._last_command_stamp:.6f}'),
             KeyValue(key='applied_thrust_N', value=_f(sim.thrust_command)),
             KeyValue(key='command_age_s', value=f'{age:.6f}'),
             KeyValue(key='command_timeout_s', value=f'{run.command_timeout:g}'),
