@@ -30,6 +30,7 @@ from sensor_msgs.msg import JointState
 
 from tdrive_control.parameters import ParameterError
 from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
+from tdrive_control.nodes.interfaces import LATCHED_STREAM_QOS
 from tdrive_sim.nodes.plant import (COMMAND_STATUS, JOINT_NAMES, SIM_STATUS, STREAM_QOS, TRUTH_KEYS, TRUTH_STATUS,
                                     PlantNode)
 from tdrive_sim.scene import load_scene
@@ -247,6 +248,25 @@ def graphs(ros_domain_id):
 
 
 # --- the sensor stream, /clock and the truth --------------------------------------------------------
+
+def test_a_late_reader_gets_the_truth_from_its_first_sample(graphs):
+    """The truth writer is transient-local: a recorder that discovers it after the plant started
+    stepping (the plant waits for its sensor readers, not for these) still records every sample -
+    on one CI run a recorder subscribed 200 ms late and lost the first 200."""
+    graph = graphs(dict(PROTOTYPE, duration=0.3))
+    graph.wait_for(lambda: len(graph.truth) >= 300, 'all 300 truth samples')
+    late: list[DiagnosticArray] = []
+    node = Node('late_recorder', namespace=graph.namespace, context=graph.context)
+    node.create_subscription(DiagnosticArray, 'tdrive/sim/truth', graph._recorder(late), LATCHED_STREAM_QOS)
+    graph.executor.add_node(node)
+    try:
+        graph.wait_for(lambda: len(late) >= 300, 'the late reader to get the history')
+    finally:
+        graph.executor.remove_node(node)
+        node.destroy_node()
+    assert [stamp_ns(m.header.stamp) for m in late] == [stamp_ns(m.header.stamp) for m in graph.truth]
+    assert stamp_ns(late[0].header.stamp) == PERIOD_NS
+
 
 def test_sensors_stream_every_sample_with_sim_time_stamps_and_clock(graphs):
     graph = graphs(dict(PROTOTYPE, duration=1.2))

@@ -5,11 +5,12 @@ reliable, keep-last `STREAM_DEPTH` (1000 = 1 s at 1 kHz: a reader that falls beh
 loses nothing; a reliable writer drops only what falls out of its own history). /diagnostics: the
 default profile (reliable, keep-last 10, volatile), as diagnostic_aggregator expects.
 
-Durability: the plant's streams are volatile (`STREAM_QOS`): it waits for its own readers before it
-steps, so none of them is late. The detector's regimes and the controller's commands are
-transient-local (`LATCHED_STREAM_QOS`), because their readers match them on their own schedule:
-measured here, a recorder matched the controller's command writer 1.2 s after the plant had seen
-the whole graph, and lost those commands; the controller's regime reader is transient-local too, so
+Durability: the plant's sensors are volatile (`STREAM_QOS`): it waits for their readers before it
+steps, so none of them is late. The plant's truth, the detector's regimes and the controller's
+commands are transient-local (`LATCHED_STREAM_QOS`), because their readers match them on their own
+schedule: measured here, a recorder matched the controller's command writer 1.2 s after the plant
+had seen the whole graph, and lost those commands, and on another run the plant's truth writer
+200 ms after its sensor writer (a recorder subscribes each topic as it discovers its publisher); the controller's regime reader is transient-local too, so
 that the regime of the first samples reaches it however late it matched the detector (a lockstep
 run otherwise answers them without one, and two runs differ). A transient-local writer serves
 volatile readers as well (without the history); a transient-local reader needs a transient-local

@@ -130,8 +130,8 @@ from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
 from tdrive_control.nodes.ros_executor import node_main, steady_ns
-from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, REGIME_TOPIC, SENSORS_TOPIC,
-                                             STREAM_QOS, THRUST_TOPIC, publish_diagnostics)
+from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, LATCHED_STREAM_QOS, REGIME_TOPIC,
+                                             SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC, publish_diagnostics)
 from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
@@ -260,7 +260,8 @@ class PlantNode(Node):
 
         pub_events = PublisherEventCallbacks(incompatible_qos=self._on_incompatible_qos)
         self._sensors_pub = self.create_publisher(JointState, SENSORS_TOPIC, STREAM_QOS, event_callbacks=pub_events)
-        self._truth_pub = self.create_publisher(DiagnosticArray, TRUTH_TOPIC, STREAM_QOS, event_callbacks=pub_events)
+        self._truth_pub = self.create_publisher(DiagnosticArray, TRUTH_TOPIC, LATCHED_STREAM_QOS,
+                                                event_callbacks=pub_events)
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS, event_callbacks=pub_events)
                            if run.publish_clock else None)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
