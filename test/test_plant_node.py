@@ -23,7 +23,7 @@ from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -249,23 +249,28 @@ def graphs(ros_domain_id):
 
 # --- the sensor stream, /clock and the truth --------------------------------------------------------
 
-def test_a_late_reader_gets_the_truth_from_its_first_sample(graphs):
-    """The truth writer is transient-local: a recorder that discovers it after the plant started
-    stepping (the plant waits for its sensor readers, not for these) still records every sample -
-    on one CI run a recorder subscribed 200 ms late and lost the first 200."""
+def test_a_late_reader_gets_the_truth_and_the_clock_from_the_first_sample(graphs):
+    """The truth and /clock writers are transient-local: a recorder that discovers them after the plant
+    started stepping (the plant waits for its sensor readers, not for these) still records every
+    message - on one CI run a recorder subscribed to the truth 200 ms late and lost the first 200."""
     graph = graphs(dict(PROTOTYPE, duration=0.3))
-    graph.wait_for(lambda: len(graph.truth) >= 300, 'all 300 truth samples')
-    late: list[DiagnosticArray] = []
+    clocks = 30   # every 10 ms of the 300 samples (the last is one of them)
+    graph.wait_for(lambda: len(graph.truth) >= 300 and len(graph.clock_reliable) >= clocks, 'every message')
+    late_truth: list[DiagnosticArray] = []
+    late_clock: list[Clock] = []
     node = Node('late_recorder', namespace=graph.namespace, context=graph.context)
-    node.create_subscription(DiagnosticArray, 'tdrive/sim/truth', graph._recorder(late), LATCHED_STREAM_QOS)
+    node.create_subscription(DiagnosticArray, 'tdrive/sim/truth', graph._recorder(late_truth), LATCHED_STREAM_QOS)
+    node.create_subscription(Clock, '/clock', graph._recorder(late_clock),
+                             QoSProfile(depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     graph.executor.add_node(node)
     try:
-        graph.wait_for(lambda: len(late) >= 300, 'the late reader to get the history')
+        graph.wait_for(lambda: len(late_truth) >= 300 and len(late_clock) >= clocks, 'the history for the late reader')
     finally:
         graph.executor.remove_node(node)
         node.destroy_node()
-    assert [stamp_ns(m.header.stamp) for m in late] == [stamp_ns(m.header.stamp) for m in graph.truth]
-    assert stamp_ns(late[0].header.stamp) == PERIOD_NS
+    assert [stamp_ns(m.header.stamp) for m in late_truth] == [stamp_ns(m.header.stamp) for m in graph.truth]
+    assert stamp_ns(late_truth[0].header.stamp) == PERIOD_NS
+    assert [stamp_ns(m.clock) for m in late_clock] == [stamp_ns(m.clock) for m in graph.clock_reliable]
 
 
 def test_sensors_stream_every_sample_with_sim_time_stamps_and_clock(graphs):

@@ -147,8 +147,13 @@ SIM_STATUS = 'plant: simulation'
 COMMAND_STATUS = 'plant: thrust command'
 HARDWARE_ID = 'tdrive_sim'
 
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
+# /clock: reliable (a best-effort time source reads it too), keep-last 100 (1 s at the default
+# clock_period) and transient-local, so that a recorder which falls behind for a moment, or matches
+# the writer after the plant started stepping, still gets every clock (a keep-last-1 writer lost 58
+# of 60,000 to a busy recorder in the 10-minute soak); a volatile reader, as time sources are, gets
+# no history.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 DIAGNOSTICS_PERIOD = 1.0
 LATENCY_LOG_STEP = math.log(1.02)
