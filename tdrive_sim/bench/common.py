@@ -16,6 +16,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from tdrive_sim.cli import UsageError
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -57,6 +59,22 @@ def machine_info() -> dict:
         # The machine may be shared: the load at the start says how much to trust absolute times.
         info['load_average_1min'] = round(os.getloadavg()[0], 2)
     return info
+
+
+def output_options(args) -> list[str]:
+    """The command line's `--out` and `--json`, as given (for the report's "Made by" line)."""
+    return [f'--{name} {value}' for name, value in (('out', args.out), ('json', args.json)) if value is not None]
+
+
+def check_out_dir(out: Path | None) -> None:
+    """`--out` names a directory (made if missing), never a file."""
+    if out is not None and out.exists() and not out.is_dir():
+        raise UsageError(f'--out must be a directory; {out} is a file')
+
+
+def machine_section(machine: dict) -> list[str]:
+    """The report's closing section: `machine_info()` as a two-column table."""
+    return ['## Machine', '', '| | |', '|---|---|', *(f'| {key} | {value} |' for key, value in machine.items())]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -142,14 +142,16 @@ def curves(out_dir: Path) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tdrive_sim.bench.common import machine_info, write_report
+    from tdrive_sim.bench.common import check_out_dir, default_out_dir, machine_info, write_report
     from tdrive_sim.cli import UsageError
     from tdrive_sim.scene import available_scenes
 
     if args.variants < 0 or not 0.0 <= args.spread < 1.0 or args.jobs < 1 or not 10.0 <= args.rate <= 20000.0:
         raise UsageError('--variants >= 0, --spread in [0, 1), --jobs >= 1 and --rate in [10, 20000] Hz')
+    out = Path(args.out) if args.out else None
+    check_out_dir(out)
     scenes = args.scenes or available_scenes()
-    out_dir = Path(args.out) if args.out else Path(__file__).resolve().parents[2] / 'docs' / 'bench'
+    out_dir = out or default_out_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = baselines(scenes, args.jobs)
     sweep = _pool_map(variants(args.variants, args.spread, args.seed, args.rate), args.jobs, 'variants')

@@ -47,7 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tdrive_sim.bench.common import machine_info, progress, write_report
+from tdrive_sim.bench.common import (check_out_dir, machine_info, machine_section, output_options, progress,
+                                     write_report)
 from tdrive_sim.cli import UsageError
 
 NAME = 'detector'
@@ -262,10 +263,7 @@ def command_line(args: argparse.Namespace) -> str:
         parts.append('--quick')
     if args.jobs is not None:
         parts.append(f'--jobs {args.jobs}')
-    if args.out is not None:
-        parts.append(f'--out {args.out}')
-    if args.json is not None:
-        parts.append(f'--json {args.json}')
+    parts += output_options(args)
     return ' '.join(parts)
 
 
@@ -382,12 +380,8 @@ def markdown(summary: dict) -> str:
         f'threshold classifier {np.median(timing_thr):.1f} us per sample (Python, this machine).',
         f'- Wall time of the bench: {summary["wall_time_s"]:.0f} s with {summary["jobs"]} parallel runs.',
         '',
-        '## Machine',
-        '',
-        '| | |',
-        '|---|---|',
+        *machine_section(machine),
     ]
-    lines += [f'| {key} | {value} |' for key, value in machine.items()]
     return '\n'.join(lines) + '\n'
 
 
@@ -395,8 +389,7 @@ def run(args: argparse.Namespace) -> int:
     jobs = args.jobs
     if jobs is not None and jobs < 1:
         raise UsageError(f'--jobs must be at least 1; got {jobs}')
-    if args.out is not None and args.out.exists() and not args.out.is_dir():
-        raise UsageError(f'--out must be a directory; {args.out} is a file')
+    check_out_dir(args.out)
     if jobs is None:
         usable = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else (os.cpu_count() or 1)
         jobs = max(1, min(2, usable))

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdrive_sim.bench.common import machine_info, progress, write_report
+from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, write_report
 from tdrive_sim.cli import UsageError
 
 NAME = 'integrators'
@@ -1067,10 +1067,7 @@ def command_line(args: argparse.Namespace) -> str:
     if args.quick:
         parts.append('--quick')
     parts.append(f'--repeats {args.repeats}')
-    if args.out is not None:
-        parts.append(f'--out {args.out}')
-    if args.json is not None:
-        parts.append(f'--json {args.json}')
+    parts += output_options(args)
     if args.no_plot:
         parts.append('--no-plot')
     return ' '.join(parts)
@@ -1087,8 +1084,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f'--window must be a multiple of the 1 ms control period; got {window:g}')
     if args.repeats < 1:
         raise UsageError(f'--repeats must be at least 1; got {args.repeats}')
-    if args.out is not None and args.out.exists() and not args.out.is_dir():
-        raise UsageError(f'--out must be a directory; {args.out} is a file')
+    check_out_dir(args.out)
     scenes = args.scene or list(DEFAULT_SCENES)
     if len(set(scenes)) != len(scenes):
         raise UsageError(f'--scene: each scene once; got {", ".join(scenes)}')

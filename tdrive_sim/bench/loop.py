@@ -67,7 +67,8 @@ import threading
 import time
 from pathlib import Path
 
-from tdrive_sim.bench.common import machine_info, progress, write_report
+from tdrive_sim.bench.common import (check_out_dir, machine_info, machine_section, output_options, progress,
+                                     write_report)
 from tdrive_sim.cli import UsageError
 
 NAME = 'loop'
@@ -1106,7 +1107,7 @@ def markdown(summary: dict) -> str:
                          f"{_f(e.get('rest'), '.0f')} |")
     if summary.get('findings'):
         lines += ['', '## Findings', ''] + [f'- {text}' for text in summary['findings']]
-    lines += ['', '## Machine', '', '| | |', '|---|---|'] + [f'| {k} | {v} |' for k, v in m.items()]
+    lines += ['', *machine_section(m)]
     return '\n'.join(lines) + '\n'
 
 
@@ -1233,10 +1234,7 @@ def command_line(args: argparse.Namespace) -> str:
         parts.append('--no-anchor')
     if args.quick:
         parts.append('--quick')
-    if args.out is not None:
-        parts.append(f'--out {args.out}')
-    if args.json is not None:
-        parts.append(f'--json {args.json}')
+    parts += output_options(args)
     return ' '.join(parts)
 
 
@@ -1262,8 +1260,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError('--rates: each rate must be in [1, 20000] Hz')
     if not duration > 0 or lockstep_duration < 0 or samples < 0:
         raise UsageError('--duration must be > 0; --lockstep-duration and --profile-samples >= 0')
-    if args.out is not None and args.out.exists() and not args.out.is_dir():
-        raise UsageError(f'--out must be a directory; {args.out} is a file')
+    check_out_dir(args.out)
 
     keep = args.keep is not None
     work = Path(args.keep) if keep else Path(tempfile.mkdtemp(prefix='tdrive-bench-loop-'))

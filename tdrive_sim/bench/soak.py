@@ -26,7 +26,8 @@ import tempfile
 from pathlib import Path
 
 from tdrive_sim.bench import loop
-from tdrive_sim.bench.common import machine_info, progress, write_report
+from tdrive_sim.bench.common import (check_out_dir, machine_info, machine_section, output_options, progress,
+                                     write_report)
 from tdrive_sim.cli import UsageError
 
 NAME = 'soak'
@@ -75,10 +76,7 @@ def command_line(args: argparse.Namespace) -> str:
     parts = [f'tdrive bench soak --minutes {args.minutes:g}']
     if args.rate != RATE:
         parts.append(f'--rate {args.rate:g}')
-    if args.out is not None:
-        parts.append(f'--out {args.out}')
-    if args.json is not None:
-        parts.append(f'--json {args.json}')
+    parts += output_options(args)
     return ' '.join(parts)
 
 
@@ -140,7 +138,7 @@ def markdown(summary: dict) -> str:
               f"{pm.get('lag_events')}."]
     if summary.get('note'):
         lines += ['', summary['note']]
-    lines += ['', '## Machine', '', '| | |', '|---|---|'] + [f'| {k} | {v} |' for k, v in m.items()]
+    lines += ['', *machine_section(m)]
     return '\n'.join(lines) + '\n'
 
 
@@ -149,8 +147,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f'--minutes must be at least 2 (a first and a last minute); got {args.minutes:g}')
     if not 1.0 <= args.rate <= 20000.0:
         raise UsageError('--rate must be in [1, 20000] Hz')
-    if args.out is not None and args.out.exists() and not args.out.is_dir():
-        raise UsageError(f'--out must be a directory; {args.out} is a file')
+    check_out_dir(args.out)
     keep = args.keep is not None
     work = Path(args.keep) if keep else Path(tempfile.mkdtemp(prefix='tdrive-bench-soak-'))
     work.mkdir(parents=True, exist_ok=True)

@@ -39,7 +39,8 @@ from pathlib import Path
 import numpy as np
 
 from tdrive_control.model.equilibrium import InfeasibleEquilibrium, radial_preload
-from tdrive_sim.bench.common import machine_info, progress, time_call, time_calls, write_report
+from tdrive_sim.bench.common import (check_out_dir, machine_info, machine_section, output_options, progress,
+                                     time_call, time_calls, write_report)
 from tdrive_sim.cli import UsageError
 
 NAME = 'solver'
@@ -348,10 +349,7 @@ def count_failures(grid_name: str, bench_progress) -> dict:
 
 def command_line(args: argparse.Namespace) -> str:
     parts = ['tdrive bench solver', f'--n {args.n}', f'--repeats {args.repeats}', f'--grid {args.grid}']
-    if args.out is not None:
-        parts.append(f'--out {args.out}')
-    if args.json is not None:
-        parts.append(f'--json {args.json}')
+    parts += output_options(args)
     return ' '.join(parts)
 
 
@@ -462,12 +460,8 @@ def markdown(summary: dict) -> str:
         '',
         'Grid axes: ' + '; '.join(axis_text(name, values) for name, values in grid['axes'].items()) + '.',
         '',
-        '## Machine',
-        '',
-        '| | |',
-        '|---|---|',
+        *machine_section(machine),
     ]
-    lines += [f'| {key} | {value} |' for key, value in machine.items()]
     return '\n'.join(lines) + '\n'
 
 
@@ -476,8 +470,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f'--n must be a positive number of sweep elements; got {args.n}')
     if args.repeats < 1:
         raise UsageError(f'--repeats must be at least 1; got {args.repeats}')
-    if args.out is not None and args.out.exists() and not args.out.is_dir():
-        raise UsageError(f'--out must be a directory; {args.out} is a file')
+    check_out_dir(args.out)
 
     def bench_progress(message):
         progress(NAME, message)
