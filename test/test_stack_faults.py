@@ -348,11 +348,14 @@ def test_sensor_dropout_controller_holds_and_reports_stale(probe):
                      and detector._regime_pub.get_subscription_count() >= 2, 'the topics to match')
     c_stale, d_stale = controller.stale_timeout, detector.stale_timeout
 
+    sent_at = [0.0]   # monotonic time of the last sample published: no node can have it earlier
+
     def feed(ks):
         for i in range(0, len(ks), 25):   # chunks within the queues' depth, each answered before the next
             for k in ks[i:i + 25]:
                 clock_pub.publish(Clock(clock=time_msg(k * PERIOD_NS)))
                 sensors_pub.publish(sample(k))
+            sent_at[0] = time.monotonic()
             target = ks[min(i + 24, len(ks) - 1)] * PERIOD_NS
             probe.spin_until(lambda: thrusts and stamp_ns(thrusts[-1].header.stamp) >= target
                              and regimes and stamp_ns(regimes[-1].header.stamp) >= target, 'the answers')
@@ -376,7 +379,7 @@ def test_sensor_dropout_controller_holds_and_reports_stale(probe):
 
     # --- the input stops: both report stale (ERROR), after their stale_timeout of wall time ---
     reports = len(probe.got['/diagnostics'])
-    stopped = time.monotonic()
+    stopped = sent_at[0]
     found = {}
     for name, timeout in (('preload_controller: sensors', c_stale), ('stage_detector: sensors', d_stale)):
         status = probe.spin_until(
