@@ -11,8 +11,7 @@ message for message (decoded fields, by stamp) with what the probe received.
 
 What "message for message" allows: every message both the bag and the probe hold is compared field
 for field and must be equal; each side must hold every published message of a topic but for at most
-`LOSS_TOLERANCE` of them (10 % for /clock, whose writer keeps one message: a reader that lags loses
-what it overwrote); and what the bag lacks of tdrive/sensors must be exactly what the recorder reports lost (its
+`LOSS_TOLERANCE` of them; and what the bag lacks of tdrive/sensors must be exactly what the recorder reports lost (its
 loss accounting covers that topic only). On a loaded machine a subscriber that falls behind a reliable
 keep-last-50 writer by more than 50 messages loses messages although its own queue is 1000 deep (seen
 here: the recorder lost the same 23-sample window of every topic in a 2 s run at load 3, the probe 1-17 %
@@ -66,15 +65,16 @@ START_S = 90.0          # bound for the processes to start and discover each oth
 RUN_S = 150.0           # bound for a whole lockstep run
 STOP_GRACE_S = 10.0
 PERIOD_NS = 1_000_000
-PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-"""The probe's queues: 1000 deep, as the recorder's, so neither side is the one that loses."""
+"""The probe's queues hold a whole run (2001 samples): DDS takes every message into them at once, and
+this process, sharing 2 cores with the stack, takes them out when it gets to (at 1000 deep, one CI run
+lost 241 samples it had not taken for over 2.5 s)."""
 STREAM_TOPICS = ('/tdrive/sensors', '/tdrive/sim/truth', '/tdrive/regime', '/tdrive/thrust_cmd')
 DURATION_S = 2.0
 SPIN_SLICE_S = 0.05     # the probe spins in slices with a timeout (the EventsExecutor pitfall), checking between
 LOSS_TOLERANCE = 0.05
 """Share of a topic's messages one subscriber may miss on a loaded machine (see the module doc)."""
-CLOCK_LOSS_TOLERANCE = 0.1
 
 
 # --- the probe --------------------------------------------------------------------------------------
@@ -356,17 +356,16 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, tmp_path):
     for topic, count in published.items():
         bag_side, probe_side = recorded[topic], received[topic]
         # stamps of samples that exist, each once (by_stamp), and nearly all of them on both sides: on a
-        # loaded machine a reliable keep-last-50 writer can lose a message for one subscriber (see the
-        # module doc); what the recorder lost of tdrive/sensors it must report, checked below
-        tolerance = CLOCK_LOSS_TOLERANCE if topic == '/clock' else LOSS_TOLERANCE
+        # loaded machine a subscriber that falls far behind can lose messages (see the module doc); what
+        # the recorder lost of tdrive/sensors it must report, checked below
         for side, name in ((bag_side, 'the bag'), (probe_side, 'the probe')):
             assert set(side) <= set(stamps), f'{topic}: {name} holds stamps no sample had'
-            assert len(side) <= count and count - len(side) <= tolerance * n, \
+            assert len(side) <= count and count - len(side) <= LOSS_TOLERANCE * n, \
                 f'{topic}: {name} holds {len(side)} of the {count} published; missing e.g. ' \
                 f'{sorted(set(stamps) - set(side))[:5]}'
         lost[topic] = sorted(k // PERIOD_NS for k in set(probe_side) - set(bag_side))
         common = sorted(set(bag_side) & set(probe_side))
-        assert len(common) >= count - 2 * tolerance * n
+        assert len(common) >= count - 2 * LOSS_TOLERANCE * n
         different = [k for k in common if not same(bag_side[k], probe_side[k])]
         assert not different, f'{topic}: {len(different)} messages differ, first at {different[0]} ns: ' \
                               f'bag {bag_side[different[0]]} probe {probe_side[different[0]]}'
