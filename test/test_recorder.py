@@ -315,11 +315,12 @@ def test_checkpoints_leave_a_complete_bag_and_torn_files_are_recovered(tmp_path,
         copy = tmp_path / f'copy{round_}'
         shutil.copytree(bag, copy)  # what a SIGKILL right now would leave
         with Reader(copy) as reader:
-            assert reader.message_count == 40 * (round_ + 1)
+            assert reader.message_count == 40 * (round_ + 1) == sink.checkpointed
             assert [t for _, t, _ in reader.messages()] == [1_000 + k for k in range(40 * (round_ + 1))]
     checkpoint_meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
     for k in range(120, 150):  # written, never checkpointed: lost in a crash now
         sink.write(conn, 1_000 + k, _cdr(sensors_msg(k)))
+    assert (sink.messages, sink.checkpointed) == (150, 120)
     crashed = tmp_path / 'crashed'
     if storage == 'mcap':
         sink.writer.storage.real.bio.flush()
@@ -461,9 +462,10 @@ def test_executable_sigkill_leaves_a_readable_bag(ros_context, ros_domain_id, tm
         probe.wait_until_matched()
         probe.publish(200)
         first = spin_until(probe.executor, lambda: probe.received() >= 200 and probe.reports[-1], 'the first 200')
-        # a checkpoint after all of them were received: they are in the bag whatever happens next
-        spin_until(probe.executor, lambda: int(probe.reports[-1]['checkpoints']) > int(first['checkpoints']),
-                   'a checkpoint after the first 200')
+        # a checkpoint that holds all of them: they are in the bag whatever happens next (it may have come
+        # before the report that counted them, and no other comes while nothing new arrives)
+        spin_until(probe.executor, lambda: int(probe.reports[-1]['checkpointed']) >= int(first['messages']),
+                   'a checkpoint with the first 200')
         probe.publish(burst, rate)
         last_report = probe.received()  # at most diagnostics_period (0.1 s) old
         proc.process.kill()

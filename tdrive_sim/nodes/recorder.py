@@ -86,7 +86,8 @@ What a stop loses (measured by test/test_recorder.py on this 2-core machine):
   100 and 225 of 2200 samples lost in three runs (524 once under heavy load, the recorder then
   lagging about 0.3 s behind). What remains is a gap-free prefix, readable by rosbags' standard
   reader (no repair). No fsync is done: a power failure (not a process kill) may lose what the OS
-  had not yet written.
+  had not yet written. The /diagnostics report's ``checkpointed`` says how many messages the bag
+  holds as of its last checkpoint: what a SIGKILL now would keep.
 
 The torn-write window is the single ``write`` of a checkpoint (well under a millisecond). A bag torn
 there - or a bag of a killed ``ros2 bag record``, which has no footer and no metadata.yaml - is read
@@ -346,6 +347,8 @@ class BagSink:
         self.checkpoints = 0
         self.closed = False
         self.messages = 0
+        self.checkpointed = 0
+        """Messages in the bag as of the last checkpoint: what a SIGKILL now would keep."""
         self._wrapper = None
 
     def open(self) -> None:
@@ -395,6 +398,7 @@ class BagSink:
         tmp.replace(target)
         self.dirty = False
         self.checkpoints += 1
+        self.checkpointed = self.messages
         return True
 
     @property
@@ -687,6 +691,7 @@ class RecorderNode(Node):
         values = [KeyValue(key='bag', value=self.bag_path), KeyValue(key='storage', value=self.storage),
                   KeyValue(key='messages', value=str(self.sink.messages)), KeyValue(key='lost', value=str(lost)),
                   KeyValue(key='checkpoints', value=str(self.sink.commits)),
+                  KeyValue(key='checkpointed', value=str(self.sink.checkpointed)),
                   KeyValue(key='incompatible_qos', value=str(self.incompatible_qos))]
         for topic, entry in loss.items():
             values.append(KeyValue(key=f'publishers:{topic}', value=str(self.count_publishers(topic))))
