@@ -52,7 +52,6 @@ from tdrive_control.model.regimes import Regime
 from tdrive_control.parameters import ParameterError, param
 
 DEG = math.pi / 180.0
-JAM_LIMITED = 'limited: drive torque (jam)'
 
 
 @dataclass(frozen=True)
@@ -170,11 +169,12 @@ class PreloadController:
         return float(friction_coefficient_at_preload(regime, preload=max(preload, 1e-3), contact=self.contact,
                                                      rubber=self.rubber, speed=speed, slip_speed=speed))
 
-    def preload_target(self, regime: Regime, speed: float, beta: float) -> tuple[float, str]:
-        """The preload that carries the demand with the margin (see module docstring), and a note."""
+    def preload_target(self, regime: Regime, speed: float, beta: float, floor: float = 0.0) -> tuple[float, str]:
+        """The preload that carries the demand with the margin (see module docstring), and a note;
+        at least `floor` (the release limit), unless the drive's torque at a step needs less."""
         p = self.params
         if regime is Regime.UNLOADED:
-            return p.engage_preload, 'engaging'
+            return max(p.engage_preload, floor), 'engaging'
         law = Regime.STEADY_ROLLING if regime is Regime.STATIC else regime
         transitional = regime is Regime.TRANSITIONAL_ROLLING
         # The root depends on the speed only through the small rolling-resistance term, and beta varies
@@ -187,7 +187,7 @@ class PreloadController:
         high = self.preload_max
         if regime is Regime.STATIC:
             target = max(target, p.engage_preload)
-        target = min(target * self.boost, high)
+        target = max(min(target * self.boost, high), floor)
         if transitional and beta > 0.0:
             # the drive must roll the wheel over the step: (D(F) + F sin b) / cos b <= torque / R / jam_margin,
             # with D(F) = D0 + rho F linear in the preload (rho: the rolling resistance of eq. 40)
@@ -196,7 +196,7 @@ class PreloadController:
             torque_room = p.motor_torque_max / p.wheel_radius / p.jam_margin * math.cos(beta) - base
             jam_limit = torque_room / (math.sin(beta) + rho)
             if target > jam_limit:
-                target, note = max(jam_limit, p.preload_min), f'{JAM_LIMITED} at the step'
+                target, note = max(jam_limit, p.preload_min), 'limited: drive torque (jam) at the step'
         return target, note
 
     def _carrying_preload(self, law: Regime, speed: float, beta: float) -> tuple[float, str]:
@@ -256,14 +256,6 @@ class PreloadController:
         progress = min(max((sample.axial_position - x0) / p.step_transit, 0.0), 1.0)
         return p.step_inclination * math.sin(math.pi * progress), abs(sample.arm_angle - arm0)
 
-    def _released(self, target: float, note: str, dt: float) -> float:
-        """The target, falling no faster than `preload_release_rate_max` (a jam limit at once)."""
-        floor = self._last_target - self.params.preload_release_rate_max * dt
-        if target < floor and not note.startswith(JAM_LIMITED):
-            target = floor
-        self._last_target = target
-        return target
-
     def hold(self, stamp: float, reason: str) -> Command:
         return Command(stamp, self.thrust, math.nan, math.nan, 0.0, 0.0, math.nan, f'held: {reason}')
 
@@ -281,8 +273,9 @@ class PreloadController:
         self.last_stamp = sample.stamp
         speed = sample.axial_velocity
         beta, gamma = self._track(sample, dt)
-        target, note = self.preload_target(sample.regime, speed, beta)
-        target = self._released(target, note, dt)
+        target, note = self.preload_target(sample.regime, speed, beta,
+                                           self._last_target - p.preload_release_rate_max * dt)
+        self._last_target = target
         law = Regime.STEADY_ROLLING if sample.regime in (Regime.STATIC, Regime.UNLOADED) else sample.regime
         try:
             feedforward = self.thrust_for(target, sample.arm_angle, law, speed, beta, gamma)

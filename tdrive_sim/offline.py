@@ -57,6 +57,8 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
     sim = simulator_for(scene)
     detector = StageDetector(detector_params(scene))
     controller = PreloadController(controller_params(scene))
+    if constant_preload is not None:
+        controller.preload_target = lambda *_args, target=constant_preload: (target, 'baseline')
     n = int(round(scene.run.duration * scene.run.rate))
     names = ('t', 'position', 'velocity', 'preload', 'embedment', 'thrust_command', 'normal_force', 'traction',
              'mu', 'preload_target', 'wheel_velocity', 'measured_preload')
@@ -82,8 +84,6 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
                                             sample.arm_angle, sample.embedment, sample.preload))
         used_regime = detection.regime if regime_source == 'detector' else truth.regime
         if mode == 'closed-loop':
-            if constant_preload is not None:
-                controller.preload_target = lambda *_args, target=constant_preload: (target, 'baseline')
             out = controller.update(ControlInput(sample.stamp, used_regime, sample.axial_position,
                                                  sample.axial_velocity, sample.arm_angle, sample.embedment,
                                                  sample.preload))

@@ -10,7 +10,8 @@ steps, so none of them is late. The plant's truth, the detector's regimes and th
 commands are transient-local (`LATCHED_STREAM_QOS`), because their readers match them on their own
 schedule: measured here, a recorder matched the controller's command writer 1.2 s after the plant
 had seen the whole graph, and lost those commands, and on another run the plant's truth writer
-200 ms after its sensor writer (a recorder subscribes each topic as it discovers its publisher); the controller's regime reader is transient-local too, so
+200 ms after its sensor writer (a recorder subscribes each topic as it discovers its publisher); the
+controller's regime reader is transient-local too, so
 that the regime of the first samples reaches it however late it matched the detector (a lockstep
 run otherwise answers them without one, and two runs differ). A transient-local writer serves
 volatile readers as well (without the history); a transient-local reader needs a transient-local
