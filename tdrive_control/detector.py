@@ -153,7 +153,9 @@ import math
 from dataclasses import dataclass, field
 
 from tdrive_control.model.contact import HertzContact
-from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel
+import dataclasses
+
+from tdrive_control.model.friction import TABLE1_E_STAR, FrictionLaw, RubberModel
 from tdrive_control.model.regimes import PAPER_STAGES, Regime
 from tdrive_control.parameters import param
 
@@ -242,28 +244,6 @@ def _margin(value: float, threshold: float, scale: float | None = None) -> float
     return 0.5 + 0.5 * math.tanh(abs(value - threshold) / scale)
 
 
-def friction_coefficients(rubber: RubberModel, e_star: float, relaxation_time: float, pressure: float,
-                          slip_speed: float) -> tuple[float, float, float]:
-    """(static, sliding, steady rolling) combined coefficients, eq. 44-46, of `rubber` with its
-    modulus E* and relaxation time replaced by the device's: `tdrive_control.model.friction` on
-    scalars (a test checks they agree), cheap enough for every sample."""
-    p_ref = rubber.reference_pressure
-    ratio = max(pressure / p_ref, 1e-3)
-    loss_ratio = rubber.loss_modulus / e_star
-    viscoelastic = (rubber.k_adhesion * loss_ratio * ratio ** (-rubber.adhesion_exponent)
-                    + rubber.k_hysteresis * loss_ratio * max(pressure, 0.0) / e_star)
-    mu_s = rubber.mu0 * ratio ** (-1.0 / 3.0)
-    nu = rubber.poisson
-    g_inf = e_star * (1.0 - nu) / 2.0
-    delta = g_inf * (rubber.modulus_ratio - 1.0)
-    wt = abs(slip_speed) / rubber.micro_contact_size * relaxation_time
-    storage = g_inf + delta * wt * wt / (1.0 + wt * wt)
-    loss = delta * wt / (1.0 + wt * wt)
-    mu_v = rubber.surface_slope / rubber.kappa * loss / math.hypot(storage, loss)
-    return (viscoelastic + mu_s, viscoelastic + mu_v,
-            viscoelastic + 6.0 * (1.0 - nu) / (4.0 - 3.0 * nu) * mu_s)
-
-
 class StageDetector:
     """The regime classifier; `update(reading)` once per sample, in stamp order."""
 
@@ -275,6 +255,8 @@ class StageDetector:
         self.params = params or DetectorParams()
         self.contact = HertzContact(e_star=self.params.contact_modulus, radius=self.params.wheel_radius)
         self.rubber = RubberModel(e_star=self.params.contact_modulus)
+        self._law_key: tuple | None = None
+        self._law_value: FrictionLaw | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -369,7 +351,7 @@ class StageDetector:
         a2 = p.wheel_radius * depth
         pressure = force / (math.pi * a2)
         relaxation_time = self.damping_time / max(rubber.modulus_ratio - 1.0, 1e-9)
-        mu_static, mu_sliding, mu_rolling = friction_coefficients(rubber, e_star, relaxation_time, pressure, slip)
+        mu_static, mu_sliding, mu_rolling, _ = self._law(e_star, relaxation_time).coefficients(pressure, 0.0, slip)
         w_roll = rolling * rolling / (rolling * rolling + p.still_speed ** 2)
         slip_ratio = abs(slip) / max(rolling, 1e-5)
         w_slide = slip_ratio ** 2 / (slip_ratio ** 2 + p.sliding_slip_ratio ** 2)
@@ -382,6 +364,16 @@ class StageDetector:
         q += dt * (slip - rolling * q / sigma - abs(slip) * q * used ** 4 / q_sat)
         self.deflection = q = min(max(q, -q_sat), q_sat)
         return abs(q) / q_sat, q_sat
+
+    def _law(self, e_star: float, relaxation_time: float) -> FrictionLaw:
+        """The model's friction law with the device's identified E* and relaxation time."""
+        key = (e_star, relaxation_time)
+        if key != self._law_key:
+            self._law_key = key
+            self._law_value = FrictionLaw(dataclasses.replace(self.rubber, e_star=e_star,
+                                                              relaxation_time=relaxation_time),
+                                          self.params.wheel_radius)
+        return self._law_value
 
     # --- calibration ---------------------------------------------------------------------------
     def _identify(self, f: dict[str, float]) -> None:

@@ -11,8 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tdrive_control.detector import (MODEL_DAMPING_TIME, DetectorParams, Reading, StageDetector, ThresholdClassifier,
-                                     friction_coefficients)
+from tdrive_control.detector import (MODEL_DAMPING_TIME, DetectorParams, Reading, StageDetector, ThresholdClassifier)
 from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel, friction_coefficient
 from tdrive_control.model.regimes import Regime
@@ -137,17 +136,6 @@ def test_the_share_off_the_flat_wall_estimates_the_force_on_the_step():
     detections = run(detector, rolling(device, 2.8, 0.3, share=lambda t: 0.02))
     assert detections[-1].features['step_share'] == pytest.approx(0.02, abs=2e-3)
     assert detections[-1].regime is Regime.STEADY_ROLLING  # 2 % is below the truth's 3 %
-
-
-def test_friction_coefficients_match_the_model_laws():
-    for e_star, tau in ((TABLE1_E_STAR, 0.05), (100 * TABLE1_E_STAR, 5e-4)):
-        rubber = RubberModel(e_star=e_star, relaxation_time=tau)
-        for pressure in (1e3, 5.5e3, 2e4, 3e6):
-            for slip in (0.0, 1e-4, 5e-3):
-                ours = friction_coefficients(RubberModel(), e_star, tau, pressure, slip)
-                model = [float(friction_coefficient(regime, pressure=pressure, slip_speed=slip, rubber=rubber))
-                         for regime in (Regime.STATIC, Regime.SLIDING, Regime.STEADY_ROLLING)]
-                assert ours == pytest.approx(model, rel=1e-12)
 
 
 # --- hysteresis and dwell -------------------------------------------------------------------------

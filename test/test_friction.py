@@ -117,3 +117,33 @@ def test_bad_rubber_constants_are_rejected():
         fr.RubberModel(relaxation_time=float('nan'))
     with pytest.raises(ValueError, match='poisson'):
         fr.RubberModel(poisson=0.7)
+
+
+REGIME_ORDER = (Regime.STATIC, Regime.SLIDING, Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING)
+
+
+@settings(max_examples=300, deadline=None)
+@given(pressure_share=st.one_of(st.floats(0.0, 1e-3), st.floats(1e-3, 1e2)), speed=st.floats(-0.1, 0.1),
+       slip=st.floats(-1.0, 1.0), e_star=st.floats(1e5, 1e8), tau=st.floats(1e-5, 1.0),
+       ratio=st.floats(1.0, 50.0), exponent=st.floats(0.0, 1.0), weights=st.tuples(st.floats(0.0, 3.0),
+                                                                                     st.floats(0.0, 3.0)))
+def test_the_scalar_law_equals_the_vectorized_reference(pressure_share, speed, slip, e_star, tau, ratio, exponent,
+                                                        weights):
+    """`FrictionLaw` (the plant's and the detector's) is eq. 44-47 as the vectorized functions give
+    them, for any rubber, any form of the static law, and pressures down to zero (below the floor)."""
+    rubber = fr.RubberModel(e_star=e_star, relaxation_time=tau, modulus_ratio=ratio, static_exponent=exponent,
+                            k_adhesion=2.46 * weights[0], k_hysteresis=15.0 * weights[1])
+    pressure = pressure_share * rubber.reference_pressure
+    ours = fr.FrictionLaw(rubber, 0.025).coefficients(pressure, speed, slip)
+    for regime, got in zip(REGIME_ORDER, ours):
+        expected = float(fr.friction_coefficient(regime, pressure=pressure, speed=speed, slip_speed=slip,
+                                                 rubber=rubber, radius=0.025))
+        assert got == pytest.approx(expected, rel=1e-12, abs=1e-300)
+
+
+def test_a_steeper_static_law_changes_the_form_not_the_reference_point():
+    """The form option: at p_ref every exponent gives mu0; above it a larger exponent gives less."""
+    steep = dataclasses.replace(RUBBER, static_exponent=0.45)
+    assert fr.mu_static(RUBBER.reference_pressure, steep) == pytest.approx(RUBBER.mu0)
+    high = 4.0 * RUBBER.reference_pressure
+    assert fr.mu_static(high, steep) < 0.9 * fr.mu_static(high, RUBBER)

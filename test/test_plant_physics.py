@@ -25,7 +25,7 @@ from tdrive_control.model.regimes import Regime
 from tdrive_sim.physics import sensors as sensors_module
 from tdrive_sim.physics.contact import FlatWallContact, SteppedWallContact
 from tdrive_sim.physics.integrators import Ros2
-from tdrive_sim.physics.plant import (N_STATES, OMEGA, Q, STATE_NAMES, THRUST, U, V, X, Y, PlantFriction,
+from tdrive_sim.physics.plant import (N_STATES, OMEGA, Q, STATE_NAMES, THRUST, U, V, X, Y,
                                       PlantModel)
 from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.physics.simulator import STATE_SCALES, PlantSimulator
@@ -342,43 +342,6 @@ def test_each_ray_is_compressed_once_past_a_sharp_low_step():
     got = force_vector(c)
     assert got == pytest.approx(np.array([fx, fy]), rel=1e-6), (
         f'closed form {got} N, first-hit ray quadrature ({fx:.6g}, {fy:.6g}) N')
-
-
-# --- friction laws as the plant evaluates them ----------------------------------------------------------
-
-REGIME_ORDER = (Regime.STATIC, Regime.SLIDING, Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING)
-
-
-def _model_coefficients(rubber, pressure, speed, slip):
-    return [float(friction_coefficient(regime, pressure=pressure, speed=speed, slip_speed=slip, rubber=rubber,
-                                       radius=R)) for regime in REGIME_ORDER]
-
-
-@settings(max_examples=200, deadline=None)
-@given(pressure_over_floor=st.floats(1.0, 1e5), speed=st.floats(-0.1, 0.1), slip=st.floats(-1.0, 1.0),
-       e_star=st.floats(1e5, 1e8), tau=st.floats(1e-5, 1.0), ratio=st.floats(1.0, 50.0))
-def test_plant_friction_equals_the_model_laws(pressure_over_floor, speed, slip, e_star, tau, ratio):
-    rubber = RubberModel(e_star=e_star, relaxation_time=tau, modulus_ratio=ratio)
-    pressure = pressure_over_floor * 1e-3 * rubber.reference_pressure
-    ours = PlantFriction(rubber, R, 1.0).coefficients(pressure, speed, slip)
-    for got, expected in zip(ours, _model_coefficients(rubber, pressure, speed, slip)):
-        assert got == pytest.approx(expected, rel=1e-12)
-
-
-def test_plant_friction_equals_the_model_laws_at_tiny_pressures():
-    """BUG (plant.py, PlantFriction.coefficients): the plant floors the pressure at 1e-3 p_ref
-    for the hysteresis term too, while `mu_hysteresis` uses the pressure itself (only the static
-    and adhesion laws are capped). Below that floor - a contact just made - the plant's
-    coefficients are not the model's, although the docstring says they are identical."""
-    rubber = RubberModel()
-    mismatches = []
-    for share_of_floor in (0.0, 0.1, 0.5):
-        pressure = share_of_floor * 1e-3 * rubber.reference_pressure
-        ours = PlantFriction(rubber, R, 1.0).coefficients(pressure, 0.006, 0.001)
-        for regime, got, expected in zip(REGIME_ORDER, ours, _model_coefficients(rubber, pressure, 0.006, 0.001)):
-            if got != pytest.approx(expected, rel=1e-12):
-                mismatches.append(f'{regime.value} at {pressure:g} Pa: plant {got!r}, model {expected!r}')
-    assert not mismatches, '; '.join(mismatches)
 
 
 # --- equations of motion ------------------------------------------------------------------------------------

@@ -43,6 +43,8 @@ from tdrive_control.model.regimes import Regime
 
 TABLE1_E_STAR = fit_table1('point').e_star
 """E* of the point law fitted to Table 1 (about 0.866 MPa)."""
+PRESSURE_FLOOR = 1e-3
+"""Share of p_ref below which the power laws in p^-n and p^-r are held (finite at zero pressure)."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,8 @@ class RubberModel:
     """E'' (Pa), the loss modulus in eq. 42-43."""
     mu0: float = 0.41
     """Reference static coefficient of eq. 3 (the paper: about 0.41)."""
+    static_exponent: float = 1.0 / 3.0
+    """n of eq. 3's ``(p / p_ref)^(-n)``: the paper's 1/3 (a plant of another form may differ)."""
     reference_pressure: float = 5.5e3
     """p_ref (Pa): mean contact pressure at which mu_s = mu0 and mu_a = K_a E''/E*."""
     k_adhesion: float = 2.46
@@ -104,14 +108,14 @@ class RubberModel:
 
 
 def mu_static(pressure, rubber: RubberModel):
-    """Eq. 3: mu0 (p / p_ref)^(-1/3); the limit at zero pressure is capped at 10 mu0."""
-    ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, 1e-3)
-    return rubber.mu0 * ratio ** (-1.0 / 3.0)
+    """Eq. 3: mu0 (p / p_ref)^(-n), n = 1/3 in the paper; capped as the pressure goes to zero."""
+    ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, PRESSURE_FLOOR)
+    return rubber.mu0 * ratio ** (-rubber.static_exponent)
 
 
 def mu_adhesion(pressure, rubber: RubberModel):
     """Eq. 42: K_a (E''/E*) (p_ref / p)^r (capped as the pressure goes to zero, like mu_static)."""
-    ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, 1e-3)
+    ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, PRESSURE_FLOOR)
     return rubber.k_adhesion * rubber.loss_modulus / rubber.e_star * ratio ** (-rubber.adhesion_exponent)
 
 
@@ -164,6 +168,52 @@ def friction_coefficient_at_preload(regime: Regime | str, *, preload, contact: H
     """`friction_coefficient` with the pressure of the Hertz contact under a radial preload (N)."""
     return friction_coefficient(regime, pressure=contact.mean_pressure_at_force(preload), speed=speed,
                                 slip_speed=slip_speed, rubber=rubber, radius=contact.radius)
+
+
+class FrictionLaw:
+    """The combined coefficients of eq. 44-47 on scalars: the one law the plant and the detector
+    evaluate every sample (the vectorized functions above are its reference; a test holds them equal).
+
+    Parameters
+    ----------
+    rubber : RubberModel
+        The rubber and surface constants.
+    radius : float
+        Wheel radius R (m), for eq. 40's rolling term.
+    """
+
+    def __init__(self, rubber: RubberModel, radius: float = 0.025):
+        self.rubber = rubber
+        self.radius = radius
+        loss_ratio = rubber.loss_modulus / rubber.e_star
+        self.p_floor = PRESSURE_FLOOR * rubber.reference_pressure
+        self.adhesion = rubber.k_adhesion * loss_ratio * rubber.reference_pressure ** rubber.adhesion_exponent
+        self.adhesion_exponent = rubber.adhesion_exponent
+        self.hysteresis = rubber.k_hysteresis * loss_ratio / rubber.e_star
+        self.static = rubber.mu0 * rubber.reference_pressure ** rubber.static_exponent
+        self.static_exponent = rubber.static_exponent
+        nu = rubber.poisson
+        self.elastic_rolling = 6.0 * (1.0 - nu) / (4.0 - 3.0 * nu)
+        self.rolling = 0.75 * rubber.relaxation_time / radius
+        self.slope_over_kappa = rubber.surface_slope / rubber.kappa
+        self.micro_contact_size = rubber.micro_contact_size
+        self.relaxation_time = rubber.relaxation_time
+        self.g_inf = rubber.shear_modulus
+        self.g_delta = self.g_inf * (rubber.modulus_ratio - 1.0)
+
+    def coefficients(self, pressure: float, speed: float, slip_speed: float) -> tuple[float, float, float, float]:
+        """(static, sliding, steady rolling, transitional rolling) at a mean contact pressure (Pa),
+        a rolling speed and a slip speed (m/s)."""
+        p = pressure if pressure > self.p_floor else self.p_floor
+        viscoelastic = self.adhesion * p ** (-self.adhesion_exponent) + self.hysteresis * max(pressure, 0.0)
+        mu_s = self.static * p ** (-self.static_exponent)
+        wt = abs(slip_speed) / self.micro_contact_size * self.relaxation_time
+        wt2 = wt * wt
+        storage = self.g_inf + self.g_delta * wt2 / (1.0 + wt2)
+        loss = self.g_delta * wt / (1.0 + wt2)
+        mu_v = self.slope_over_kappa * loss / math.hypot(storage, loss)
+        return (viscoelastic + mu_s, viscoelastic + mu_v, viscoelastic + self.elastic_rolling * mu_s,
+                viscoelastic + self.rolling * abs(speed))
 
 
 def creep_saturation(mu, normal_force, half_width, rubber: RubberModel):

@@ -51,6 +51,11 @@ class PlantParams:
     relaxation_time: float = param(0.05, 's', 1e-7, 10.0, 'rubber relaxation time tau (eq. 40)')
     modulus_ratio: float = param(3.0, '1', 1.0, 100.0, 'Zener G_0 / G_inf of the rubber')
     friction_scale: float = param(1.0, '1', 0.0, 10.0, 'multiplies every friction coefficient of the plant')
+    # the friction law's form (a plant of another law than the model's, not only of another scale)
+    static_pressure_exponent: float = param(1.0 / 3.0, '1', 0.0, 1.0,
+                                            "n of eq. 3's static law mu0 (p / p_ref)^(-n); the paper's 1/3")
+    adhesion_weight: float = param(1.0, '1', 0.0, 10.0, "multiplies eq. 42's adhesion constant K_a")
+    hysteresis_weight: float = param(1.0, '1', 0.0, 10.0, "multiplies eq. 43's hysteresis constant K_h")
     relaxation_length: float = param(0.009, 'm', 1e-5, 0.1, 'tangential relaxation length of the contact')
     # --- carriage, load and gravity ------------------------------------------------------------
     carriage_mass: float = param(0.5, 'kg', 1e-3, 1e3, 'axially moving mass carried by this wheel')

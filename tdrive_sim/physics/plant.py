@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from tdrive_control.model.friction import RubberModel
+from tdrive_control.model.friction import FrictionLaw, RubberModel
 from tdrive_control.model.regimes import Regime
 from tdrive_sim.physics.contact import ContactForce, FlatWallContact, SteppedWallContact
 from tdrive_sim.physics.params import PlantParams
@@ -73,40 +73,6 @@ def _floats(s) -> list:
     faster on them than on numpy scalars, with the same results."""
     tolist = getattr(s, 'tolist', None)
     return tolist() if tolist is not None else [float(value) for value in s]
-
-
-class PlantFriction:
-    """The model's friction laws (eq. 3, 15, 34, 40, 42-47) on scalars, as the plant evaluates them
-    thousands of times a second. Identical to `tdrive_control.model.friction` (a test checks it),
-    with the constant factors computed once."""
-
-    def __init__(self, rubber: RubberModel, radius: float, scale: float):
-        self.rubber = rubber
-        self.radius = radius
-        self.scale = scale
-        loss_ratio = rubber.loss_modulus / rubber.e_star
-        self.p_floor = 1e-3 * rubber.reference_pressure
-        self.adhesion = rubber.k_adhesion * loss_ratio * rubber.reference_pressure ** rubber.adhesion_exponent
-        self.hysteresis = rubber.k_hysteresis * loss_ratio / rubber.e_star
-        self.static = rubber.mu0 * rubber.reference_pressure ** (1.0 / 3.0)
-        nu = rubber.poisson
-        self.elastic_rolling = 6.0 * (1.0 - nu) / (4.0 - 3.0 * nu)
-        self.rolling = 0.75 * rubber.relaxation_time / radius
-        self.slope_over_kappa = rubber.surface_slope / rubber.kappa
-        self.g_inf = rubber.shear_modulus
-        self.g_delta = self.g_inf * (rubber.modulus_ratio - 1.0)
-
-    def coefficients(self, pressure: float, speed: float, slip_speed: float):
-        """(static, sliding, steady rolling, transitional rolling) combined coefficients, eq. 44-47."""
-        p = max(pressure, self.p_floor)  # the model's floor of the power laws in p^-r and p^-1/3
-        viscoelastic = self.adhesion * p ** (-self.rubber.adhesion_exponent) + self.hysteresis * max(pressure, 0.0)
-        mu_s = self.static * p ** (-1.0 / 3.0)
-        wt = abs(slip_speed) / self.rubber.micro_contact_size * self.rubber.relaxation_time
-        storage = self.g_inf + self.g_delta * wt * wt / (1.0 + wt * wt)
-        loss = self.g_delta * wt / (1.0 + wt * wt)
-        mu_v = self.slope_over_kappa * loss / math.hypot(storage, loss)
-        return (viscoelastic + mu_s, viscoelastic + mu_v, viscoelastic + self.elastic_rolling * mu_s,
-                viscoelastic + self.rolling * abs(speed))
 
 
 @dataclass
@@ -144,9 +110,12 @@ class PlantModel:
                                               p.step_angle)
         self.has_gravity = p.gravity != 0.0
         rubber = RubberModel(e_star=p.contact_modulus, relaxation_time=p.relaxation_time,
-                             modulus_ratio=p.modulus_ratio)
+                             modulus_ratio=p.modulus_ratio, static_exponent=p.static_pressure_exponent,
+                             k_adhesion=RubberModel.k_adhesion * p.adhesion_weight,
+                             k_hysteresis=RubberModel.k_hysteresis * p.hysteresis_weight)
         self.rubber = rubber
-        self.friction = PlantFriction(rubber, p.wheel_radius, p.friction_scale)
+        self.friction = FrictionLaw(rubber, p.wheel_radius)
+        self.friction_scale = p.friction_scale
         self.hertz_k = 4.0 / 3.0 * p.contact_modulus * math.sqrt(p.wheel_radius)
         self.pivot_height = -p.arm_length * math.sin(p.arm_angle_nominal)
         self.weight = p.carriage_mass * p.gravity if self.has_gravity else 0.0
@@ -280,7 +249,7 @@ class PlantModel:
             mu_stick = (1.0 - w_roll) * mu_static + w_roll * mu_rolling
             ratio = abs(v_slip) / v_roll
             w_slide = ratio * ratio / (ratio * ratio + _SLIP_RATIO_SLIDING_2)
-            mu = self.friction.scale * ((1.0 - w_slide) * mu_stick + w_slide * mu_sliding)
+            mu = self.friction_scale * ((1.0 - w_slide) * mu_stick + w_slide * mu_sliding)
             saturation = self._saturation_numerator * mu * f_n / (self._saturation_denominator * depth)
         else:
             mu, saturation = 0.0, math.inf
