@@ -1,8 +1,9 @@
 """The `tdrive` command-line tool: offline work on the model, the plant and the stack.
 
-Every sub-command lives in its own module, which provides `add_arguments(parser)` and
-`run(args) -> int`. A command module imports its heavy dependencies (rclpy, matplotlib, the plant)
-inside `run`, so `tdrive --help` stays fast and one command does not make the others pay for them.
+Every sub-command lives in its own module of `tdrive_sim.commands`, which provides
+`add_arguments(parser)` and `run(args) -> int`. A command module imports its heavy dependencies
+(rclpy, matplotlib, the plant, dask) inside `run`, so `tdrive --help` stays fast and one command
+does not make the others pay for them.
 """
 from __future__ import annotations
 
@@ -12,11 +13,11 @@ import sys
 
 # name -> (module, one-line help)
 COMMANDS = {
-    'demo': ('tdrive_sim.demo', 'fit the contact law to Table 1 and show what the model computes'),
-    'sim': ('tdrive_sim.sim_command', 'run a scene in one process, without ROS'),
-    'run': ('tdrive_sim.run_command', 'run a scene through the whole stack over ROS 2 topics, with a bag and a report'),
-    'bench': ('tdrive_sim.bench', 'run a benchmark and write its report'),
-    'report': ('tdrive_sim.report_command', 'tables, plots and a summary from a rosbag2 bag'),
+    'demo': ('tdrive_sim.commands.demo', 'fit the contact law to Table 1 and show what the model computes'),
+    'sim': ('tdrive_sim.commands.sim', 'run a scene in one process, without ROS'),
+    'run': ('tdrive_sim.commands.run', 'run a scene through the whole stack over ROS 2 topics, with a bag and a report'),
+    'bench': ('tdrive_sim.commands.bench', 'run a benchmark and write its report'),
+    'report': ('tdrive_sim.commands.report', 'tables, plots and a summary from a rosbag2 bag'),
 }
 
 

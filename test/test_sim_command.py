@@ -1,5 +1,5 @@
 """`tdrive sim`: the summary it writes with --json (DESIGN.md "Summary keys"), its errors and
---list-parameters. Called through `tdrive_sim.sim_command` (its own parser and `run`), through
+--list-parameters. Called through `tdrive_sim.commands.sim` (its own parser and `run`), through
 `tdrive_sim.cli.main`, and as the installed console script.
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tdrive_sim import sim_command
+from tdrive_sim.commands import sim as sim_command
 from tdrive_sim.cli import UsageError
 from tdrive_sim.physics.params import PlantParams
 from tdrive_sim.physics.sensors import SensorParams
@@ -207,7 +207,7 @@ def test_bad_set_exits_2_with_one_line(setting, name, capsys):
 
 
 def test_bad_setting_of_another_node_exits_2_with_one_line(capsys):
-    """BUG (sim_command.py run / scene.py load_scene): `--set NODE.NAME=VALUE` for the detector or
+    """BUG (commands/sim.py run / scene.py load_scene): `--set NODE.NAME=VALUE` for the detector or
     controller is stored by load_scene without validation and only checked when run_scene builds
     the node's parameters; that ParameterError is not turned into a usage error, so
     `tdrive sim prototype --set preload_controller.bogus=1` ends in a traceback with exit status 1."""
