@@ -61,7 +61,7 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
         controller.preload_target = lambda *_args, target=constant_preload: (target, 'baseline')
     n = int(round(scene.run.duration * scene.run.rate))
     names = ('t', 'position', 'velocity', 'preload', 'embedment', 'thrust_command', 'normal_force', 'traction',
-             'mu', 'preload_target', 'wheel_velocity', 'measured_preload')
+             'mu', 'preload_target', 'wheel_velocity', 'measured_preload', 'step_fraction')
     columns = {name: np.zeros(n) for name in names}
     regime = np.zeros(n, dtype=np.int8)
     detected = np.zeros(n, dtype=np.int8)
@@ -101,6 +101,7 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
         columns['mu'][k] = truth.mu
         columns['wheel_velocity'][k] = sample.wheel_velocity
         columns['measured_preload'][k] = sample.preload
+        columns['step_fraction'][k] = sim.observation().contact.step_fraction  # the truth's step share, for re-labelling
         regime[k] = truth.regime.index
         detected[k] = detection.regime.index
         stage[k] = truth.stage
