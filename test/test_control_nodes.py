@@ -34,10 +34,11 @@ from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes import preload_controller, stage_detector
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
-from tdrive_control.nodes.interfaces import LATCHED_STREAM_QOS
+from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
+from tdrive_control.nodes.control_node import with_params
+from tdrive_control.nodes.stamps import stamp_seconds
 from tdrive_control.nodes.ros_executor import make_executor
-from tdrive_control.nodes.stage_detector import (DETECTOR_DERIVED, STREAM_QOS, DetectorNodeParams,
-                                                 StageDetectorNode, stamp_seconds, with_params)
+from tdrive_control.nodes.stage_detector import DETECTOR_DERIVED, DetectorNodeParams, StageDetectorNode
 from tdrive_control.parameters import ParameterError, declarations
 from ros_messages import level, values_of
 
@@ -211,12 +212,12 @@ class Graph:
 
     def send_regimes(self, node: PreloadControllerNode, items: list[tuple[int, Regime]]) -> None:
         """Publish regimes and wait until the controller has taken them all."""
-        target = node.regimes_received + len(items)
+        target = node.regimes.received + len(items)
         for i in range(0, len(items), CHUNK):
             for stamp, regime in items[i:i + CHUNK]:
                 self.regime_pub.publish(regime_msg(stamp, regime))
-            done = node.regimes_received + len(items[i:i + CHUNK])
-            self.spin_until(lambda: node.regimes_received >= min(done, target), 'the regimes to arrive')
+            done = node.regimes.received + len(items[i:i + CHUNK])
+            self.spin_until(lambda: node.regimes.received >= min(done, target), 'the regimes to arrive')
 
     # parameter services
     def call(self, node: Node, service_type, service: str, request):
@@ -397,7 +398,7 @@ def test_controller_answers_every_sample_with_the_regime_of_its_stamp(graph):
     check_thrusts(graph.thrusts, samples, expected, ControllerParams().thrust_max)
     thrusts = [m.wrench.force.x for m in graph.thrusts]
     assert all(b > a for a, b in zip(thrusts, thrusts[1:])), 'thrust rises while the preload is below target'
-    assert node.regime_matched == len(samples) and node.regime_latest == 0
+    assert node.regimes.matched == len(samples) and node.regimes.latest == 0
 
     # Samples whose regime has not arrived: the latest regime at or before their stamp is used
     # (unloaded here, not the newer 'sliding' published for a later stamp), and counted.
@@ -407,7 +408,7 @@ def test_controller_answers_every_sample_with_the_regime_of_its_stamp(graph):
     graph.send(later, graph.thrusts)
     expected += [reference.update(s.control_input(Regime.UNLOADED)).thrust for s in later]
     check_thrusts(graph.thrusts, samples + later, expected, ControllerParams().thrust_max)
-    assert node.regime_latest == len(later)
+    assert node.regimes.latest == len(later)
     status = graph.diagnostic(CONTROLLER_STATUS, lambda s: values_of(s)['regime_latest'] == '10',
                               'the fallback counted on /diagnostics')
     assert values_of(status)['regime_matched'] == '60'

@@ -30,9 +30,10 @@ from sensor_msgs.msg import JointState
 
 from tdrive_control.parameters import ParameterError
 from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
-from tdrive_control.nodes.interfaces import LATCHED_STREAM_QOS
-from tdrive_sim.nodes.plant import (COMMAND_STATUS, JOINT_NAMES, SIM_STATUS, STREAM_QOS, TRUTH_KEYS, TRUTH_STATUS,
-                                    PlantNode)
+from tdrive_control.interfaces import (JOINT_NAMES, PLANT_COMMAND_STATUS as COMMAND_STATUS,
+                                       PLANT_SIMULATION_STATUS as SIM_STATUS, TRUTH_KEYS, TRUTH_STATUS)
+from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
+from tdrive_sim.nodes.plant import PlantNode
 from tdrive_sim.scene import load_scene
 from ros_messages import level, overrides, values_of
 
@@ -112,7 +113,7 @@ class Graph:
         self.poll_graph(lambda: plant._sensors_pub.get_subscription_count() >= 1
                         and plant._truth_pub.get_subscription_count() >= 1
                         and plant._clock_pub.get_subscription_count() >= 2
-                        and plant._diagnostics_pub.get_subscription_count() >= 1
+                        and plant.diagnostics.publisher.get_subscription_count() >= 1
                         and self.thrust_pub.get_subscription_count() >= 1, 'the topics to match')
         self.executor.add_node(self.plant)
         self.executor.add_node(self.probe)

@@ -37,7 +37,7 @@ from sensor_msgs.msg import JointState
 
 from tdrive_sim.bag import read_bag
 from tdrive_sim.nodes import recorder
-from tdrive_control.nodes.interfaces import LATCHED_STREAM_QOS, STREAM_DEPTH
+from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_DEPTH
 from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_sim.nodes.recorder import BagSink, RecorderNode, adapted_qos
 

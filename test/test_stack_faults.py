@@ -53,7 +53,8 @@ from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.stage_detector import StageDetectorNode
 from tdrive_sim.bag import read_bag
 from tdrive_control.nodes.ros_executor import make_executor
-from tdrive_sim.nodes.plant import COMMAND_STATUS, SIM_STATUS, PlantNode
+from tdrive_control.interfaces import PLANT_COMMAND_STATUS as COMMAND_STATUS, PLANT_SIMULATION_STATUS as SIM_STATUS
+from tdrive_sim.nodes.plant import PlantNode
 from tdrive_sim.orchestrate import Stack, reserved_domain_id
 from tdrive_sim.scene import load_scene, resolve_scene
 from ros_messages import joint, level, overrides, values_of

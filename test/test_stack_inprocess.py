@@ -40,7 +40,8 @@ from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.stage_detector import StageDetectorNode
 from tdrive_control.nodes.ros_executor import make_executor
-from tdrive_sim.nodes.plant import COMMAND_STATUS, SIM_STATUS, PlantNode
+from tdrive_control.interfaces import PLANT_COMMAND_STATUS as COMMAND_STATUS, PLANT_SIMULATION_STATUS as SIM_STATUS
+from tdrive_sim.nodes.plant import PlantNode
 from tdrive_sim.orchestrate import reserved_domain_id
 from tdrive_sim.scene import load_scene
 from ros_messages import joint, level, values_of
@@ -140,13 +141,13 @@ class InProcessStack:
             self.controller = self._add(PreloadControllerNode(namespace=namespace, context=self.context,
                                                               parameter_overrides=sim_time))
             # Observe (never change) which regime the controller pairs each sample with.
-            original = self.controller._regime_for
+            original = self.controller.regimes.regime_for
 
             def spy(key: int) -> Regime:
                 regime = original(key)
                 self.regime_used[key] = regime
                 return regime
-            self.controller._regime_for = spy
+            self.controller.regimes.regime_for = spy
             # The plant last: it waits (wait_for_subscribers 3) for the detector, the controller and
             # the probe before its first step, so no sample goes out unheard.
             self.plant = self._add(PlantNode(namespace=namespace, context=self.context,

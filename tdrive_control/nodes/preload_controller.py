@@ -4,79 +4,13 @@ Run it the standard way::
 
     ros2 run tdrive preload_controller --ros-args -p use_sim_time:=true [--params-file FILE]
 
-Every sensor sample is answered with exactly one thrust command stamped with it - also a sample
-that cannot be used, which gets the held (last safe) thrust. The control law is the pure
-controller's; this node pairs messages, keeps time and reports.
-
-Topics (QoS chosen on purpose)
-------------------------------
-* ``tdrive/sensors`` (sensor_msgs/JointState), subscribed: reliable, keep-last 1000, volatile (the
-  plant's `STREAM_QOS`). ``tdrive/regime`` (diagnostic_msgs/DiagnosticArray), subscribed, and
-  ``tdrive/thrust_cmd`` (geometry_msgs/WrenchStamped), published: the same but transient-local
-  (`LATCHED_STREAM_QOS`): the regimes of the first samples arrive however late this node matched the
-  detector, and a recorder that matches late still gets the first commands (see
-  `tdrive_control.nodes.interfaces`). A regime source must therefore publish transient-local; the
-  plant's command reader is volatile (a restarted controller's history is never applied).
-  Incompatible peers are logged and shown on /diagnostics; middleware losses are counted where the
-  RMW reports them.
-* ``/diagnostics``: default QoS (reliable, depth 10), every second of wall time and at once when a
-  status level changes.
-
-The thrust command: header.stamp = the stamp of the sensor sample it answers (copied),
-header.frame_id ``tdrive_preload``, force.x = the thrust in N, every other field 0. It is finite and
-within [0, thrust_max] by the pure controller's contract; the node still never publishes a
-non-finite value (it would send the last one instead and report it).
-
-Sensor sample: joints by NAME - ``axial`` position (m) and velocity (m/s), ``arm`` position (rad),
-``embedment`` position (m), ``preload`` effort (N) (the wheel's spin is the detector's business). A
-missing joint or field, or a non-finite value, is passed on as NaN, so the controller holds the last
-safe thrust (status ``held: non-finite reading``); the node publishes that thrust and reports the
-precise problem (which joint, which field) on /diagnostics, WARN.
-
-Pairing a sample with its regime
---------------------------------
-Regimes are kept in a stamp-keyed buffer (`REGIME_BUFFER` entries, by exact integer-nanosecond
-stamp). A sample is processed the moment it arrives, with the regime of its own stamp when that
-has arrived, else with the latest regime at or before its stamp (else the newest one), and the
-fallback is counted (``regime_matched`` / ``regime_latest`` / ``regime_none`` on /diagnostics).
-With ``regime_wait > 0`` a sample whose regime has not arrived waits for it (at most regime_wait of
-wall time, then the fallback): each command then depends only on its own sample and regime, which
-makes a lockstep run deterministic (`tdrive run --lockstep` sets it).
-Before any regime has arrived the controller runs with ``unloaded`` (the detector's own initial
-state: the controller then engages at ``engage_preload``) and says so (WARN).
-
-The node does NOT wait for the regime of a sample. The detector answers a sample after it arrives,
-so waiting would add its hop (~0.1-0.3 ms here) to every command's latency; at the plant's 1 kHz
-that pushes commands past the plant's next step. The regime that is used instead is at most a
-sample or two older, and the detector's own dwell (3 ms) and filter (4 ms) make it no worse a
-judgement of the same instant. When the controller lags the detector (a replay, a stall), the
-exact pairing happens by itself. A regime more than ``stale_timeout`` older than the sample it
-serves is reported (WARN: the detector is silent or far behind).
-
-Time and stale input
---------------------
-``now`` for the pure controller's stale check is the node's clock, ROS time: with
-``use_sim_time`` and the plant's /clock that is sim time, so a reading older than ``stale_timeout``
-of sim time is held (``held: stale reading``, ERROR). A watchdog timer on the STEADY clock also
-reports stale input (ERROR) when no sensor sample has arrived for ``stale_timeout`` of wall time:
-sim time stops with the plant, so only a wall-clock watchdog can see a plant (or link) that died.
-The watchdog only reports: with no sample there is nothing to answer, and the plant holds its last
-command and stops its drive on its own command timeout.
-
-Parameters
-----------
-Every field of `ControllerParams` is a ROS parameter with a descriptor (doc, unit, range as
-``floating_point_range`` / ``integer_range``), validated by `tdrive_control.parameters` exactly as
-in the detector node (`tdrive_control.nodes.ros_parameters.ParameterBinding`: on-set callback registered before declaring,
-ints accepted for doubles, `build` with the cross-field `check()`, a rejection returns the one-line
-reason and keeps the old value, bad start-up values exit with status 2). Every parameter can change
-while running: the new `ControllerParams` goes to `PreloadController.set_params`, which rebuilds what
-the controller derives from its parameters (Hertz contact, rubber model, preload_max, pivot height,
-its cache of preload roots) and keeps the loop's state - thrust, integral, last stamp, stage count,
-slip factor, transition. A gain change is therefore not bumpless (the command moves by the new
-gain's share of the same error), but it is rate-limited like any other change.
-
-Executor: `rclpy.experimental.EventsExecutor`, SingleThreadedExecutor if it cannot be made.
+Every sensor sample is answered with exactly one thrust command on ``tdrive/thrust_cmd`` stamped
+with it (header.frame_id ``tdrive_preload``, force.x = the thrust in N, never non-finite), also a
+sample that cannot be used, which gets the held (last safe) thrust. The regime of a sample comes
+from a `RegimeBuffer` (its own stamp's, else the latest before it); with ``regime_wait > 0`` a
+sample waits at most that long for its own. The control law is the pure controller's; parameters
+are the fields of `ControllerParams`, all changeable while running. Topics, QoS, pairing, time and
+the parameter handling: docs/design.md.
 """
 from __future__ import annotations
 
@@ -85,30 +19,30 @@ import math
 import sys
 from collections import OrderedDict
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
-from rclpy.event_handler import PublisherEventCallbacks
 from sensor_msgs.msg import JointState
 
 from tdrive_control.controller import Command, ControlInput, ControllerParams, PreloadController
+from tdrive_control.health import ERROR, OK, WARN
+from tdrive_control.interfaces import (HARDWARE_ID, REGIME_STATUS, REGIME_TOPIC, SENSORS_TOPIC, THRUST_FRAME_ID,
+                                       THRUST_TOPIC, command_status)
 from tdrive_control.model.regimes import Regime
-from tdrive_control.nodes.interfaces import LATCHED_STREAM_QOS, REGIME_TOPIC, SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC
-from tdrive_control.nodes.stage_detector import (ERROR, HARDWARE_ID, OK, REGIME_STATUS, WARN, ControlNode, fmt,
-                                                 read_joints, run_node, stamp_ns, stamp_seconds,
-                                                 subscription_events)
+from tdrive_control.nodes.control_node import ControlNode, fmt, read_joints, run_node
+from tdrive_control.nodes.diagnostics import status as diagnostic_status
+from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
 from tdrive_control.nodes.ros_executor import steady_ns
+from tdrive_control.nodes.stamps import stamp_ns, stamp_seconds
+from tdrive_control.regime_buffer import DEFAULT_REGIME, RegimeBuffer
 
 NODE_NAME = 'preload_controller'
-FRAME_ID = 'tdrive_preload'
 
 CONTROLLER_NEEDS = (('axial', 'position'), ('axial', 'velocity'), ('arm', 'position'), ('embedment', 'position'),
                     ('preload', 'effort'))
 """The (joint, field) pairs of a `ControlInput`, in its field order after stamp and regime."""
 
-REGIME_BUFFER = 64
-"""Regimes kept for pairing (64 ms at 1 kHz)."""
-DEFAULT_REGIME = Regime.UNLOADED
-"""The regime before any has arrived: the detector's initial state."""
+PENDING_PERIOD = 0.005
+"""Wall seconds between looks for samples that waited regime_wait for their regime."""
 MODEL_LIMITS = ('limited: traction margin', 'limited: drive torque')
 """Command notes that mean the model cannot give what the regime asks for (WARN)."""
 SEVERE_HOLDS = ('held: stale', 'held: controller error')
@@ -124,15 +58,12 @@ class PreloadControllerNode(ControlNode):
         self.stale_timeout = self.controller.params.stale_timeout
 
         # regimes, for pairing
-        self._regimes: OrderedDict[int, Regime] = OrderedDict()
-        self.regimes_received = 0
+        self.regimes = RegimeBuffer()
         self.bad_regimes = 0
-        self.regime_matched = self.regime_latest = self.regime_none = 0
         self._regime_used = DEFAULT_REGIME
         self._pending: OrderedDict[int, tuple[JointState, int]] = OrderedDict()
         """Samples waiting for the regime of their own stamp (regime_wait > 0), with their arrival (ns)."""
-        self._pending_timer = self.create_timer(0.005, self._flush_pending, clock=self._steady)
-        self._regime_age = math.nan  # sample stamp - stamp of the regime used (s)
+        self._pending_timer = self.create_timer(PENDING_PERIOD, self._flush_pending, clock=self._steady)
 
         # commands
         self.commands = 0
@@ -149,14 +80,14 @@ class PreloadControllerNode(ControlNode):
         self._severe = False
 
         self._thrust_msg = WrenchStamped()
-        self._thrust_msg.header.frame_id = FRAME_ID
-        self._thrust_pub = self.create_publisher(
-            WrenchStamped, THRUST_TOPIC, LATCHED_STREAM_QOS,
-            event_callbacks=PublisherEventCallbacks(incompatible_qos=self._on_incompatible_qos))
+        self._thrust_msg.header.frame_id = THRUST_FRAME_ID
+        events = self.diagnostics
+        self._thrust_pub = self.create_publisher(WrenchStamped, THRUST_TOPIC, LATCHED_STREAM_QOS,
+                                                 event_callbacks=events.publisher_events())
         self._regime_sub = self.create_subscription(DiagnosticArray, REGIME_TOPIC, self._on_regime, LATCHED_STREAM_QOS,
-                                                    event_callbacks=subscription_events(self))
+                                                    event_callbacks=events.subscription_events())
         self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self._on_sensors, STREAM_QOS,
-                                                     event_callbacks=subscription_events(self))
+                                                     event_callbacks=events.subscription_events())
         self._start_watchdog()
         self.get_logger().info(f'answering {SENSORS_TOPIC} with {THRUST_TOPIC} (regimes from {REGIME_TOPIC}); '
                                f'stale after {self.stale_timeout:g} s')
@@ -183,43 +114,17 @@ class PreloadControllerNode(ControlNode):
                                                      'regime: ignored')
             return
         key = stamp_ns(msg.header.stamp)
-        regimes = self._regimes
-        regimes[key] = regime
-        regimes.move_to_end(key)
-        if len(regimes) > REGIME_BUFFER:
-            regimes.popitem(last=False)
-        self.regimes_received += 1
+        self.regimes.add(key, regime)
         waiting = self._pending.pop(key, None)
         if waiting is not None:
             self._answer(waiting[0])
-
-    def _regime_for(self, key: int) -> Regime:
-        """The regime of stamp `key`, else the latest at or before it, else the newest, else the default."""
-        regimes = self._regimes
-        regime = regimes.get(key)
-        if regime is not None:
-            self.regime_matched += 1
-            self._regime_age = 0.0
-            return regime
-        if not regimes:
-            self.regime_none += 1
-            self._regime_age = math.nan
-            return DEFAULT_REGIME
-        self.regime_latest += 1
-        for stamp in reversed(regimes):
-            if stamp <= key:
-                self._regime_age = (key - stamp) * 1e-9
-                return regimes[stamp]
-        stamp = next(reversed(regimes))
-        self._regime_age = (key - stamp) * 1e-9
-        return regimes[stamp]
 
     # --- sensor samples ---------------------------------------------------------------------------
 
     def _on_sensors(self, msg: JointState) -> None:
         self._note_arrival()
         key = stamp_ns(msg.header.stamp)
-        if self.controller.params.regime_wait > 0.0 and key not in self._regimes:
+        if self.controller.params.regime_wait > 0.0 and key not in self.regimes:
             self._pending[key] = (msg, steady_ns())  # answered when its regime comes
             return
         self._answer(msg)
@@ -239,7 +144,7 @@ class PreloadControllerNode(ControlNode):
         values, problem = read_joints(msg, CONTROLLER_NEEDS)
         stamp = msg.header.stamp
         t = stamp_seconds(stamp)
-        regime = self._regime_for(stamp_ns(stamp))
+        regime = self.regimes.regime_for(stamp_ns(stamp))
         self._regime_used = regime
         now = self.get_clock().now().nanoseconds * 1e-9
         controller = self.controller
@@ -290,7 +195,7 @@ class PreloadControllerNode(ControlNode):
         if command.thrust >= self.controller.params.thrust_max:
             window['saturated'] += 1
             notable |= window['saturated'] == 1
-        if self._regime_age > self.stale_timeout:
+        if self.regimes.age > self.stale_timeout:
             window['old_regime'] += 1
             notable |= window['old_regime'] == 1
         severe = status.startswith(SEVERE_HOLDS)
@@ -298,7 +203,7 @@ class PreloadControllerNode(ControlNode):
             self._severe = severe
             notable = True
         if notable or window['errors'] == 1:
-            self._publish_if_levels_changed()
+            self.diagnostics.publish_if_levels_changed()
 
     # --- diagnostics ------------------------------------------------------------------------------
 
@@ -306,7 +211,7 @@ class PreloadControllerNode(ControlNode):
         for key in self._window:
             self._window[key] = 0
 
-    def _command_level(self) -> tuple[bytes, str]:
+    def _command_level(self) -> tuple[int, str]:
         """The thrust-command status level and message: ERROR while holding on a stale reading or a
         controller error, WARN for holds, model limits, saturation or regime trouble in the window."""
         window, command = self._window, self.last_command
@@ -332,7 +237,7 @@ class PreloadControllerNode(ControlNode):
             level = max(level, WARN)
             notes.append(f'{window["saturated"]} command(s) saturated at thrust_max '
                          f'{self.controller.params.thrust_max:g} N')
-        if self.regimes_received == 0:
+        if self.regimes.received == 0:
             level = max(level, WARN)
             notes.append(f'no regime received yet: controlling as {DEFAULT_REGIME.value}')
         elif window['old_regime']:
@@ -350,11 +255,12 @@ class PreloadControllerNode(ControlNode):
         problem = None
         if self._window['bad']:
             problem = (WARN, f'{self._window["bad"]} bad sample(s) (last: {self._last_problem})')
+        regimes = self.regimes
         inputs = self._input_status([
-            KeyValue(key='bad_samples', value=str(self.bad_samples)),
-            KeyValue(key='last_problem', value=self._last_problem),
-            KeyValue(key='regimes_received', value=str(self.regimes_received)),
-            KeyValue(key='bad_regimes', value=str(self.bad_regimes)),
+            ('bad_samples', str(self.bad_samples)),
+            ('last_problem', self._last_problem),
+            ('regimes_received', str(regimes.received)),
+            ('bad_regimes', str(self.bad_regimes)),
         ], problem)
         level, message = self._command_level()
         command = self.last_command
@@ -364,30 +270,29 @@ class PreloadControllerNode(ControlNode):
             return fmt(float(getattr(command, name))) if command is not None else ''
 
         ros_time = self.get_clock().now().nanoseconds * 1e-9
-        commands = DiagnosticStatus(level=level, name=f'{self.get_name()}: thrust command', message=message,
-                                    hardware_id=HARDWARE_ID, values=[
-            KeyValue(key='status', value=command.status if command else ''),
-            KeyValue(key='thrust_N', value=fmt(float(self._last_thrust))),
-            KeyValue(key='preload_target_N', value=value('preload_target')),
-            KeyValue(key='mu', value=value('mu')),
-            KeyValue(key='beta_rad', value=value('beta')),
-            KeyValue(key='gamma_rad', value=value('gamma')),
-            KeyValue(key='demand_N', value=value('demand')),
-            KeyValue(key='last_stamp_s', value=f'{command.stamp:.9f}' if command else ''),
-            KeyValue(key='node_time_s', value=f'{ros_time:.9f}'),
-            KeyValue(key='commands', value=str(self.commands)),
-            KeyValue(key='held', value=str(self.held)),
-            KeyValue(key='last_held', value=self._last_held),
-            KeyValue(key='errors', value=str(self.errors + self.nonfinite)),
-            KeyValue(key='saturated_window', value=str(self._window['saturated'])),
-            KeyValue(key='model_limited_window', value=str(self._window['limits'])),
-            KeyValue(key='regime', value=self._regime_used.value),
-            KeyValue(key='regime_matched', value=str(self.regime_matched)),
-            KeyValue(key='regime_latest', value=str(self.regime_latest)),
-            KeyValue(key='regime_none', value=str(self.regime_none)),
-            KeyValue(key='regime_age_s', value=fmt(float(self._regime_age))),
-            KeyValue(key='thrust_max_N', value=fmt(float(p.thrust_max))),
-            KeyValue(key='integral_N', value=fmt(float(self.controller.integral))),
+        commands = diagnostic_status(level, command_status(self.get_name()), message, HARDWARE_ID, [
+            ('status', command.status if command else ''),
+            ('thrust_N', fmt(float(self._last_thrust))),
+            ('preload_target_N', value('preload_target')),
+            ('mu', value('mu')),
+            ('beta_rad', value('beta')),
+            ('gamma_rad', value('gamma')),
+            ('demand_N', value('demand')),
+            ('last_stamp_s', f'{command.stamp:.9f}' if command else ''),
+            ('node_time_s', f'{ros_time:.9f}'),
+            ('commands', str(self.commands)),
+            ('held', str(self.held)),
+            ('last_held', self._last_held),
+            ('errors', str(self.errors + self.nonfinite)),
+            ('saturated_window', str(self._window['saturated'])),
+            ('model_limited_window', str(self._window['limits'])),
+            ('regime', self._regime_used.value),
+            ('regime_matched', str(regimes.matched)),
+            ('regime_latest', str(regimes.latest)),
+            ('regime_none', str(regimes.none)),
+            ('regime_age_s', fmt(float(regimes.age))),
+            ('thrust_max_N', fmt(float(p.thrust_max))),
+            ('integral_N', fmt(float(self.controller.integral))),
         ])
         return [inputs, commands]
 

@@ -245,7 +245,9 @@ def anchor_main(argv: list[str]) -> int:
     from sensor_msgs.msg import JointState
 
     from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
-    from tdrive_sim.nodes.plant import JOINT_NAMES, STREAM_QOS, stamp_msg
+    from tdrive_control.interfaces import JOINT_NAMES
+    from tdrive_control.nodes.qos import STREAM_QOS
+    from tdrive_control.nodes.stamps import stamp_ns, time_from_ns
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = Future()
@@ -294,7 +296,7 @@ def anchor_main(argv: list[str]) -> int:
         def publish_one() -> None:
             k = state['published']
             key = int(round(k * period_ns))
-            joint.header.stamp = stamp_msg(key * 1e-9)
+            joint.header.stamp = time_from_ns(key)
             joint.position = [0.0, 0.0, 0.0, 0.0, nan]
             joint.velocity = [0.0, 0.0, nan, nan, nan]
             now = clock_ns()
@@ -309,7 +311,7 @@ def anchor_main(argv: list[str]) -> int:
                 state['done'] = now
 
         def on_pong(msg) -> None:
-            key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            key = stamp_ns(msg.header.stamp)
             at = sent.pop(key, None)
             if at is None:
                 return
@@ -819,7 +821,7 @@ def profile_serialization(repeats: int = 2000) -> dict:
     """µs per message to serialize (publish) and deserialize (take) each message of one sample."""
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from tdrive_sim.nodes.plant import JOINT_NAMES
+    from tdrive_control.interfaces import JOINT_NAMES
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import WrenchStamped
     from rosgraph_msgs.msg import Clock as ClockMsg
@@ -1159,7 +1161,7 @@ def budget(summary: dict) -> dict | None:
 
 def findings(summary: dict) -> list[str]:
     """Plain-language reading of the figures (what dominates, what failed and why)."""
-    from tdrive_control.nodes.interfaces import STREAM_DEPTH
+    from tdrive_control.nodes.qos import STREAM_DEPTH
 
     out = []
     cores = summary['machine'].get('cores_usable') or 1

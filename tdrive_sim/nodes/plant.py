@@ -54,7 +54,7 @@ Topics (QoS chosen on purpose)
 * ``tdrive/sensors`` (sensor_msgs/JointState), ``tdrive/sim/truth`` (diagnostic_msgs/DiagnosticArray)
   and the ``tdrive/thrust_cmd`` subscription (geometry_msgs/WrenchStamped): reliable, keep-last
   `STREAM_DEPTH` (1000 = 1 s at 1 kHz: a subscriber that falls behind for a moment loses nothing; a
-  reliable writer drops what falls out of its own history; `tdrive_control.nodes.interfaces`),
+  reliable writer drops what falls out of its own history; `tdrive_control.nodes.qos`),
   volatile. Default-QoS publishers and subscribers (reliable, depth 10) match them; a best-effort
   thrust publisher does not, and an incompatible-QoS event is logged and shown on /diagnostics.
 * ``/clock`` (rosgraph_msgs/Clock), when ``publish_clock``: one message every ``clock_period`` of sim
@@ -114,13 +114,10 @@ from array import array
 from pathlib import Path
 from typing import Any
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
@@ -130,32 +127,20 @@ from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams, plant_declarations
 from tdrive_control.nodes.ros_executor import node_main, steady_ns
-from tdrive_control.nodes.interfaces import (DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, LATCHED_STREAM_QOS, REGIME_TOPIC,
-                                             SENSORS_TOPIC, STREAM_QOS, THRUST_TOPIC, publish_diagnostics)
+from tdrive_control.interfaces import (CLOCK_TOPIC, JOINT_NAMES, PLANT_COMMAND_STATUS, PLANT_SIMULATION_STATUS,
+                                       REGIME_TOPIC, SENSORS_TOPIC, SIM_HARDWARE_ID, THRUST_TOPIC, TRUTH_KEYS,
+                                       TRUTH_STATUS, TRUTH_TOPIC)
+from tdrive_control.nodes.diagnostics import Diagnostics
+from tdrive_control.nodes.qos import CLOCK_QOS, LATCHED_STREAM_QOS, STREAM_QOS
+from tdrive_control.nodes.stamps import seconds_ns, stamp_ns, stamp_seconds, time_from_seconds
 from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.throttled_log import ThrottledLog
 
 NODE_NAME = 'plant'
-TRUTH_TOPIC = 'tdrive/sim/truth'
-CLOCK_TOPIC = '/clock'
+SIM_STATUS = PLANT_SIMULATION_STATUS
+COMMAND_STATUS = PLANT_COMMAND_STATUS
+HARDWARE_ID = SIM_HARDWARE_ID
 
-JOINT_NAMES = ('axial', 'wheel', 'arm', 'embedment', 'preload')
-TRUTH_STATUS = 'tdrive/sim/truth'
-TRUTH_KEYS = ('stage', 'position', 'velocity', 'preload', 'normal_force', 'traction', 'mu', 'thrust',
-              'embedment', 'torque_saturated')
-SIM_STATUS = 'plant: simulation'
-COMMAND_STATUS = 'plant: thrust command'
-HARDWARE_ID = 'tdrive_sim'
-
-# /clock: reliable (a best-effort time source reads it too), keep-last 100 (1 s at the default
-# clock_period) and transient-local, so that a recorder which falls behind for a moment, or matches
-# the writer after the plant started stepping, still gets every clock (a keep-last-1 writer lost 58
-# of 60,000 to a busy recorder in the 10-minute soak); a volatile reader, as time sources are, gets
-# no history.
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-DIAGNOSTICS_PERIOD = 1.0
 LATENCY_LOG_STEP = math.log(1.02)
 LATENCY_BINS = 815
 """Latency histogram: bins 2 % wide from 1 us to 10 s (the last holds anything slower): bounded memory
@@ -193,15 +178,6 @@ def build_params(values: dict[str, Any]) -> tuple[PlantParams, RunParams, Sensor
     return plant, run, sensors
 
 
-def _seconds(stamp: Time) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
-def stamp_msg(seconds: float) -> Time:
-    nanoseconds = int(round(seconds * 1e9))
-    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
-
-
 def _f(value: float) -> str:
     return repr(float(value))
 
@@ -233,7 +209,6 @@ class PlantNode(Node):
         self._last_command_stamp = 0.0             # stamp of the sample it answered
         self._stale = False
         self._stale_events = 0
-        self._qos_incompatible = 0
         if not self._has_profile:
             self.sim.hold_drive(True)  # no profile: zero thrust, drive stopped until the first command
 
@@ -244,10 +219,8 @@ class PlantNode(Node):
         self._anchor_ns = 0
         self._anchor_tick = 0
         self._lag_events = 0
-        self._window_start_ns = steady_ns()
         self._window_start_tick = 0
         self._window_start_sim = 0.0
-        self._last_levels: tuple[int, int] | None = None
 
         # messages reused every step (publish serializes at once)
         # NaN where a channel has no such quantity; the others are written in place each sample, into
@@ -263,17 +236,16 @@ class PlantNode(Node):
         self._clock_msg = ClockMsg()
         self._clock_every = max(1, round(run.clock_period * run.rate))  # steps between /clock messages
 
-        pub_events = PublisherEventCallbacks(incompatible_qos=self._on_incompatible_qos)
+        self.diagnostics = Diagnostics(self, self._statuses, levels=self._levels, on_window=self._new_window)
+        pub_events = self.diagnostics.publisher_events()
         self._sensors_pub = self.create_publisher(JointState, SENSORS_TOPIC, STREAM_QOS, event_callbacks=pub_events)
         self._truth_pub = self.create_publisher(DiagnosticArray, TRUTH_TOPIC, LATCHED_STREAM_QOS,
                                                 event_callbacks=pub_events)
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS, event_callbacks=pub_events)
                            if run.publish_clock else None)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         self._thrust_sub = self.create_subscription(
             WrenchStamped, THRUST_TOPIC, self._on_thrust, STREAM_QOS,
-            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos))
-        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=self._steady)
+            event_callbacks=self.diagnostics.subscription_events(message_lost=False))
         self.on_done = None
         self._exit_timer = None
         self._exit_deadline_ns = 0
@@ -290,8 +262,7 @@ class PlantNode(Node):
         self._awaiting_since_ns = 0
         self._lockstep_timeouts = 0
         self._graph_timer = None
-        wall, step_rate, _ = self._window_rates()
-        self._last_levels = (self._simulation_level(wall, step_rate)[0], self._command_level()[0])
+        self.diagnostics.baseline()
         if run.wait_for_subscribers > 0:
             self._state = 'waiting for the graph'
             self._graph_deadline_ns = steady_ns() + int(run.graph_timeout * 1e9)
@@ -371,8 +342,8 @@ class PlantNode(Node):
         self._anchor_ns = steady_ns()
         self._anchor_tick = self.sim.ticks
         # a new report window too: the achieved rate is measured from here
-        self._window_start_ns, self._window_start_tick, self._window_start_sim = (
-            self._anchor_ns, self.sim.ticks, self.sim.time)
+        self.diagnostics.window_start_ns = self._anchor_ns
+        self._window_start_tick, self._window_start_sim = self.sim.ticks, self.sim.time
         if rtf == 0.0:
             self._step_timer = self.create_timer(0.0, self._free_run_tick, clock=self._steady)
         else:
@@ -385,7 +356,7 @@ class PlantNode(Node):
         if self._step_timer is not None:
             self._step_timer.cancel()  # called from its own callback: cancel, not destroy
         self._awaiting = None
-        self._publish_diagnostics(periodic=False)
+        self.diagnostics.publish()
         if self.on_done is None or not self.run.exit_when_done:
             return
         if state == 'finished' and self._last_command is not None and self._published_at:
@@ -447,7 +418,7 @@ class PlantNode(Node):
                     f'drive stopped')
             else:
                 self.get_logger().info('thrust commands are back: drive resumed')
-            self._publish_diagnostics(periodic=False)
+            self.diagnostics.publish()
         return self._last_command
 
     def _step_once(self) -> bool:
@@ -473,7 +444,7 @@ class PlantNode(Node):
         sim = self.sim
         sample = sim.sensors()
         truth = sim.truth()
-        stamp = stamp_msg(sample.stamp)
+        stamp = time_from_seconds(sample.stamp)
         joint = self._joint_msg
         joint.header.stamp = stamp
         position, velocity = joint.position, joint.velocity
@@ -500,7 +471,7 @@ class PlantNode(Node):
         if self._started_ns is None:
             self._started_ns = now
         self._published += 1
-        self._published_at[round(sample.stamp * 1e9)] = now
+        self._published_at[seconds_ns(sample.stamp)] = now
         if len(self._published_at) > PENDING_ANSWERS:  # unanswered for long: forget the oldest
             del self._published_at[next(iter(self._published_at))]
         if self.run.lockstep and self._state == 'running':
@@ -517,7 +488,7 @@ class PlantNode(Node):
             self._window_rejected += 1
             self._last_bad = f'rejected {value!r} N (not finite)'
             self.throttled_log.warning('rejected', f'thrust command {value!r} N rejected: not finite')
-            self._publish_if_levels_changed()
+            self.diagnostics.publish_if_levels_changed()
             return
         limit = self.plant.thrust_max
         applied = min(max(value, 0.0), limit)
@@ -531,30 +502,24 @@ class PlantNode(Node):
                                    + (' (open-loop profile ends)' if self._has_profile else '; drive released'))
             if not self._has_profile:
                 self.sim.hold_drive(False)
-        sent = self._published_at.pop(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, None)
+        sent = self._published_at.pop(stamp_ns(msg.header.stamp), None)
         if sent is not None:
             latency_us = max((steady_ns() - sent) * 1e-3, 1.0)
             self._latency_counts[min(int(math.log(latency_us) / LATENCY_LOG_STEP), LATENCY_BINS - 1)] += 1
             self._answered += 1
         self._last_command = applied
         self._last_command_time = self.sim.time
-        self._last_command_stamp = _seconds(msg.header.stamp)
-        self._publish_if_levels_changed()
-        if self._awaiting is not None and abs(_seconds(msg.header.stamp) - self._awaiting) < 0.5 * self.run.period:
+        self._last_command_stamp = stamp_seconds(msg.header.stamp)
+        self.diagnostics.publish_if_levels_changed()
+        if self._awaiting is not None and abs(stamp_seconds(msg.header.stamp) - self._awaiting) < 0.5 * self.run.period:
             self._awaiting = None  # the answer to the last sample: take the next step now
             self._step_once()
-
-    def _on_incompatible_qos(self, event) -> None:
-        self._qos_incompatible += 1
-        self.get_logger().warning(f'incompatible QoS with a peer (policy {event.last_policy_kind}): '
-                                  f'no messages flow on that pairing')
-        self._publish_if_levels_changed()
 
     # --- diagnostics ----------------------------------------------------------------------------
 
     def _window_rates(self) -> tuple[float, float, float]:
         """Wall seconds of the current report window, steps per second and sim over wall speed."""
-        wall = max((steady_ns() - self._window_start_ns) * 1e-9, 1e-9)
+        wall = self.diagnostics.window_seconds()
         return (wall, (self.sim.ticks - self._window_start_tick) / wall,
                 (self.sim.time - self._window_start_sim) / wall)
 
@@ -576,10 +541,10 @@ class PlantNode(Node):
             level, message = DiagnosticStatus.WARN, f'behind real time: {step_rate:.0f} of {target:.0f} steps/s'
         if sim.deployed and self._state != 'failed':
             message += '; deployed'
-        if self._qos_incompatible:
+        if self.diagnostics.incompatible_qos:
             if level == DiagnosticStatus.OK:
                 level = DiagnosticStatus.WARN
-            message += f'; incompatible QoS with {self._qos_incompatible} peer(s)'
+            message += f'; incompatible QoS with {self.diagnostics.incompatible_qos} peer(s)'
         return level, message
 
     def _command_level(self) -> tuple[int, str]:
@@ -618,7 +583,7 @@ class PlantNode(Node):
             KeyValue(key='lag_events', value=str(self._lag_events)),
             KeyValue(key='deployed', value='true' if sim.deployed else 'false'),
             KeyValue(key='failure', value=sim.failure or ''),
-            KeyValue(key='incompatible_qos', value=str(self._qos_incompatible)),
+            KeyValue(key='incompatible_qos', value=str(self.diagnostics.incompatible_qos)),
         ])
         if self._last_command is None:
             source, age = ('profile' if self._has_profile else 'none'), math.nan
@@ -690,26 +655,15 @@ class PlantNode(Node):
             import json
             Path(self.run.metrics_file).write_text(json.dumps(self.loop_metrics(), indent=2, allow_nan=True))
 
-    def _publish_if_levels_changed(self) -> None:
-        """Report at once when a status level changes (cheap to check: called on every command)."""
-        if self._last_levels is None:
-            return
+    def _levels(self) -> tuple[int, int]:
+        """The status levels, without building the statuses (cheap: called on every command)."""
         wall, step_rate, _ = self._window_rates()
-        levels = (self._simulation_level(wall, step_rate)[0], self._command_level()[0])
-        if levels != self._last_levels:
-            self._send_diagnostics(self._statuses())
+        return self._simulation_level(wall, step_rate)[0][0], self._command_level()[0][0]
 
-    def _publish_diagnostics(self, periodic: bool = True) -> None:
-        self._send_diagnostics(self._statuses())
-        if periodic:  # a new window for the rates and the rejected/clamped counts
-            self._window_start_ns = steady_ns()
-            self._window_start_tick, self._window_start_sim = self.sim.ticks, self.sim.time
-            self._window_rejected = self._window_clamped = 0
-
-    def _send_diagnostics(self, statuses: list[DiagnosticStatus]) -> None:
-        levels = publish_diagnostics(self, self._diagnostics_pub, statuses)
-        if levels is not None:
-            self._last_levels = levels
+    def _new_window(self) -> None:
+        """A new window for the rates and the rejected/clamped counts."""
+        self._window_start_tick, self._window_start_sim = self.sim.ticks, self.sim.time
+        self._window_rejected = self._window_clamped = 0
 
 
 # --- the executable -----------------------------------------------------------------------------

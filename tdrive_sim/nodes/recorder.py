@@ -141,7 +141,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 
 from tdrive_sim.bag import StampGaps, published_counts
-from tdrive_control.nodes.interfaces import STREAM_DEPTH
+from tdrive_control.nodes.qos import STREAM_DEPTH
 from tdrive_control.nodes.ros_executor import node_main
 
 NODE_NAME = 'recorder'

@@ -1,0 +1,206 @@
+"""The shell both control nodes share: parameters, sensor-input bookkeeping, stale watchdog, diagnostics.
+
+`ControlNode` binds its parameter classes (`ParameterBinding`), keeps the sensor-input counts and
+a steady-clock stale watchdog, and reports through one `Diagnostics`. A subclass sets
+`stale_timeout` (s) before `_start_watchdog`, and implements `_statuses()` (`_input_status` makes
+the shared one), `_on_parameters` and, if it counts per window, `_reset_window`. `read_joints`
+reads a JointState by joint name; `with_params` rebuilds a pure object for new parameters and keeps
+its state; `run_node` is a control node's main().
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any, Callable, Iterable, Sequence
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from tdrive_control.health import input_health
+from tdrive_control.interfaces import HARDWARE_ID, sensors_status
+from tdrive_control.nodes.diagnostics import Diagnostics, status
+from tdrive_control.nodes.ros_executor import node_main, steady_ns
+from tdrive_control.nodes.ros_parameters import ParameterBinding
+from tdrive_control.nodes.throttled_log import ThrottledLog
+
+WATCHDOG_PERIOD_RANGE = (0.005, 0.5)
+"""The stale-input watchdog checks every stale_timeout / 2 wall seconds, within these bounds."""
+
+
+def read_joints(msg: JointState, needs: Sequence[tuple[str, str]]) -> tuple[list[float], str | None]:
+    """The values of the (joint, field) pairs `needs` in `msg`, looked up by joint NAME.
+
+    Parameters
+    ----------
+    msg
+        A sensor sample.
+    needs
+        (joint name, field) pairs; field is position, velocity or effort.
+
+    Returns
+    -------
+    tuple
+        The values (NaN where one is missing) and None, or a one-line description of every problem:
+        a joint missing or named twice, a field array too short, a non-finite value.
+    """
+    index: dict[str, int] = {}
+    twice: set[str] = set()
+    for i, name in enumerate(msg.name):
+        if name in index:
+            twice.add(name)
+        else:
+            index[name] = i
+    values: list[float] = []
+    problems: list[str] = []
+    for joint, field in needs:
+        value, problem = _read_one(msg, index, twice, joint, field)
+        values.append(value)
+        if problem is not None and problem not in problems:
+            problems.append(problem)
+    return values, ('; '.join(problems) if problems else None)
+
+
+def _read_one(msg: JointState, index: dict[str, int], twice: set[str], joint: str, field: str
+              ) -> tuple[float, str | None]:
+    i = index.get(joint)
+    if i is None:
+        return math.nan, f"no joint '{joint}'"
+    if joint in twice:
+        return math.nan, f"joint '{joint}' named more than once"
+    array = getattr(msg, field)
+    if i >= len(array):
+        return math.nan, f"no {field} for joint '{joint}' ({len(array)} {field} values, {len(msg.name)} names)"
+    value = float(array[i])
+    return value, (None if math.isfinite(value) else f'{joint} {field} is {value!r}')
+
+
+def fmt(value: Any) -> str:
+    """A value for a KeyValue: floats with repr (they read back exactly), the rest with str."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    try:
+        return repr(float(value))  # numpy scalars
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def with_params(old, params, derived: Iterable[str]):
+    """A new pure object (detector or controller) built for `params` that carries on with `old`'s
+    state: every attribute of `old` except the ones its constructor derives from its parameters."""
+    derived = frozenset(derived)
+    fresh = type(old)(params)
+    for name, value in vars(old).items():
+        if name not in derived:
+            setattr(fresh, name, value)
+    return fresh
+
+
+class ControlNode(Node):
+    """What both control nodes share (see the module's doc)."""
+
+    def __init__(self, node_name: str, classes: Sequence[type], **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.throttled_log = ThrottledLog(self.get_logger())
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.parameters = ParameterBinding.for_classes(self, classes, self._on_parameters)
+        self.stale_timeout = 0.0
+        self.received = 0
+        self._last_arrival_ns: int | None = None
+        self._stale = False
+        self._stale_events = 0
+        self._watchdog = None
+        self._window_received = 0
+        self.diagnostics = Diagnostics(self, self._statuses, on_window=self._new_window)
+
+    # to be provided by the node
+    def _on_parameters(self, objects: dict, changed: set) -> None:
+        raise NotImplementedError
+
+    def _statuses(self) -> list[DiagnosticStatus]:
+        raise NotImplementedError
+
+    def _reset_window(self) -> None:
+        """Start a new reporting window (counts 'in the window' restart)."""
+
+    def _new_window(self) -> None:
+        self._window_received = 0
+        self._reset_window()
+
+    # sensor input
+    def _note_arrival(self) -> None:
+        self.received += 1
+        self._window_received += 1
+        self._last_arrival_ns = steady_ns()
+        if self._stale:
+            self._stale = False
+            self.get_logger().info('sensor samples are back')
+            self.diagnostics.publish_if_levels_changed()
+
+    def _start_watchdog(self) -> None:
+        if self._watchdog is not None:
+            self.destroy_timer(self._watchdog)
+        low, high = WATCHDOG_PERIOD_RANGE
+        period = min(max(self.stale_timeout / 2.0, low), high)
+        self._watchdog = self.create_timer(period, self._check_stale, clock=self._steady)
+
+    def _input_age(self) -> float:
+        """Wall seconds since the last sensor sample arrived (NaN before the first)."""
+        if self._last_arrival_ns is None:
+            return math.nan
+        return (steady_ns() - self._last_arrival_ns) * 1e-9
+
+    def _check_stale(self) -> None:
+        age = self._input_age()
+        stale = age > self.stale_timeout  # False before the first sample (NaN)
+        if stale and not self._stale:
+            self._stale = True
+            self._stale_events += 1
+            self.get_logger().error(f'no sensor sample for {age:.3f} s (stale_timeout {self.stale_timeout:g} s, '
+                                    f'wall clock)')
+            self.diagnostics.publish_if_levels_changed()
+
+    def _input_status(self, extra_values: list[tuple[str, str]], problem: tuple[int, str] | None
+                      ) -> DiagnosticStatus:
+        """The sensor-input status; `problem` (level, message) from the node, if any."""
+        rate = self._window_received / self.diagnostics.window_seconds()
+        age = self._input_age()
+        diagnostics = self.diagnostics
+        level, message = input_health(stale=self._stale, age=age, stale_timeout=self.stale_timeout, rate=rate,
+                                      problem=problem, incompatible_qos=diagnostics.incompatible_qos)
+        return status(level, sensors_status(self.get_name()), message, HARDWARE_ID, [
+            ('received', str(self.received)),
+            ('input_rate_hz', f'{rate:.1f}'),
+            ('input_age_s', f'{age:.6f}'),
+            ('stale', 'true' if self._stale else 'false'),
+            ('stale_events', str(self._stale_events)),
+            ('stale_timeout_s', f'{self.stale_timeout:g}'),
+            ('lost', str(diagnostics.lost)),
+            ('incompatible_qos', str(diagnostics.incompatible_qos)),
+            *extra_values,
+        ])
+
+
+def run_node(node_class: Callable[[], Node], parser: argparse.ArgumentParser, args: list[str] | None) -> int:
+    """The main() of a control node (`node_main`).
+
+    Parameters
+    ----------
+    node_class
+        Makes the node.
+    parser
+        The node's command line (its non-ROS arguments).
+    args
+        The command line; None for sys.argv.
+
+    Returns
+    -------
+    int
+        The exit status.
+    """
+    return node_main(parser, args, lambda stop: node_class())
