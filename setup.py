@@ -44,4 +44,6 @@ setup(
     description='Friction-regime detection and radial-preload control for a telescopic-mast internal drive.',
     license='Apache-2.0',
     entry_points={'console_scripts': CONSOLE_SCRIPTS},
+    # the benchmarks' own dependency (pinned in requirements.txt): `pip install .[bench]`
+    extras_require={'bench': ['scikit-learn==1.9.1']},
 )
