@@ -36,6 +36,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config/scenes', sorted(glob.glob('config/scenes/*.yaml'))),
+        ('share/' + PACKAGE + '/config/sweeps', sorted(glob.glob('config/sweeps/*.yaml'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
