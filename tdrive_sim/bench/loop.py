@@ -703,14 +703,14 @@ def profile(samples: int, work: Path) -> dict:
                     return False
                 if prof:
                     prof['stage_detector'].enable()
-                detector._on_sensors(plant._joint_msg)
+                detector._on_sensors(plant.messages.joint)
                 if prof:
                     prof['stage_detector'].disable()
                 c = pc()
                 if prof:
                     prof['preload_controller'].enable()
                 controller._on_regime(detector._regime_msg)
-                controller._on_sensors(plant._joint_msg)
+                controller._on_sensors(plant.messages.joint)
                 if prof:
                     prof['preload_controller'].disable()
                 d = pc()
