@@ -1,5 +1,6 @@
-"""The recorder: in process (message for message against what was published), its checkpoints and
-recovery without ROS, and the installed executable stopped by SIGINT, SIGTERM and SIGKILL.
+"""The recorder: in process (message for message against what was published), its parameters, and
+the installed executable stopped by SIGINT, SIGTERM and SIGKILL (the bag writer's checkpoints and
+recovery without ROS are in test_bag_writer.py).
 
 Each ROS test has its own `rclpy.Context` on its own domain (`ros_domain_id` in conftest.py); every
 wait is bounded (`WAIT_S`) and spins the executor instead of sleeping; every process is reaped.
@@ -13,7 +14,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -27,6 +27,7 @@ import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
@@ -39,7 +40,7 @@ from tdrive_sim.bag import read_bag
 from tdrive_sim.nodes import recorder
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_DEPTH
 from tdrive_control.nodes.ros_executor import make_executor
-from tdrive_sim.nodes.recorder import BagSink, RecorderNode, adapted_qos
+from tdrive_sim.nodes.recorder import RecorderNode, adapted_qos
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 
@@ -284,6 +285,27 @@ def test_a_late_recorder_gets_what_transient_local_writers_sent_before_it_matche
         assert_same(decoded, msg)
 
 
+def test_parameters_are_declared_read_only_with_their_types_and_ranges(ros_context, tmp_path):
+    """Through the declarations (`RecorderParams`): an integer is taken for seconds, topics is a string[]."""
+    rec = RecorderNode(context=ros_context, parameter_overrides=[
+        Parameter('bag', value=str(tmp_path / 'bag')), Parameter('flush_every', value=1),
+        Parameter('topics', value=['tdrive/sensors'])])
+    try:
+        assert rec.flush_every == 1.0 and isinstance(rec.get_parameter('flush_every').value, float)
+        assert rec.topic_types == {'tdrive/sensors': 'sensor_msgs/msg/JointState'}
+        descriptors = {d.name: d for d in rec.describe_parameters(['bag', 'topics', 'storage', 'flush_every',
+                                                                   'diagnostics_period'])}
+        assert all(d.read_only for d in descriptors.values())
+        assert descriptors['topics'].type == ParameterType.PARAMETER_STRING_ARRAY
+        assert descriptors['storage'].additional_constraints == 'one of mcap, sqlite3'
+        seconds = descriptors['diagnostics_period'].floating_point_range[0]
+        assert (seconds.from_value, seconds.to_value) == (1e-3, 3600.0)
+        assert not rec.set_parameters([Parameter('storage', value='sqlite3')])[0].successful
+    finally:
+        rec.close()
+        rec.destroy_node()
+
+
 def test_adapted_qos_follows_the_publishers():
     reliable_latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -296,60 +318,6 @@ def test_adapted_qos_follows_the_publishers():
 
 
 # --- checkpoints and recovery, without ROS ----------------------------------------------------------
-
-def _cdr(msg) -> bytes:
-    from rclpy.serialization import serialize_message
-    return serialize_message(msg)
-
-
-@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
-def test_checkpoints_leave_a_complete_bag_and_torn_files_are_recovered(tmp_path, storage):
-    bag = tmp_path / 'bag'
-    sink = BagSink(bag, storage)
-    sink.open()
-    conn = sink.add_connection('/tdrive/sensors', 'sensor_msgs/msg/JointState')
-    for round_ in range(3):
-        for k in range(round_ * 40, round_ * 40 + 40):
-            sink.write(conn, 1_000 + k, _cdr(sensors_msg(k)))
-        assert sink.checkpoint()
-        copy = tmp_path / f'copy{round_}'
-        shutil.copytree(bag, copy)  # what a SIGKILL right now would leave
-        with Reader(copy) as reader:
-            assert reader.message_count == 40 * (round_ + 1) == sink.checkpointed
-            assert [t for _, t, _ in reader.messages()] == [1_000 + k for k in range(40 * (round_ + 1))]
-    checkpoint_meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
-    for k in range(120, 150):  # written, never checkpointed: lost in a crash now
-        sink.write(conn, 1_000 + k, _cdr(sensors_msg(k)))
-    assert (sink.messages, sink.checkpointed) == (150, 120)
-    crashed = tmp_path / 'crashed'
-    if storage == 'mcap':
-        sink.writer.storage.real.bio.flush()
-    shutil.copytree(bag, crashed)
-    sink.close()
-    final_meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
-    # the checkpoint's metadata.yaml is rosbags' own, with the counts of its time
-    checkpoint_meta['rosbag2_bagfile_information']['message_count'] = 150
-    assert set(checkpoint_meta['rosbag2_bagfile_information']) == set(final_meta['rosbag2_bagfile_information'])
-    assert final_meta['rosbag2_bagfile_information']['topics_with_message_count'][0]['message_count'] == 150
-    with Reader(crashed) as reader:
-        assert reader.message_count == 120
-    with Reader(bag) as reader:
-        assert reader.message_count == 150
-
-    if storage == 'mcap':  # a write torn inside the last chunk: the complete chunks are recovered
-        torn = tmp_path / 'torn'
-        shutil.copytree(copy, torn)
-        mcap = torn / 'bag.mcap'
-        data = mcap.read_bytes()
-        mcap.write_bytes(data[:int(len(data) * 0.8)])  # footer and summary gone, the last chunk cut short
-        loaded = read_bag(torn)
-        assert loaded.recovered and 'recovered' in loaded.recovered
-        assert len(loaded.sensors) == 80  # the two complete chunks (one per checkpoint)
-        np.testing.assert_array_equal(loaded.sensors.preload, [30.0 + k for k in range(len(loaded.sensors))])
-        # no metadata.yaml at all (a killed `ros2 bag record`): the storage file alone is read
-        (copy / 'metadata.yaml').unlink()
-        assert len(read_bag(copy).sensors) == 120
-
 
 # --- the executable --------------------------------------------------------------------------------
 

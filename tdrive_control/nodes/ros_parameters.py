@@ -14,9 +14,11 @@ from tdrive_control.parameters import Declaration, ParameterError, build, declar
 
 ROS_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
              bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING,
-             tuple: ParameterType.PARAMETER_DOUBLE_ARRAY}
+             tuple: ParameterType.PARAMETER_DOUBLE_ARRAY, list: ParameterType.PARAMETER_STRING_ARRAY}
 PARAMETER_TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
-                   str: Parameter.Type.STRING, tuple: Parameter.Type.DOUBLE_ARRAY}
+                   str: Parameter.Type.STRING, tuple: Parameter.Type.DOUBLE_ARRAY, list: Parameter.Type.STRING_ARRAY}
+"""By a declaration's `kind`: tuple is a list of numbers, list a list of names."""
+ARRAY_KINDS = (tuple, list)
 
 
 def describe(decl: Declaration) -> str:
@@ -34,7 +36,7 @@ def final_descriptor(name: str, decl: Declaration, read_only: bool = False) -> P
                                                               step=0.0)]
     elif decl.kind is int:
         descriptor.integer_range = [IntegerRange(from_value=int(decl.low), to_value=int(decl.high), step=1)]
-    if decl.kind in (tuple, str) and (decl.choices or decl.kind is tuple):
+    if decl.kind in ARRAY_KINDS or (decl.kind is str and decl.choices):
         descriptor.additional_constraints = decl.describe_range()
     return descriptor
 
@@ -44,6 +46,8 @@ def typed_parameter(name: str, decl: Declaration, value: Any) -> Parameter:
     typed explicitly (rclpy would type an empty list as byte[])."""
     if decl.kind is tuple:
         value = [float(v) for v in value]
+    elif decl.kind is list:
+        value = [str(v) for v in value]
     return Parameter(name, PARAMETER_TYPES[decl.kind], value)
 
 
@@ -51,7 +55,7 @@ def parameter_value(parameter: Parameter, decl: Declaration) -> Any:
     """The Python value of a parameter, None when it has none; for a list parameter, no value is
     the empty list (rcl reads ``thrust_times: []`` in a params file as a parameter without a value)."""
     if parameter.type_ == Parameter.Type.NOT_SET:
-        return () if decl.kind is tuple else None
+        return () if decl.kind in ARRAY_KINDS else None
     return parameter.value
 
 
@@ -60,8 +64,8 @@ class ParameterBinding:
 
     `values` holds the flat values, `objects` what `build(values)` makes of them (the parameter
     dataclasses; `build` raises ParameterError naming the parameter, cross-field rules included).
-    After an accepted set at run time, `on_change(objects, changed_names)` is called with the new
-    objects (post-set callback). Names in `read_only` cannot be set once declared. Raises
+    After an accepted set at run time, `on_change(objects, changed_names)`, if given, is called with
+    the new objects (post-set callback). Names in `read_only` cannot be set once declared. Raises
     ParameterError at construction when the start-up values are not valid.
 
     How: the on-set callback is registered before declaring (declare_parameter applies an override
@@ -73,7 +77,7 @@ class ParameterBinding:
     """
 
     def __init__(self, node: Node, decls: dict[str, Declaration], build: Callable[[dict[str, Any]], Any],
-                 on_change: Callable[[Any, set], None], read_only: Collection[str] = ()):
+                 on_change: Callable[[Any, set], None] | None = None, read_only: Collection[str] = ()):
         self._node = node
         self._on_change = on_change
         self.decls = dict(decls)
@@ -112,7 +116,7 @@ class ParameterBinding:
 
     def _declare(self) -> dict[str, Any]:
         for name, decl in self.decls.items():
-            default = list(decl.default) if decl.kind is tuple else decl.default
+            default = list(decl.default) if decl.kind in ARRAY_KINDS else decl.default
             # Dynamically typed while declaring, so an integer override for a double reaches our
             # check instead of rclpy's type error; no range yet, so our check words any rejection.
             descriptor = ParameterDescriptor(name=name, dynamic_typing=True, description=describe(decl))
@@ -177,7 +181,9 @@ class ParameterBinding:
         if not changed:
             return
         for name in changed:
-            self.values[name] = self.decls[name].validate(parameter_value(self._node.get_parameter(name), self.decls[name]))
+            decl = self.decls[name]
+            self.values[name] = decl.validate(parameter_value(self._node.get_parameter(name), decl))
         self.objects = self.build(self.values)
         self._node.get_logger().info('set ' + ', '.join(f'{n} = {self.values[n]!r}' for n in sorted(changed)))
-        self._on_change(self.objects, changed)
+        if self._on_change is not None:
+            self._on_change(self.objects, changed)

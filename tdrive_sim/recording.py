@@ -1,0 +1,237 @@
+"""What the recorder records and how it accounts for it, without rclpy.
+
+`RecorderParams` are the recorder node's parameters (``param()`` fields; `recorder_declarations`
+gives them to `ParameterBinding`, with the start-up bag name as the default and ``topics`` as a
+string list). `parse_topics` reads the ``topics`` entries and `message_class` imports their types;
+`rosbags_qos` turns a publisher's QoS into the bag's; `TopicState` keeps one topic's counts,
+bytes and header-stamp gaps; `loss` and `lost_total` sum them up, `recorder_health` is the level of
+the recorder's status, and `format_summary` is the ``recording summary`` printed at exit.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import re
+import struct
+from dataclasses import dataclass, field
+from typing import Any
+
+from tdrive_control.health import ERROR, OK, WARN
+from tdrive_control.interfaces import SENSORS_TOPIC, TOPIC_TYPES
+from tdrive_control.nodes.stamps import NS_PER_S, time_from_ns
+from tdrive_control.parameters import Declaration, ParameterError, declarations, param
+from tdrive_sim.bag import StampGaps
+from tdrive_sim.bag_writer import STORAGES, RecorderError
+
+DEFAULT_TOPICS = dict(TOPIC_TYPES)
+"""What the recorder records by default: every topic of the stack, with its type."""
+STAMP_TOPICS = (SENSORS_TOPIC,)
+"""Topics whose header stamps are checked for gaps (constant-rate samples)."""
+
+
+@dataclass(frozen=True)
+class RecorderParams:
+    """The recorder node's parameters (all read-only: they are read once at start-up)."""
+
+    bag: str = param('', doc='output bag directory (must not exist)')
+    topics: tuple = param(tuple(DEFAULT_TOPICS), doc='topics to record: known names, or NAME=pkg/msg/Type')
+    storage: str = param('mcap', doc='mcap or sqlite3', choices=STORAGES)
+    flush_every: float = param(0.5, 's', 1e-3, 3600.0, 'seconds between checkpoints (bounds what a SIGKILL loses)')
+    diagnostics_period: float = param(1.0, 's', 1e-3, 3600.0, 'seconds between /diagnostics reports')
+
+    def check(self) -> None:
+        if not self.bag.strip():
+            raise ParameterError('bag: must be a directory path')
+
+
+@dataclass(frozen=True)
+class NamesDeclaration(Declaration):
+    """The declaration of a list of names: a ROS string[] (its `kind` is list)."""
+
+    @property
+    def kind(self) -> type:
+        return list
+
+    def describe_range(self) -> str:
+        return 'a list of names'
+
+    def validate(self, value: Any) -> tuple[str, ...]:
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__') \
+                or not all(isinstance(item, str) for item in value):
+            raise ParameterError(f'{self.name}: must be {self.describe_range()}, got {value!r}')
+        return tuple(value)
+
+
+def recorder_declarations(default_bag: str) -> dict[str, Declaration]:
+    """The declarations of `RecorderParams`, with `default_bag` as the bag's default.
+
+    Parameters
+    ----------
+    default_bag
+        The bag directory when none is given (``ros2 bag record`` names it by the start time).
+
+    Returns
+    -------
+    dict
+        Parameter name -> declaration; ``topics`` a `NamesDeclaration`.
+    """
+    decls = declarations(RecorderParams)
+    decls['bag'] = dataclasses.replace(decls['bag'], default=default_bag)
+    topics = decls['topics']
+    decls['topics'] = NamesDeclaration(**{f.name: getattr(topics, f.name) for f in dataclasses.fields(topics)})
+    return decls
+
+
+def build_recorder_params(values: dict[str, Any]) -> RecorderParams:
+    """`RecorderParams` from values its declarations validated; ParameterError from its `check`."""
+    params = RecorderParams(**values)
+    params.check()
+    return params
+
+
+def parse_topics(entries) -> dict[str, str]:
+    """topic -> type from the `topics` parameter (known names, or NAME=pkg/msg/Type).
+
+    Parameters
+    ----------
+    entries
+        The parameter's strings.
+
+    Returns
+    -------
+    dict
+        Topic name (as given) -> message type; RecorderError for an unknown or empty name.
+    """
+    topics: dict[str, str] = {}
+    for entry in entries:
+        name, sep, msgtype = str(entry).strip().partition('=')
+        name = name.strip()
+        if not name:
+            raise RecorderError(f'topics: empty topic name in {entry!r}')
+        if not sep:
+            msgtype = DEFAULT_TOPICS.get(name) or DEFAULT_TOPICS.get(name.lstrip('/'))
+            if msgtype is None:
+                raise RecorderError(f"topics: unknown topic {name!r}; give its type as {name}=pkg/msg/Type "
+                                    f"(known: {', '.join(DEFAULT_TOPICS)})")
+        topics[name] = msgtype.strip()
+    if not topics:
+        raise RecorderError('topics: must name at least one topic')
+    return topics
+
+
+def message_class(msgtype: str):
+    """The message class of 'pkg/msg/Type' from its Python package (RecorderError if it is not one,
+    or not installed)."""
+    match = re.fullmatch(r'([A-Za-z_]\w*)/msg/([A-Za-z_]\w*)', msgtype)
+    if not match:
+        raise RecorderError(f"topics: {msgtype!r} is not a message type (pkg/msg/Type)")
+    try:
+        return getattr(importlib.import_module(f'{match[1]}.msg'), match[2])
+    except (ImportError, AttributeError):
+        raise RecorderError(f'topics: message type {msgtype} is not installed') from None
+
+
+def rosbags_qos(profile):
+    """A QoS profile as rclpy reports it -> rosbags Qos (the enums have the same values in both)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    def duration(value) -> QosTime:
+        stamp = time_from_ns(int(value.nanoseconds))
+        return QosTime(stamp.sec, stamp.nanosec)
+
+    def enum(cls, policy):
+        try:
+            return cls(int(policy))
+        except ValueError:
+            return cls.UNKNOWN
+
+    return Qos(history=enum(QosHistory, profile.history), depth=int(profile.depth),
+               reliability=enum(QosReliability, profile.reliability),
+               durability=enum(QosDurability, profile.durability),
+               deadline=duration(profile.deadline), lifespan=duration(profile.lifespan),
+               liveliness=enum(QosLiveliness, profile.liveliness),
+               liveliness_lease_duration=duration(profile.liveliness_lease_duration),
+               avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+
+
+_STAMP_LE, _STAMP_BE = struct.Struct('<iI'), struct.Struct('>iI')
+
+
+def header_stamp_ns(cdr: bytes) -> int:
+    """The header stamp (first field) of a serialized stamped message, in ns."""
+    unpack = _STAMP_LE.unpack_from if cdr[1] & 1 else _STAMP_BE.unpack_from
+    sec, nanosec = unpack(cdr, 4)
+    return sec * NS_PER_S + nanosec
+
+
+@dataclass
+class TopicState:
+    """One recorded topic: its names, type, bag connection and counts."""
+
+    name: str            # as given
+    resolved: str        # fully qualified, as written in the bag
+    msgtype: str
+    connection: object = None
+    received: int = 0
+    bytes: int = 0
+    published: int | None = None
+    track_stamps: bool = False
+    stamp_gaps: StampGaps = field(default_factory=StampGaps)
+    hash_mismatch: str | None = None
+
+    def gaps(self) -> dict | None:
+        return self.stamp_gaps.summary() if self.track_stamps else None
+
+    def lost(self) -> int | None:
+        return None if self.published is None else max(self.published - self.received, 0)
+
+
+def loss(topics) -> dict:
+    """Per topic (resolved name): received, bytes, and where known published, lost and the stamp gaps."""
+    out = {}
+    for state in topics:
+        entry = {'received': state.received, 'bytes': state.bytes}
+        if state.published is not None:
+            entry['published'] = state.published
+            entry['lost'] = state.lost()
+        gaps = state.gaps()
+        if gaps is not None:
+            entry.update({'stamp_' + k: v for k, v in gaps.items()})
+        out[state.resolved] = entry
+    return out
+
+
+def lost_total(loss: dict) -> int:
+    """Messages known lost: publisher-reported minus received, plus samples missing from the stamps."""
+    return sum((entry.get('lost') or 0) + (entry.get('stamp_missing') or 0) for entry in loss.values())
+
+
+def recorder_health(messages: int, lost: int, incompatible_qos: int, write_error: str | None) -> tuple[int, str]:
+    """(level, message) of the recorder's status: WARN when anything is lost, ERROR when not recording."""
+    if write_error:
+        return ERROR, f'not recording: {write_error}'
+    message = f'recording: {messages} messages, {lost} lost'
+    if incompatible_qos:
+        message += f'; incompatible QoS with {incompatible_qos} publisher(s)'
+    return (WARN if lost or incompatible_qos else OK), message
+
+
+def format_summary(bag: str, storage: str, wall_s: float, loss: dict, error: str | None = None,
+                   incompatible_qos: int = 0) -> str:
+    """The ``recording summary``: the bag, its size, and each topic's counts and gaps."""
+    total = sum(entry['received'] for entry in loss.values())
+    size = sum(entry['bytes'] for entry in loss.values())
+    lines = [f'recording summary: {bag} ({storage}), {wall_s:.1f} s, {total} messages, {size / 1e6:.2f} MB']
+    for topic, entry in loss.items():
+        text = f"  {topic:22} {entry['received']:8d} received"
+        if 'published' in entry:
+            text += f", {entry['published']} published, {entry['lost']} lost"
+        if entry.get('stamp_period_s'):
+            text += (f", stamp gaps {entry['stamp_gaps']} ({entry['stamp_missing']} samples missing, "
+                     f"{entry['stamp_out_of_order']} out of order)")
+        lines.append(text)
+    if incompatible_qos:
+        lines.append(f'  incompatible QoS with {incompatible_qos} publisher(s): their messages were not recorded')
+    if error:
+        lines.append(f'  recording stopped by an error: {error}')
+    return '\n'.join(lines)
