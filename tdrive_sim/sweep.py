@@ -145,15 +145,19 @@ def parse_sweep(document: Any, *, name: str = 'sweep', base_dir: Path | None = N
     if isinstance(replicates, bool) or not isinstance(replicates, int) or not 1 <= replicates <= 10000:
         raise ParameterError(f'replicates: must be an integer in [1, 10000], got {replicates!r}')
     _check_disjoint(fixed, grid, ranges, replicates)
-    base = _checked_scene(scene, 'fixed', fixed, {})
-    for name_, values in grid.items():
-        for value in values:
-            _checked_scene(scene, 'grid', fixed, {name_: value})
-    for name_, bounds in ranges.items():
-        for end in bounds:
-            _checked_scene(scene, 'random.ranges', fixed, {name_: end})
+    seed_base = _check_against_scene(scene, fixed, grid, ranges)
     integer = frozenset(name_ for name_ in ranges if _is_integer(name_))
-    return SweepSpec(name, scene, fixed, grid, ranges, draws, seed, replicates, base.sensors.seed, integer)
+    return SweepSpec(name, scene, fixed, grid, ranges, draws, seed, replicates, seed_base, integer)
+
+
+def _check_against_scene(scene: str, fixed: dict, grid: dict, ranges: dict) -> int:
+    """Load the scene with the fixed overrides and each grid value and range end in turn; its sensor seed."""
+    base = _checked_scene(scene, 'fixed', fixed, {})
+    for field, part in (('grid', grid), ('random.ranges', ranges)):
+        for name, values in part.items():
+            for value in values:
+                _checked_scene(scene, field, fixed, {name: value})
+    return base.sensors.seed
 
 
 def _scene_name(scene: Any, base_dir: Path | None) -> str:

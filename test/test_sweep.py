@@ -371,3 +371,21 @@ def test_the_report_plots_each_swept_parameter_with_the_deploy_rate_of_its_finis
         [('50', 2, 1.0, 0.0), ('60', 2, 0.5, 2.0)]
     assert (out / 'load.png').stat().st_size > 10_000
     assert '| 60 | 2 | 50% | 2.00 |' in (out / 'report.md').read_text()
+
+
+# ---- the throughput benchmark ---------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_the_sweep_bench_runs_the_same_cases_serially_and_on_2_workers_and_reports_the_ratio(tmp_path):
+    from tdrive_sim.bench import BENCHES
+
+    assert BENCHES['sweep'][0] == 'tdrive_sim.bench.sweep'
+    argv = ['bench', 'sweep', '--cases', '2', '--duration', '0.5', '--rate', '250', '--out', str(tmp_path)]
+    assert cli.main(argv) == 0
+    summary = json.loads((tmp_path / 'sweep.json').read_text())
+    serial, parallel = summary['serial'], summary['parallel']
+    assert (serial['cases'], parallel['cases'], serial['processes'], parallel['processes']) == (2, 2, 1, 2)
+    assert summary['ratio'] == pytest.approx(parallel['cases_per_min'] / serial['cases_per_min'], abs=1e-3)
+    assert serial['cases_per_min'] == pytest.approx(60 * 2 / serial['wall_s'], rel=1e-2)
+    assert summary['disagreements'] == [] and summary['sim_time_s'] == pytest.approx(0.5, abs=0.01)
+    assert f"| {summary['ratio']:.2f}x |" in (tmp_path / 'sweep.md').read_text()

@@ -10,6 +10,7 @@ BENCHES = {
     'integrators': ('tdrive_sim.bench.integrators', "plant integrators: error against run time, ROS2 and solve_ivp's"),
     'loop': ('tdrive_sim.bench.loop', 'the ROS loop as processes: rate held, latency, drops, CPU per node; lockstep'),
     'soak': ('tdrive_sim.bench.soak', 'the stack at 1 kHz with the recorder for minutes: no drops, no memory growth'),
+    'sweep': ('tdrive_sim.bench.sweep', 'sweep engine: cases per minute, serial against a 2-worker LocalCluster'),
 }
 ON_DEMAND = ('soak',)
 """Benchmarks `tdrive bench all` leaves out: run them by name when wanted (the soak takes minutes)."""
