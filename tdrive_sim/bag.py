@@ -36,14 +36,18 @@ from pathlib import Path
 
 import numpy as np
 
+from tdrive_control.interfaces import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, JOINT_NAMES, PLANT_COMMAND_STATUS,
+                                       REGIME_TOPIC, SAMPLES_PUBLISHED_KEY, SENSORS_TOPIC, THRUST_TOPIC,
+                                       TRUTH_FLOAT_KEYS, TRUTH_TOPIC)
 from tdrive_control.model.regimes import REGIMES
+from tdrive_control.nodes.stamps import stamp_seconds
 
-SENSORS = 'tdrive/sensors'
-REGIME = 'tdrive/regime'
-THRUST = 'tdrive/thrust_cmd'
-TRUTH = 'tdrive/sim/truth'
-CLOCK = 'clock'
-DIAGNOSTICS = 'diagnostics'
+SENSORS = SENSORS_TOPIC
+REGIME = REGIME_TOPIC
+THRUST = THRUST_TOPIC
+TRUTH = TRUTH_TOPIC
+CLOCK = CLOCK_TOPIC.lstrip('/')
+DIAGNOSTICS = DIAGNOSTICS_TOPIC.lstrip('/')
 
 TOPIC_TYPES = {
     SENSORS: 'sensor_msgs/msg/JointState',
@@ -53,8 +57,8 @@ TOPIC_TYPES = {
     CLOCK: 'rosgraph_msgs/msg/Clock',
     DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
 }
-JOINTS = ('axial', 'wheel', 'arm', 'embedment', 'preload')
-TRUTH_FLOAT_FIELDS = ('position', 'velocity', 'preload', 'normal_force', 'traction', 'mu', 'thrust', 'embedment')
+JOINTS = JOINT_NAMES
+TRUTH_FLOAT_FIELDS = TRUTH_FLOAT_KEYS
 GAP_FACTOR = 1.5
 """An interval between stamps longer than this many sampling periods is a gap."""
 REGIME_INDEX = {regime.value: regime.index for regime in REGIMES}
@@ -469,14 +473,10 @@ def _read(reader, path: Path, storage: str, wanted: set[str], note: str | None) 
             rows[key].sort(key=lambda row: row[0])
             setattr(bag, {SENSORS: 'sensors', REGIME: 'regime', THRUST: 'thrust', TRUTH: 'truth',
                           CLOCK: 'clock'}[key], builder(rows[key]))
-    bag.diagnostics = [DiagnosticRecord(t_ns, _stamp(msg.header.stamp), status.name, _level(status.level),
+    bag.diagnostics = [DiagnosticRecord(t_ns, stamp_seconds(msg.header.stamp), status.name, _level(status.level),
                                         status.message, {kv.key: kv.value for kv in status.values})
                        for t_ns, msg in sorted(rows[DIAGNOSTICS], key=lambda row: row[0]) for status in msg.status]
     return bag
-
-
-def _stamp(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def _level(level) -> int:
@@ -488,7 +488,7 @@ def _log(rows) -> np.ndarray:
 
 
 def _stamps(rows) -> np.ndarray:
-    return np.fromiter((_stamp(m.header.stamp) for _, m in rows), dtype=np.float64, count=len(rows))
+    return np.fromiter((stamp_seconds(m.header.stamp) for _, m in rows), dtype=np.float64, count=len(rows))
 
 
 def _sensors(rows) -> Sensors:
@@ -563,7 +563,7 @@ def _truth(rows) -> Truth:
 
 
 def _clock(rows) -> Clock:
-    return Clock(_log(rows), np.fromiter((_stamp(m.clock) for _, m in rows), dtype=np.float64, count=len(rows)))
+    return Clock(_log(rows), np.fromiter((stamp_seconds(m.clock) for _, m in rows), dtype=np.float64, count=len(rows)))
 
 
 def sample_gaps(stamps_ns) -> dict:
@@ -622,7 +622,7 @@ class StampGaps:
 
 
 PUBLISHED_PREFIX = 'published:'
-PUBLISHED_ALIASES = {('plant: thrust command', 'samples_published'): SENSORS}
+PUBLISHED_ALIASES = {(PLANT_COMMAND_STATUS, SAMPLES_PUBLISHED_KEY): SENSORS}
 """Counts of published messages that nodes report under other names: the plant's sensor samples."""
 
 

@@ -43,12 +43,12 @@ from pathlib import Path
 
 import numpy as np
 
+from tdrive_control.interfaces import PLANT_COMMAND_STATUS, PLANT_SIMULATION_STATUS, SENSORS_TOPIC
 from tdrive_control.model.reference import TABLE1
 from tdrive_control.model.regimes import REGIMES
 from tdrive_sim.bag import Bag, match_stamps, published_counts, read_bag, sample_gaps
 from tdrive_sim.summary import RunRecord, confusion, summarize
 
-PLANT_SIMULATION_STATUS = 'plant: simulation'
 SAME_CLOCK_S = 1.0
 """Log times within this of the sensor stamps (median) are taken as the same clock."""
 REGIME_COLORS = {
@@ -162,7 +162,7 @@ def latency(bag: Bag) -> tuple[dict | None, np.ndarray]:
 def plant_latency(bag: Bag) -> dict | None:
     """The loop latency the plant measured itself (sample published -> its command received, steady
     clock), from its last 'plant: thrust command' status in the bag, if it reports one."""
-    record = bag.last_diagnostics('plant: thrust command')
+    record = bag.last_diagnostics(PLANT_COMMAND_STATUS)
     if record is None or 'latency_p50_ms' not in record.values:
         return None
     try:
@@ -203,8 +203,8 @@ def dropped(bag: Bag) -> dict:
     if lost:
         out['publisher_reported_lost'] = lost
     # the publisher's count of sensor samples covers the gaps in their stamps: count them once
-    sensors = lost.get('tdrive/sensors', out.get('sensors_missing', 0))
-    out['total'] = int(sensors + sum(n for topic, n in lost.items() if topic != 'tdrive/sensors'))
+    sensors = lost.get(SENSORS_TOPIC, out.get('sensors_missing', 0))
+    out['total'] = int(sensors + sum(n for topic, n in lost.items() if topic != SENSORS_TOPIC))
     return out
 
 

@@ -67,6 +67,9 @@ import threading
 import time
 from pathlib import Path
 
+from tdrive_control.interfaces import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, JOINT_NAMES, REGIME_STATUS, REGIME_TOPIC,
+                                       SENSORS_TOPIC, THRUST_TOPIC, TRUTH_KEYS, TRUTH_STATUS, TRUTH_TOPIC,
+                                       command_status, sensors_status)
 from tdrive_sim.bench.common import (check_out_dir, machine_info, machine_section, output_options, progress,
                                      write_report)
 from tdrive_sim.cli import UsageError
@@ -104,10 +107,10 @@ ANCHOR_LOCKSTEP_TIMEOUT_S = 0.1
 """Lockstep ping: the next ping goes without the answer after this wall time (the plant's command_timeout)."""
 MAX_CATCH_UP_S = 0.05
 MIN_TIMER_PERIOD = 5e-4
-RECORDED = {'tdrive/sensors': 'plant', 'tdrive/sim/truth': 'plant', '/clock': 'plant /clock',
-            'tdrive/regime': 'stage_detector', 'tdrive/thrust_cmd': 'preload_controller'}
+RECORDED = {SENSORS_TOPIC: 'plant', TRUTH_TOPIC: 'plant', CLOCK_TOPIC: 'plant /clock',
+            REGIME_TOPIC: 'stage_detector', THRUST_TOPIC: 'preload_controller'}
 """Recorded topic -> the node whose count of published messages it is checked against."""
-BAG_TOPICS = ('tdrive/sensors', 'tdrive/regime', 'tdrive/thrust_cmd', '/diagnostics')
+BAG_TOPICS = (SENSORS_TOPIC, REGIME_TOPIC, THRUST_TOPIC, DIAGNOSTICS_TOPIC)
 CLK_TCK = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
 
 
@@ -245,7 +248,6 @@ def anchor_main(argv: list[str]) -> int:
     from sensor_msgs.msg import JointState
 
     from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
-    from tdrive_control.interfaces import JOINT_NAMES
     from tdrive_control.nodes.qos import STREAM_QOS
     from tdrive_control.nodes.stamps import stamp_ns, time_from_ns
 
@@ -542,29 +544,29 @@ def _measure(run_dir: Path, bag_path: Path, metrics_path: Path, sampler: ProcSam
     except (OSError, ValueError) as error:
         out['bag_error'] = str(error)
         return out
-    counts = {name.lstrip('/') if name != '/clock' else name: n for name, n in bag.counts.items()}
+    counts = {name.lstrip('/') if name != CLOCK_TOPIC else name: n for name, n in bag.counts.items()}
     out['bag_counts'] = counts
-    det = bag.last_diagnostics('stage_detector: sensors')
-    ctl_in = bag.last_diagnostics('preload_controller: sensors')
-    ctl_out = bag.last_diagnostics('preload_controller: thrust command')
+    det = bag.last_diagnostics(sensors_status('stage_detector'))
+    ctl_in = bag.last_diagnostics(sensors_status('preload_controller'))
+    ctl_out = bag.last_diagnostics(command_status('preload_controller'))
     classified = _int(det.values, 'classified') if det else None
     det_received = _int(det.values, 'received') if det else None
     ctl_received = _int(ctl_in.values, 'received') if ctl_in else None
     commands = _int(ctl_out.values, 'commands') if ctl_out else None
     published_by = {'plant': published,
-                    'stage_detector': classified if classified is not None else counts.get('tdrive/regime'),
-                    'preload_controller': commands if commands is not None else counts.get('tdrive/thrust_cmd')}
+                    'stage_detector': classified if classified is not None else counts.get(REGIME_TOPIC),
+                    'preload_controller': commands if commands is not None else counts.get(THRUST_TOPIC)}
     out['published'] = published_by
     out['published_source'] = {'plant': 'metrics', 'stage_detector': 'diagnostics' if classified is not None else 'bag',
                                'preload_controller': 'diagnostics' if commands is not None else 'bag'}
     out['rates_hz'] = {name: (n / wall if n is not None and wall > 0 else math.nan)
                        for name, n in published_by.items()}
     out['recorded_rates_hz'] = {topic: counts.get(topic, 0) / wall if wall > 0 else math.nan
-                                for topic in ('tdrive/sensors', 'tdrive/regime', 'tdrive/thrust_cmd')}
+                                for topic in (SENSORS_TOPIC, REGIME_TOPIC, THRUST_TOPIC)}
     first_sample = float(bag.sensors.stamp.min()) if bag.sensors is not None and len(bag.sensors) else None
-    first = {'tdrive/sensors': first_sample,
-             'tdrive/regime': float(bag.regime.stamp.min()) if bag.regime is not None and len(bag.regime) else None,
-             'tdrive/thrust_cmd': float(bag.thrust.stamp.min()) if bag.thrust is not None and len(bag.thrust) else None}
+    first = {SENSORS_TOPIC: first_sample,
+             REGIME_TOPIC: float(bag.regime.stamp.min()) if bag.regime is not None and len(bag.regime) else None,
+             THRUST_TOPIC: float(bag.thrust.stamp.min()) if bag.thrust is not None and len(bag.thrust) else None}
     expected = {**published_by, 'plant /clock': int(loop['clocks_published'])}
     recorder_lost = {topic: max((expected[node] or 0) - counts.get(topic, 0), 0) for topic, node in RECORDED.items()}
     transport = {
@@ -605,7 +607,7 @@ def _sensor_digest(bag) -> str:
     sensors = bag.sensors
     order = np.argsort(sensors.stamp, kind='stable')
     digest = hashlib.sha256(np.ascontiguousarray(sensors.stamp[order]).tobytes())
-    for joint in ('axial', 'wheel', 'arm', 'embedment', 'preload'):
+    for joint in JOINT_NAMES:
         for quantity in ('position', 'velocity', 'effort'):
             with contextlib.suppress(Exception):
                 digest.update(np.ascontiguousarray(sensors._get(joint, quantity)[order]).tobytes())
@@ -821,18 +823,15 @@ def profile_serialization(repeats: int = 2000) -> dict:
     """µs per message to serialize (publish) and deserialize (take) each message of one sample."""
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from tdrive_control.interfaces import JOINT_NAMES
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import WrenchStamped
     from rosgraph_msgs.msg import Clock as ClockMsg
     from sensor_msgs.msg import JointState
 
     joint = JointState(name=list(JOINT_NAMES), position=[0.1] * 5, velocity=[0.2] * 5, effort=[0.3] * 5)
-    truth = DiagnosticArray(status=[DiagnosticStatus(name='tdrive/sim/truth', message='steady_rolling', values=[
-        KeyValue(key=k, value=repr(0.123456789012345)) for k in
-        ('stage', 'position', 'velocity', 'preload', 'normal_force', 'traction', 'mu', 'thrust', 'embedment',
-         'torque_saturated')])])
-    regime = DiagnosticArray(status=[DiagnosticStatus(name='tdrive/regime', message='steady_rolling', values=[
+    truth = DiagnosticArray(status=[DiagnosticStatus(name=TRUTH_STATUS, message='steady_rolling', values=[
+        KeyValue(key=k, value=repr(0.123456789012345)) for k in TRUTH_KEYS])])
+    regime = DiagnosticArray(status=[DiagnosticStatus(name=REGIME_STATUS, message='steady_rolling', values=[
         KeyValue(key=k, value=repr(0.123456789012345)) for k in
         ('stage', 'confidence', 'preload', 'rolling_speed', 'creep_used', 'embedment', 'flat_depth', 'residual',
          'ratio')])])
@@ -1014,9 +1013,9 @@ def markdown(summary: dict) -> str:
         pair = r.get('controller_regime_pairing') or {}
         label = r['label'] if r.get('lockstep') else f"{r['rate_hz']:g} Hz"
         lines.append(
-            f"| {label} | {rec['tdrive/sensors']} / {rec['tdrive/sim/truth']} / {rec['/clock']} | "
-            f"{rec['tdrive/regime']} | {rec['tdrive/thrust_cmd']} | {_f(late['tdrive/regime'], '.3f')} / "
-            f"{_f(late['tdrive/thrust_cmd'], '.3f')} | {'yes' if d.get('last_sample_missing_in_bag') else 'no'} | "
+            f"| {label} | {rec[SENSORS_TOPIC]} / {rec[TRUTH_TOPIC]} / {rec[CLOCK_TOPIC]} | "
+            f"{rec[REGIME_TOPIC]} | {rec[THRUST_TOPIC]} | {_f(late[REGIME_TOPIC], '.3f')} / "
+            f"{_f(late[THRUST_TOPIC], '.3f')} | {'yes' if d.get('last_sample_missing_in_bag') else 'no'} | "
             f"{_f(tr['samples_not_received_by_detector'], 'd')} / "
             f"{_f(tr['samples_not_received_by_controller'], 'd')} | {_f(tr['commands_not_received_by_plant'], 'd')} | "
             f"{d['samples_unanswered']} of {r['plant_metrics']['samples_published']} | {d['total']} | "
@@ -1214,7 +1213,7 @@ def findings(summary: dict) -> list[str]:
         timeouts = [(r.get('plant_metrics') or {}).get('lockstep_timeouts') for r in ls['runs']]
         if any(t for t in timeouts):
             causes.append(f'the plant stepped on without the answer (lockstep timeouts per run: {timeouts})')
-        late = [((r.get('dropped') or {}).get('recorder_late_start_s') or {}).get('tdrive/thrust_cmd')
+        late = [((r.get('dropped') or {}).get('recorder_late_start_s') or {}).get(THRUST_TOPIC)
                 for r in ls['runs']]
         if any(x for x in late if x):
             causes.append(f'the bag misses the first thrust commands of a run (late start s: {late})')
