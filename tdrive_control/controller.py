@@ -41,10 +41,12 @@ equilibrium is reported and the last thrust held - never a NaN command.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from enum import Enum
 
 from scipy.optimize import brentq
 
+from tdrive_control.estimator import DeviceEstimator, Estimate, EstimatorSettings
 from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.equilibrium import InfeasibleEquilibrium, required_thrust
 from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel, friction_coefficient_at_preload
@@ -62,8 +64,8 @@ class ControllerParams:
     load: float = param(60.0, 'N', 0.0, 1e5, 'axial load on the device')
     load_share: float = param(1.0 / 6.0, '1', 0.0, 1.0, "this wheel's share of the load")
     stage_load_ratio: float = param(0.8, '1', 0.0, 1.0, 'load of each next stage over the previous one')
-    moving_mass: float = param(0.5, 'kg', 0.0, 1e3, 'axially moving mass carried by this wheel')
-    arm_mass: float = param(0.1, 'kg', 0.0, 10.0, 'arm and wheel mass (F_gz of eq. 48)')
+    carriage_mass: float = param(0.5, 'kg', 0.0, 1e3, 'axially moving mass carried by this wheel')
+    hub_mass: float = param(0.1, 'kg', 0.0, 10.0, 'wheel, hub and arm mass (F_gz of eq. 48)')
     gravity: float = param(9.81, 'm/s^2', -100.0, 100.0, 'gravity along -x; 0 in orbit')
     arm_length: float = param(0.145, 'm', 0.02, 1.0, 'drive arm length')
     arm_angle_nominal: float = param(30 * DEG, 'rad', 0.0, 80 * DEG, 'arm angle at hub height 0')
@@ -73,7 +75,9 @@ class ControllerParams:
     return_preload: float = param(1.0, 'N', 0.0, 100.0, 'return spring force, rod retracted')
     motor_torque_max: float = param(1.0, 'N m', 0.0, 100.0, 'drive torque limit at the wheel')
     thrust_max: float = param(120.0, 'N', 0.0, 1e5, 'largest thrust of the preload motor')
+    thrust_time_constant: float = param(0.02, 's', 1e-5, 10.0, 'first-order lag of the thrust (the traction observer)')
     relaxation_time: float = param(0.05, 's', 1e-7, 10.0, 'rubber relaxation time (eq. 40)')
+    relaxation_length: float = param(0.009, 'm', 1e-5, 0.1, "the contact's tangential relaxation length sigma")
     # --- the control law -------------------------------------------------------------------------
     traction_margin: float = param(1.9, '1', 1.0, 10.0, 'available over needed traction')
     jam_margin: float = param(1.3, '1', 1.0, 10.0, 'torque limit over the torque a step needs')
@@ -96,9 +100,41 @@ class ControllerParams:
     preload_release_rate_max: float = param(7.5, 'N/s', 0.01, 1e6,
                                             'largest rate at which the preload target falls')
     stale_timeout: float = param(0.05, 's', 1e-3, 10.0, 'a reading older than this is stale')
+    # --- what the controller learns of the device (docs/estimation.md) ------------------------------
+    adapt: bool = param(True, '', doc='use the detected contact stiffness and the online friction and traction '
+                                      'estimate (false: the model alone)')
+    modulus_ratio_min: float = param(0.3, '1', 0.01, 1.0,
+                                     'an identified E* below this times the model is refused (the model holds)')
+    modulus_ratio_max: float = param(3.0, '1', 1.0, 100.0,
+                                     'an identified E* above this times the model is refused (the model holds)')
+    friction_ratio_min: float = param(0.5, '1', 0.01, 1.0,
+                                      'least friction believed, over the model (bounds the preload it asks for)')
+    friction_ratio_max: float = param(1.3, '1', 1.0, 10.0,
+                                      'most friction believed, over the model (bounds the preload it saves)')
+    demand_ratio_max: float = param(2.0, '1', 1.0, 10.0, 'most traction believed, over the modelled demand')
+    estimate_filter_time: float = param(0.5, 's', 1e-3, 10.0,
+                                        'low-pass of creep, traction and preload for the estimate (sensor noise)')
+    estimate_settle_time: float = param(1.0, 's', 0.0, 10.0,
+                                        'steady rolling before the estimate learns (transients of a regime change)')
+    estimate_update_time: float = param(1.0, 's', 1e-3, 100.0, 'time constant of the estimate')
+    estimate_lifetime: float = param(15.0, 's', 0.1, 1e4,
+                                     'an estimate not refreshed for this long falls back to the model')
+    estimate_min_speed: float = param(2e-3, 'm/s', 1e-5, 1.0, 'slowest rolling the creep is read at')
+    estimate_max_loading_rate: float = param(2.0, 'N/s', 0.0, 1e4,
+                                             'no learning while the preload moves faster than this (the hub and '
+                                             'the contact are not in their steady state)')
+    estimate_min_utilisation: float = param(0.2, '1', 0.0, 1.0,
+                                            'below this share of the friction in use the creep law is linear '
+                                            'and shows no limit: the friction is not learned there')
     regime_wait: float = param(0.0, 's', 0.0, 1.0,
                                "node: wait up to this long (wall time) for the regime of a sample's own stamp "
                                'before using the latest one (0: never wait; lockstep runs wait, to be deterministic)')
+
+    def estimator_settings(self) -> EstimatorSettings:
+        return EstimatorSettings(self.relaxation_length, self.estimate_filter_time, self.estimate_settle_time, self.estimate_update_time,
+                                 self.estimate_lifetime, self.estimate_min_speed, self.estimate_min_utilisation,
+                                 self.estimate_max_loading_rate,
+                                 self.friction_ratio_min, self.friction_ratio_max, self.demand_ratio_max)
 
     def check(self) -> None:
         if self.slip_boost > self.slip_boost_max:
@@ -115,6 +151,39 @@ class ControlInput:
     arm_angle: float
     embedment: float
     preload: float
+    wheel_velocity: float = math.nan
+    """rad/s; NaN: no creep reading, so no friction estimate."""
+    device_modulus: float = math.nan
+    """E* the detector identified (Pa); NaN: none, the model's holds."""
+
+
+class ControlStatus(str, Enum):
+    """What a command is: computed, limited by the model or the actuator, or the last thrust held."""
+
+    OK = 'ok'
+    ENGAGING = 'engaging'
+    LIMITED_TRACTION = 'limited: traction margin not reachable below preload_max'
+    LIMITED_JAM = 'limited: drive torque (jam) at the step'
+    LIMITED_ACTUATOR = 'limited: thrust rate or range'
+    HELD_BAD_READING = 'held: non-finite reading'
+    HELD_STALE = 'held: stale reading'
+    HELD_INFEASIBLE = 'held: infeasible equilibrium'
+    HELD_OUTSIDE_MODEL = 'held: outside the model'
+    HELD_ERROR = 'held: controller error'
+
+    @property
+    def held(self) -> bool:
+        return self.value.startswith('held')
+
+    @property
+    def model_limit(self) -> bool:
+        """A limit of the model's own (traction or torque), not of the actuator."""
+        return self in (ControlStatus.LIMITED_TRACTION, ControlStatus.LIMITED_JAM)
+
+    @property
+    def severe(self) -> bool:
+        """A hold that means the loop is broken (ERROR on /diagnostics), not a moment's limit."""
+        return self in (ControlStatus.HELD_STALE, ControlStatus.HELD_ERROR)
 
 
 @dataclass(frozen=True)
@@ -126,8 +195,13 @@ class Command:
     beta: float
     gamma: float
     demand: float
-    status: str
-    """'ok', 'held: <reason>' (bad or stale input, infeasible equilibrium), 'limited: <which>'."""
+    status: ControlStatus
+    detail: str = ''
+    """Why, for a hold (the reading's age, the equilibrium's reason)."""
+    estimate: Estimate | None = None
+    """What the controller believed of the device for this command."""
+    contact_modulus: float = math.nan
+    """E* of the contact the command was computed with (Pa)."""
 
 
 class PreloadController:
@@ -138,10 +212,16 @@ class PreloadController:
     def set_params(self, params: ControllerParams) -> None:
         """New parameters at run time (gains, margins, the device model), keeping the loop's state."""
         self.params = params
-        self.contact = HertzContact(e_star=params.contact_modulus, radius=params.wheel_radius)
-        self.rubber = RubberModel(e_star=params.contact_modulus, relaxation_time=params.relaxation_time)
-        self.preload_max = float(self.contact.force(params.embedment_max))
+        self.estimator.settings = params.estimator_settings()
+        self._use_contact(params.contact_modulus)
         self.pivot_height = -params.arm_length * math.sin(params.arm_angle_nominal)
+
+    def _use_contact(self, e_star: float) -> None:
+        """Compute with a contact of modulus `e_star` (the model's, or the device's identified one)."""
+        p = self.params
+        self.contact = HertzContact(e_star=e_star, radius=p.wheel_radius)
+        self.rubber = RubberModel(e_star=e_star, relaxation_time=p.relaxation_time)
+        self.preload_max = float(self.contact.force(p.embedment_max))
         self._targets = {}
 
     def reset(self) -> None:
@@ -150,40 +230,61 @@ class PreloadController:
         self.last_stamp: float | None = None
         self.stage_index = 0
         """Transitions completed: the stage of the tube the wheel is in (0 = the first)."""
-        self._targets: dict[tuple, tuple[float, str]] = {}
+        self._targets: dict[tuple, tuple[float, ControlStatus]] = {}
         self.boost = 1.0
         self._rolled = False
         self._slipping = False
         self._last_regime: Regime | None = None
         self._transition_start: tuple[float, float] | None = None
         self._last_target = 0.0
+        self.actuator = 0.0
+        """The thrust the actuator gives (N): the commands through its first-order lag."""
+        self.estimator = DeviceEstimator(getattr(getattr(self, 'params', None), 'estimator_settings',
+                                                 EstimatorSettings)())
+        self.estimate: Estimate = self.estimator.estimate(0.0)
+        self._friction_ratio = self._demand_ratio = 1.0
 
     # --- the model ---------------------------------------------------------------------------------
+    def traction_demand(self) -> float:
+        """The traction the model expects the wheel to carry on a wall (N): its share of the stage's
+        load and the carriage's weight."""
+        p = self.params
+        return p.load * p.load_share * p.stage_load_ratio ** self.stage_index + p.carriage_mass * p.gravity
+
     def demand(self, preload: float, speed: float) -> float:
+        """What the contact must carry (N): the traction, scaled by what the estimate says the device
+        carries over the model, and the rolling resistance of eq. 40."""
         p = self.params
         rolling = 0.75 * abs(speed) * p.relaxation_time / p.wheel_radius * preload
-        load = p.load * p.load_share * p.stage_load_ratio ** self.stage_index
-        return load + p.moving_mass * p.gravity + rolling
+        return self.traction_demand() * self._demand_ratio + rolling
 
-    def mu(self, regime: Regime, preload: float, speed: float) -> float:
+    def model_mu(self, regime: Regime, preload: float, speed: float) -> float:
+        """The model's combined coefficient on the contact in use (eq. 44-47 at its pressure)."""
         return float(friction_coefficient_at_preload(regime, preload=max(preload, 1e-3), contact=self.contact,
                                                      rubber=self.rubber, speed=speed, slip_speed=speed))
 
-    def preload_target(self, regime: Regime, speed: float, beta: float, floor: float = 0.0) -> tuple[float, str]:
-        """The preload that carries the demand with the margin (see module docstring), and a note;
+    def mu(self, regime: Regime, preload: float, speed: float) -> float:
+        """The coefficient the controller counts on: the model's times the estimated friction ratio."""
+        return self.model_mu(regime, preload, speed) * self._friction_ratio
+
+    def preload_target(self, regime: Regime, speed: float, beta: float,
+                       floor: float = 0.0) -> tuple[float, ControlStatus]:
+        """The preload that carries the demand with the margin (see module docstring), and its status;
         at least `floor` (the release limit), unless the drive's torque at a step needs less."""
         p = self.params
         if regime is Regime.UNLOADED:
-            return max(p.engage_preload, floor), 'engaging'
+            return max(p.engage_preload, floor), ControlStatus.ENGAGING
         law = Regime.STEADY_ROLLING if regime is Regime.STATIC else regime
         transitional = regime is Regime.TRANSITIONAL_ROLLING
-        # The root depends on the speed only through the small rolling-resistance term, and beta varies
-        # slowly: solved once per 0.1 mm/s of speed and 1 mrad of beta, and remembered.
-        key = (law, self.stage_index, round(speed, 4), round(beta, 3) if transitional else 0.0)
+        # The root depends on the speed only through the small rolling-resistance term, and beta and
+        # the estimate vary slowly: solved once per 0.1 mm/s of speed, 1 mrad of beta and 0.5 % of
+        # each ratio, and remembered.
+        key = (law, self.stage_index, round(speed, 4), round(beta, 3) if transitional else 0.0,
+               self._friction_ratio, self._demand_ratio)
         cached = self._targets.get(key)
         if cached is None:
             cached = self._targets[key] = self._carrying_preload(law, key[2], key[3])
-        target, note = cached
+        target, status = cached
         high = self.preload_max
         if regime is Regime.STATIC:
             target = max(target, p.engage_preload)
@@ -196,10 +297,10 @@ class PreloadController:
             torque_room = p.motor_torque_max / p.wheel_radius / p.jam_margin * math.cos(beta) - base
             jam_limit = torque_room / (math.sin(beta) + rho)
             if target > jam_limit:
-                target, note = max(jam_limit, p.preload_min), 'limited: drive torque (jam) at the step'
-        return target, note
+                target, status = max(jam_limit, p.preload_min), ControlStatus.LIMITED_JAM
+        return target, status
 
-    def _carrying_preload(self, law: Regime, speed: float, beta: float) -> tuple[float, str]:
+    def _carrying_preload(self, law: Regime, speed: float, beta: float) -> tuple[float, ControlStatus]:
         """The smallest preload in [preload_min, preload_max] whose available traction (less the
         step's lean-back) covers the margin times the demand: eq. 55's coupling, by Brent's method."""
         p = self.params
@@ -211,23 +312,70 @@ class PreloadController:
 
         low, high = p.preload_min, self.preload_max
         if surplus(high) < 0.0:
-            return high, 'limited: traction margin not reachable below preload_max'
+            return high, ControlStatus.LIMITED_TRACTION
         if surplus(low) >= 0.0:
-            return low, ''
-        return brentq(surplus, low, high, xtol=1e-6), ''
+            return low, ControlStatus.OK
+        return brentq(surplus, low, high, xtol=1e-6), ControlStatus.OK
+
+    def shoe_geometry(self, arm_angle: float) -> tuple[float, float]:
+        """(alpha, F_t) at an arm angle: the thrust's angle to the arm and the return spring's force."""
+        p = self.params
+        alpha = p.thrust_angle + arm_angle - p.arm_angle_nominal
+        hub = self.pivot_height + p.arm_length * math.sin(arm_angle)
+        return alpha, p.return_preload + p.return_stiffness * max(hub - p.hub_retracted, 0.0)
 
     def thrust_for(self, preload: float, arm_angle: float, regime: Regime, speed: float, beta: float,
                    gamma: float) -> float:
         """Eq. 50 / 54 inverted for the thrust that gives `preload` (raises InfeasibleEquilibrium)."""
         p = self.params
-        alpha = p.thrust_angle + arm_angle - p.arm_angle_nominal
-        hub = self.pivot_height + p.arm_length * math.sin(arm_angle)
-        f_t = p.return_preload + p.return_stiffness * max(hub - p.hub_retracted, 0.0)
+        alpha, f_t = self.shoe_geometry(arm_angle)
         mobilised = min(self.demand(preload, speed) / max(preload, 1e-9), self.mu(regime, preload, speed))
         transitional = regime is Regime.TRANSITIONAL_ROLLING
         return float(required_thrust(preload=preload, alpha=alpha, mu=mobilised, f_t=f_t, f_z2=0.0,
-                                     f_gz=p.arm_mass * p.gravity, beta=beta if transitional else 0.0,
+                                     f_gz=p.hub_mass * p.gravity, beta=beta if transitional else 0.0,
                                      gamma=gamma if transitional else 0.0))
+
+    # --- what the controller learns of the device ---------------------------------------------------
+    def observed_traction(self, sample: ControlInput) -> float:
+        """Eq. 48 read as an observer: the shoe's force cos(alpha) F_p carries the radial push F_y + F_t
+        and the contact's axial reaction F_x + F_gz, so ``F_x = sqrt(P^2 - (F_y + F_t)^2) - F_gz``
+        with F_p the actuator's thrust (its lag modelled) and F_y the measured preload (N)."""
+        p = self.params
+        alpha, f_t = self.shoe_geometry(sample.arm_angle)
+        shoe = max(math.cos(alpha), 0.0) * self.actuator
+        push = sample.preload + f_t
+        return math.sqrt(max(shoe * shoe - push * push, 0.0)) - p.hub_mass * p.gravity
+
+    def creep_stiffness(self, preload: float) -> float:
+        """Eq. 33's C = 32 G a^2 / (4 - 3 nu) of the contact in use at a preload (N)."""
+        rubber = self.rubber
+        a2 = self.contact.radius * float(self.contact.depth(max(preload, 0.0)))
+        return 32.0 * rubber.shear_modulus * a2 / (4.0 - 3.0 * rubber.poisson)
+
+    def _learn(self, sample: ControlInput) -> None:
+        """Contact stiffness from the detector's identification, and the friction and traction ratios
+        from the estimator: each bounded, each falling back to the model when refused or stale."""
+        p = self.params
+        e_star = p.contact_modulus
+        identified = sample.device_modulus
+        if p.adapt and math.isfinite(identified) and \
+                p.modulus_ratio_min <= identified / p.contact_modulus <= p.modulus_ratio_max:
+            e_star = identified
+        if abs(e_star / self.contact.e_star - 1.0) > 0.005:
+            self._use_contact(e_star)
+        if p.adapt and math.isfinite(sample.wheel_velocity):
+            surface = sample.wheel_velocity * p.wheel_radius
+            rolling = 0.5 * (abs(surface) + abs(sample.axial_velocity))
+            self.estimator.update(sample.stamp, sample.regime is Regime.STEADY_ROLLING, rolling,
+                                  surface - sample.axial_velocity, sample.preload, self.observed_traction(sample),
+                                  self.creep_stiffness(sample.preload),
+                                  self.model_mu(Regime.STEADY_ROLLING, sample.preload, rolling),
+                                  self.traction_demand())
+        self.estimate = self.estimator.estimate(sample.stamp)
+        if p.adapt:
+            # rounded, so that the preload roots are solved again only when the belief really moves
+            self._friction_ratio = round(self.estimate.friction_ratio / 0.005) * 0.005
+            self._demand_ratio = round(self.estimate.demand_ratio / 0.005) * 0.005
 
     # --- one control step ----------------------------------------------------------------------------
     def _track(self, sample: ControlInput, dt: float) -> tuple[float, float]:
@@ -256,8 +404,10 @@ class PreloadController:
         progress = min(max((sample.axial_position - x0) / p.step_transit, 0.0), 1.0)
         return p.step_inclination * math.sin(math.pi * progress), abs(sample.arm_angle - arm0)
 
-    def hold(self, stamp: float, reason: str) -> Command:
-        return Command(stamp, self.thrust, math.nan, math.nan, 0.0, 0.0, math.nan, f'held: {reason}')
+    def hold(self, stamp: float, status: ControlStatus, detail: str = '') -> Command:
+        """The last thrust again, with the reason (never a NaN command)."""
+        return Command(stamp, self.thrust, math.nan, math.nan, 0.0, 0.0, math.nan, status, detail, self.estimate,
+                       self.contact.e_star)
 
     def update(self, sample: ControlInput, now: float | None = None) -> Command:
         """The thrust command for a sample; `now` (the controller's clock) detects stale samples."""
@@ -265,24 +415,27 @@ class PreloadController:
         values = (sample.stamp, sample.axial_position, sample.axial_velocity, sample.arm_angle, sample.embedment,
                   sample.preload)
         if not all(math.isfinite(v) for v in values):
-            return self.hold(sample.stamp, 'non-finite reading')
+            return self.hold(sample.stamp, ControlStatus.HELD_BAD_READING)
         if now is not None and now - sample.stamp > p.stale_timeout:
-            return self.hold(sample.stamp, f'stale reading ({now - sample.stamp:.3f} s old)')
+            return self.hold(sample.stamp, ControlStatus.HELD_STALE, f'{now - sample.stamp:.3f} s old')
         first = self.last_stamp is None
         dt = 0.0 if first else max(sample.stamp - self.last_stamp, 0.0)
         self.last_stamp = sample.stamp
+        # the actuator's response to the command held since the last sample (first-order lag, exact)
+        self.actuator = self.thrust + (self.actuator - self.thrust) * math.exp(-dt / p.thrust_time_constant)
+        self._learn(sample)
         speed = sample.axial_velocity
         beta, gamma = self._track(sample, dt)
-        target, note = self.preload_target(sample.regime, speed, beta,
-                                           self._last_target - p.preload_release_rate_max * dt)
+        target, status = self.preload_target(sample.regime, speed, beta,
+                                             self._last_target - p.preload_release_rate_max * dt)
         self._last_target = target
         law = Regime.STEADY_ROLLING if sample.regime in (Regime.STATIC, Regime.UNLOADED) else sample.regime
         try:
             feedforward = self.thrust_for(target, sample.arm_angle, law, speed, beta, gamma)
         except InfeasibleEquilibrium as error:
-            return self.hold(sample.stamp, f'infeasible equilibrium: {error}')
+            return self.hold(sample.stamp, ControlStatus.HELD_INFEASIBLE, str(error))
         except ValueError as error:  # the arm angle puts alpha outside the model's [0, 90) deg
-            return self.hold(sample.stamp, f'outside the model: {error}')
+            return self.hold(sample.stamp, ControlStatus.HELD_OUTSIDE_MODEL, str(error))
         error = target - sample.preload
         if sample.regime is not Regime.UNLOADED:
             self.integral += error * dt / p.integral_time
@@ -294,9 +447,11 @@ class PreloadController:
         limited = wanted if first else min(max(wanted, self.thrust - step), self.thrust + step)
         command = min(max(limited, 0.0), p.thrust_max)
         if command != wanted:
-            note = note or 'limited: thrust rate or range'
+            if status is ControlStatus.OK:
+                status = ControlStatus.LIMITED_ACTUATOR
             # anti-windup: do not integrate an error the actuator cannot act on
             self.integral -= error * dt / p.integral_time
         self.thrust = command
         mu = self.mu(law, target, speed)
-        return Command(sample.stamp, command, target, mu, beta, gamma, self.demand(target, speed), note or 'ok')
+        return Command(sample.stamp, command, target, mu, beta, gamma, self.demand(target, speed), status, '',
+                       self.estimate, self.contact.e_star)

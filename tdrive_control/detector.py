@@ -487,6 +487,7 @@ class StageDetector:
         if self.regime != candidate:
             confidence = 0.5
         f['ratio'] = self.ratio
+        f['device_modulus'] = self.device_modulus()
         return Detection(reading.stamp, self.regime, _stage(self.regime, self.steps_crossed), confidence, f)
 
 

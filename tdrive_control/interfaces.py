@@ -9,6 +9,7 @@ from __future__ import annotations
 SENSORS_TOPIC = 'tdrive/sensors'
 REGIME_TOPIC = 'tdrive/regime'
 THRUST_TOPIC = 'tdrive/thrust_cmd'
+ESTIMATE_TOPIC = 'tdrive/estimate'
 TRUTH_TOPIC = 'tdrive/sim/truth'
 CLOCK_TOPIC = '/clock'
 DIAGNOSTICS_TOPIC = '/diagnostics'
@@ -17,6 +18,7 @@ TOPIC_TYPES = {
     SENSORS_TOPIC: 'sensor_msgs/msg/JointState',
     REGIME_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray',
     THRUST_TOPIC: 'geometry_msgs/msg/WrenchStamped',
+    ESTIMATE_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray',
     TRUTH_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray',
     CLOCK_TOPIC: 'rosgraph_msgs/msg/Clock',
     DIAGNOSTICS_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray',
@@ -33,6 +35,12 @@ TRUTH_KEYS = ('stage', 'position', 'velocity', 'preload', 'normal_force', 'tract
 TRUTH_FLOAT_KEYS = TRUTH_KEYS[1:-1]
 
 REGIME_STATUS = 'tdrive/regime'
+IDENTIFICATION_KEYS = ('device_modulus', 'damping_time')
+"""Regime values always carried: what the detector identified of the device (E* in Pa, tau_c in s)."""
+ESTIMATE_STATUS = 'tdrive/estimate'
+ESTIMATE_KEYS = ('friction_ratio', 'friction_source', 'demand_ratio', 'demand_source', 'contact_modulus',
+                 'traction', 'utilisation', 'age')
+"""The values of the controller's estimate status, in order (sources are 'model' or 'estimated')."""
 THRUST_FRAME_ID = 'tdrive_preload'
 HARDWARE_ID = 'tdrive'
 """hardware_id of the control nodes' statuses."""

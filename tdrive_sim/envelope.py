@@ -25,6 +25,10 @@ TRAVEL_PAST_LAST_STEP = 0.025
 """m of travel after the last step's edge, as the prototype's 0.13 m after its third at 0.105 m."""
 TIME_PER_TRAVEL = 1.8 / PlantParams().drive_speed
 """s of sim time per m of travel: 1.8 times the drive's set speed, room for slow steps and a retry."""
+MAX_TOTAL_DROP = 0.012
+"""m: the deepest wall the hub can follow. The rod's 23 mm stroke takes the hub from 10 mm inside the
+first wall (retracted) to 13 mm outside it, so the walls of all stages lie within 12 mm of the first
+(the prototype's 3 x 4 mm): a step height is drawn up to this over the step count."""
 BASE_SCENES = ('prototype', 'orbit')
 RATES = (250.0, 400.0, 500.0, 1000.0)
 
@@ -51,8 +55,8 @@ class Axis:
 
 AXES = (
     Axis('step_angle', 30 * DEG, 90 * DEG),
-    Axis('step_height', 0.002, 0.006),
     Axis('step_count', 1, 5, integer=True),
+    Axis('step_height', 0.002, 0.006),
     Axis('contact_modulus', 0.6, 1.6, factor=True),
     Axis('relaxation_time', 0.5, 2.0, factor=True, log=True),
     Axis('friction_scale', 0.6, 1.3),
@@ -60,8 +64,8 @@ AXES = (
     Axis('load', 1.0, 1.5, factor=True),
     Axis('carriage_mass', 1.0, 2.0, factor=True),
 )
-"""The envelope of issue 10: step face 30-90 deg, step height 2-6 mm, 1-5 steps, rubber 0.6-1.6 times
-the model's stiffness, relaxation time half to twice, friction 0.6-1.3 times, the static law's
+"""The envelope: step face 30-90 deg, 1-5 steps of 2-6 mm (all within `MAX_TOTAL_DROP`), rubber
+0.6-1.6 times the model's stiffness, relaxation time half to twice, friction 0.6-1.3 times, the static law's
 pressure exponent 0.25-0.45 (the model's 1/3: a law of another form), up to 50 % more load than the
 nodes are told and up to twice the carriage mass; on the ground or in orbit, at 250 Hz to 1 kHz."""
 
@@ -116,6 +120,9 @@ def sample(count: int, seed: int) -> list[Case]:
         overrides = []
         for axis in AXES:
             value = axis.draw(rng)
+            if axis.name == 'step_height':  # the same share of the range the stroke allows
+                high = min(axis.high, MAX_TOTAL_DROP / int(values['step_count']))
+                value = axis.low + (high - axis.low) * (value - axis.low) / (axis.high - axis.low)
             values[axis.name] = value
             if axis.name == 'load':
                 value *= loads[scene]

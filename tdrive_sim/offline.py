@@ -19,6 +19,7 @@ from tdrive_control.controller import ControlInput, ControllerParams, PreloadCon
 from tdrive_control.detector import DetectorParams, Reading, StageDetector
 from tdrive_control.model.regimes import REGIMES
 from tdrive_control.parameters import ParameterError, build
+from tdrive_sim.baselines import ConstantPreloadController
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import Scene
 from tdrive_sim.summary import RunRecord, summarize
@@ -44,24 +45,27 @@ def controller_params(scene: Scene, **changes) -> ControllerParams:
     return build(ControllerParams, values, prefix=f'{CONTROLLER_NODE}.')
 
 
-def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, mode: str = 'closed-loop',
+def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, mode: str | None = None,
               regime_source: str = 'detector', constant_preload: float | None = None) -> tuple[dict, RunRecord]:
     """Run a scene to its duration (or until the plant fails); the summary and the record.
 
     constant_preload: a baseline that holds this preload target in every regime (N).
     """
+    mode = scene.run.control if mode is None else mode
     if mode not in MODES:
         raise ParameterError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
     if regime_source not in REGIME_SOURCES:
         raise ParameterError(f"regime_source: must be one of {', '.join(REGIME_SOURCES)}, got {regime_source!r}")
     sim = simulator_for(scene)
     detector = StageDetector(detector_params(scene))
-    controller = PreloadController(controller_params(scene))
-    if constant_preload is not None:
-        controller.preload_target = lambda *_args, target=constant_preload: (target, 'baseline')
+    if constant_preload is None:
+        controller = PreloadController(controller_params(scene))
+    else:
+        controller = ConstantPreloadController(constant_preload, controller_params(scene, adapt=False))
     n = int(round(scene.run.duration * scene.run.rate))
     names = ('t', 'position', 'velocity', 'preload', 'embedment', 'thrust_command', 'normal_force', 'traction',
-             'mu', 'preload_target', 'wheel_velocity', 'measured_preload', 'step_fraction')
+             'mu', 'preload_target', 'wheel_velocity', 'measured_preload', 'step_fraction', 'friction_ratio',
+             'demand_ratio', 'contact_modulus')
     columns = {name: np.zeros(n) for name in names}
     regime = np.zeros(n, dtype=np.int8)
     detected = np.zeros(n, dtype=np.int8)
@@ -86,10 +90,14 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
         if mode == 'closed-loop':
             out = controller.update(ControlInput(sample.stamp, used_regime, sample.axial_position,
                                                  sample.axial_velocity, sample.arm_angle, sample.embedment,
-                                                 sample.preload))
+                                                 sample.preload, sample.wheel_velocity,
+                                                 detection.features['device_modulus']))
             command = out.thrust
-            held += out.status.startswith('held')
+            held += out.status.held
             columns['preload_target'][k] = out.preload_target
+            columns['friction_ratio'][k] = out.estimate.friction_ratio
+            columns['demand_ratio'][k] = out.estimate.demand_ratio
+            columns['contact_modulus'][k] = out.contact_modulus
         columns['t'][k] = truth.stamp
         columns['position'][k] = truth.position
         columns['velocity'][k] = truth.velocity

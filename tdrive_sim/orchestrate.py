@@ -169,29 +169,27 @@ def wait_for(predicate, timeout: float, poll: float = 0.05) -> bool:
     return bool(predicate())
 
 
-def write_stack_params(scene_arg: str, scene, overrides: list[str], bag: Path, metrics: Path, path: Path) -> Path:
-    """The params file the stack runs with (`tdrive run`, the loop bench): the scene file as written,
-    the plant's overrides (``NAME=VALUE``, as for `tdrive sim --set`), and what a run adds - the
-    plant waiting for the whole loop in the graph and exiting when done with its loop figures in
-    `metrics`, sim time for the other nodes when the plant publishes /clock, the recorder's `bag`,
-    and for lockstep the controller's regime_wait (every command from its own sample's regime)."""
+def write_stack_params(scene, bag: Path, metrics: Path, path: Path) -> Path:
+    """The params file the stack runs with (`tdrive run`, the loop bench): the scene as loaded, every
+    override in its node's section (``/**:`` for the shared facts), and what a run adds - the plant
+    waiting for the whole loop in the graph and exiting when done with its loop figures in `metrics`,
+    sim time for the other nodes when the plant publishes /clock, the recorder's `bag`, and for
+    lockstep the controller's regime_wait (every command from its own sample's regime)."""
     import yaml
 
-    from tdrive_sim.scene import resolve_scene
-
-    document = yaml.safe_load(resolve_scene(scene_arg).read_text()) or {}
-    plant = document.setdefault('plant', {'ros__parameters': {}})['ros__parameters']
-    for text in overrides:
-        name, _, value = text.partition('=')
-        if '.' not in name or name.startswith('sensors.'):
-            plant[name] = yaml.safe_load(value)
-    plant.update({'wait_for_subscribers': 3, 'wait_for_regime_subscribers': 2, 'wait_for_command_subscribers': 2,
+    document = scene.params_document()
+    plant = document['plant']['ros__parameters']
+    closed = scene.run.control == 'closed-loop'
+    # the loop the plant waits for: detector, controller and recorder on the sensors; controller and
+    # recorder on the regimes; itself and the recorder on the commands (open loop: no controller)
+    plant.update({'wait_for_subscribers': 3 if closed else 2, 'wait_for_regime_subscribers': 2 if closed else 1,
+                  'wait_for_command_subscribers': 2 if closed else 0,
                   'exit_when_done': True, 'metrics_file': str(metrics.resolve())})
-    for node in ('stage_detector', 'preload_controller', 'recorder'):
+    for node in ('stage_detector', *(('preload_controller',) if closed else ()), 'recorder'):
         section = document.setdefault(node, {'ros__parameters': {}})['ros__parameters']
         section['use_sim_time'] = bool(scene.run.publish_clock)
     document['recorder']['ros__parameters']['bag'] = str(bag.resolve())
-    if scene.run.lockstep:
+    if scene.run.lockstep and closed:
         document['preload_controller']['ros__parameters'].setdefault('regime_wait', 0.1)
     path.write_text(yaml.safe_dump(document, sort_keys=False))
     return path

@@ -1,10 +1,11 @@
 """Scenes: ROS parameter files (``node_name: ros__parameters: ...``) that state only what differs
 from the defaults, read the same way by `ros2 run ... --params-file`, `tdrive sim` and the tests.
 
-The plant node's parameters are flat: the `PlantParams` fields, the `RunParams` fields, and the
-`SensorParams` fields under ``sensors.`` (a nested ``sensors:`` map in YAML). Other nodes' sections
-are kept as they are for those nodes (`Scene.node_parameters`). `--set name=value` overrides a plant
-parameter; ``node.name=value`` one of another node.
+The device's facts sit in the ``/**:`` section, which ROS applies to every node (each takes the
+names it declares); a node's own section overrides it, so a mismatch between the plant (the device)
+and the control nodes (its model) is an explicit override. The plant's parameters are flat:
+`PlantParams`, `RunParams`, and `SensorParams` under ``sensors.``. `--set NAME=VALUE` sets the
+plant's (the device alone), ``NODE.NAME=VALUE`` another node's, ``/**.NAME=VALUE`` every node's.
 """
 from __future__ import annotations
 
@@ -22,6 +23,8 @@ from tdrive_sim.physics.sensors import SensorParams
 from tdrive_sim.physics.simulator import INTEGRATORS
 
 PLANT_NODE = 'plant'
+EVERY_NODE = '/**'
+"""The params-file section ROS applies to every node."""
 OTHER_NODES = ('stage_detector', 'preload_controller', 'recorder')
 """Nodes whose parameters a scene (or --set NODE.NAME=VALUE) may carry besides the plant's."""
 SENSOR_PREFIX = 'sensors.'
@@ -35,6 +38,9 @@ class RunParams:
     duration: float = param(30.0, 's', 1e-3, 86400.0, 'sim time the scene runs for')
     rate: float = param(1000.0, 'Hz', 1.0, 20000.0, 'sensor sample and control rate')
     integrator: str = param('ros2', '', doc='plant integrator', choices=INTEGRATORS)
+    control: str = param('closed-loop', '', doc='closed-loop: the stage detector and the preload controller drive '
+                         'the thrust; open-loop: the thrust profile below does, the detector only watches',
+                         choices=('closed-loop', 'open-loop'))
     substeps: int = param(1, '1', 1, 1000, 'integrator steps per control period')
     thrust_times: tuple = param((), 's', 0.0, 86400.0,
                                 'open-loop thrust profile: times (used when no controller runs)')
@@ -97,11 +103,36 @@ class Scene:
     sensors: SensorParams
     run: RunParams
     node_parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
-    """ros__parameters of the other nodes, by node name."""
+    """ros__parameters of the other nodes, by node name, as their sections (and overrides) state them."""
+    shared: dict[str, Any] = field(default_factory=dict)
+    """The ``/**:`` section: the device's facts, for every node that declares them."""
+    plant_section: dict[str, Any] = field(default_factory=dict)
+    """The plant's own section with its overrides (flat names), as stated (defaults left out)."""
 
     def node_values(self, node: str) -> dict[str, Any]:
-        """A node's parameters from the scene, less those every ROS node has (use_sim_time)."""
-        return {k: v for k, v in self.node_parameters.get(node, {}).items() if k not in ROS_NODE_PARAMETERS}
+        """A node's parameters from the scene: the shared facts it declares, then its own section,
+        less those every ROS node has (use_sim_time)."""
+        declared = set(declarations(_node_parameter_classes()[node])) if node in _node_parameter_classes() else set()
+        values = {k: v for k, v in self.shared.items() if k in declared}
+        values.update(self.node_parameters.get(node, {}))
+        return {k: v for k, v in values.items() if k not in ROS_NODE_PARAMETERS}
+
+    def params_document(self) -> dict[str, dict[str, Any]]:
+        """The scene as a params file (``/**:`` first), overrides included, for `--params-file`."""
+        kinds = {name: d.kind for name, d in plant_declarations().items()}
+        for cls in _node_parameter_classes().values():
+            kinds.update({name: d.kind for name, d in declarations(cls).items()})
+
+        def section(values: dict[str, Any]) -> dict[str, Any]:
+            # ROS takes no integer for a double, and YAML no tuple
+            return {'ros__parameters': {k: float(v) if kinds.get(k) is float and isinstance(v, int) else
+                                        list(v) if isinstance(v, tuple) else v for k, v in values.items()}}
+
+        document = {EVERY_NODE: section(self.shared)} if self.shared else {}
+        document[PLANT_NODE] = section(self.plant_section)
+        for node, values in self.node_parameters.items():
+            document[node] = section(values)
+        return document
 
     def plant_parameters(self) -> dict[str, Any]:
         """The plant node's parameters as flat ROS names (all of them, defaults included)."""
@@ -129,6 +160,17 @@ def plant_declarations():
     out.update({SENSOR_PREFIX + name: dataclasses.replace(d, name=SENSOR_PREFIX + name)
                 for name, d in declarations(SensorParams).items()})
     return out
+
+
+def _check_shared(shared: dict[str, Any], plant_names) -> None:
+    """Every name of the ``/**:`` section must be some node's parameter (a typo would reach none)."""
+    names = set(plant_names) | set(ROS_NODE_PARAMETERS)
+    for cls in _node_parameter_classes().values():
+        names |= set(declarations(cls))
+    for name in shared:
+        if name not in names:
+            raise ParameterError(f'{EVERY_NODE}.{name}: no node has this parameter (plant: `tdrive sim '
+                                 f'--list-parameters`; {", ".join(_node_parameter_classes())}: their sections)')
 
 
 def available_scenes() -> list[str]:
@@ -210,19 +252,27 @@ def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -
                                                                                            dict):
             raise ParameterError(f'scene {path}: section {node!r} must hold exactly one ros__parameters map')
         sections[node] = _flatten('', body['ros__parameters'])
-    plant_values = sections.pop(PLANT_NODE, {})
+    shared = sections.pop(EVERY_NODE, {})
+    plant_section = sections.pop(PLANT_NODE, {})
     known = plant_declarations()
     for text in overrides:
         name, value = parse_override(text)
+        if name.startswith(EVERY_NODE + '.'):
+            shared[name[len(EVERY_NODE) + 1:]] = value
+            continue
         node, _, short = name.partition('.')
         if name in known or node not in OTHER_NODES + tuple(sections):
-            plant_values[name] = value  # an unknown name is reported below
+            plant_section[name] = value  # an unknown name is reported below
         else:
             sections.setdefault(node, {})[short] = value
-    for name in plant_values:
+    _check_shared(shared, known)
+    for name in plant_section:
         if name not in known:
             raise ParameterError(f'{name}: unknown parameter (plant parameters: `tdrive sim --list-parameters`; '
-                                 f'another node\'s: NODE.NAME with NODE one of {", ".join(OTHER_NODES)})')
+                                 f'another node\'s: NODE.NAME with NODE one of {", ".join(OTHER_NODES)}; '
+                                 f'every node\'s: {EVERY_NODE}.NAME)')
+    plant_values = {k: v for k, v in shared.items() if k in known}
+    plant_values.update(plant_section)
     plant_fields = set(declarations(PlantParams))
     run_fields = set(declarations(RunParams))
     plant = build(PlantParams, {k: v for k, v in plant_values.items() if k in plant_fields})
@@ -231,7 +281,7 @@ def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -
                                    if k.startswith(SENSOR_PREFIX)}, prefix=SENSOR_PREFIX)
     if not math.isfinite(run.duration * run.rate) or run.duration * run.rate > 1e8:
         raise ParameterError('duration: too many control ticks at this rate (at most 1e8)')
-    scene = Scene(path.stem, path, plant, sensors, run, sections)
+    scene = Scene(path.stem, path, plant, sensors, run, sections, shared, plant_section)
     for node, cls in _node_parameter_classes().items():
         build(cls, scene.node_values(node), prefix=f'{node}.')  # as the offline loop and the node will
     return scene

@@ -12,8 +12,8 @@ Definitions (from the plant's ground truth):
   complete, with the carriage slower than `JAM_SPEED_SHARE` of the drive speed and the drive motor at
   its torque limit;
 - status: `error` if the plant failed; `deployed` if the carriage reached the travel; otherwise
-  `slipped` if the run ends sliding or running back, or had slip events and no jam at its end; else
-  `jammed` (it did not get through in time).
+  `jammed` if a jam lasts to the end, `slipped` if the run ends sliding or running back or had slip
+  events, else `incomplete` (the time ran out before the travel was done, with no jam and no slip).
 """
 from __future__ import annotations
 
@@ -98,7 +98,7 @@ def status(record: RunRecord, slips, jams) -> str:
     ends_slipping = record.true_regime[last] == Regime.SLIDING.index or record.velocity[last] < -BACKSLIDE_SPEED
     if ends_slipping or slips:
         return 'slipped'
-    return 'jammed'
+    return 'incomplete'
 
 
 def transitions(record: RunRecord) -> list[dict]:

@@ -21,15 +21,16 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
-from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rcl_interfaces.srv import DescribeParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from tdrive_control.controller import ControlInput, ControllerParams, PreloadController
+from tdrive_control.controller import ControlInput, ControllerParams, ControlStatus, PreloadController
 from tdrive_control.detector import DECISION_FEATURES, DetectorParams, Reading, StageDetector
+from tdrive_control.interfaces import IDENTIFICATION_KEYS
 from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes import preload_controller, stage_detector
@@ -40,6 +41,7 @@ from tdrive_control.nodes.stamps import stamp_seconds
 from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_control.nodes.stage_detector import DETECTOR_DERIVED, DetectorNodeParams, StageDetectorNode
 from tdrive_control.parameters import ParameterError, declarations
+from ros_graph import RosGraph
 from ros_messages import level, values_of
 
 pytestmark = pytest.mark.timeout(60)
@@ -122,49 +124,33 @@ def regime_msg(stamp_ns_: int, regime: Regime) -> DiagnosticArray:
 
 # --- the graph --------------------------------------------------------------------------------------
 
-class Graph:
-    """A context on its own domain, a probe node, the nodes under test and one executor."""
+class Graph(RosGraph):
+    """The probe publishes sensor samples (and regimes and /clock for a controller) and keeps the
+    regimes, commands and diagnostics that come back."""
 
     def __init__(self, domain_id: int):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.namespace = f'/control_test_{domain_id}'
-        self.nodes: list[Node] = []
-        self.regimes: list[DiagnosticArray] = []
-        self.thrusts: list[WrenchStamped] = []
-        self.diagnostics: list[DiagnosticArray] = []
-        self.executor = make_executor(self.context)
-        self.probe = Node('probe', namespace=self.namespace, context=self.context)
-        self.executor.add_node(self.probe)
-        probe = self.probe
-        self.sensors_pub = probe.create_publisher(JointState, 'tdrive/sensors', STREAM_QOS)
+        super().__init__(domain_id, namespace=f'/control_test_{domain_id}')
+        self.sensors_pub = self.probe.create_publisher(JointState, 'tdrive/sensors', STREAM_QOS)
         self.regime_pub = None
         self.clock_pub = None
-        probe.create_subscription(WrenchStamped, 'tdrive/thrust_cmd', self.thrusts.append, STREAM_QOS)
-        probe.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 10)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        for node in [*self.nodes, self.probe]:
-            node.destroy_node()
-        rclpy.shutdown(context=self.context)
-        self.context.destroy()
+        self.regimes: list[DiagnosticArray] = []
+        self.thrusts = self.subscribe('tdrive/thrust_cmd', WrenchStamped, STREAM_QOS)
+        self.diagnostics = self.subscribe('/diagnostics', DiagnosticArray, 10)
 
     # nodes under test
     def detector(self, **overrides) -> StageDetectorNode:
-        node = StageDetectorNode(namespace=self.namespace, context=self.context,
-                                 parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
-        self._add(node)
-        self.probe.create_subscription(DiagnosticArray, 'tdrive/regime', self.regimes.append, STREAM_QOS)
+        node = self.add(StageDetectorNode(namespace=self.namespace, context=self.context,
+                                          parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()]))
+        self.regimes = self.subscribe('tdrive/regime', DiagnosticArray, STREAM_QOS)
         self.spin_until(lambda: self.sensors_pub.get_subscription_count() >= 1
                         and node._regime_pub.get_subscription_count() >= 1, 'the topics to match')
         return node
 
     def controller(self, *, feed_regimes: bool = True, **overrides) -> PreloadControllerNode:
         overrides.setdefault('use_sim_time', True)  # no /clock yet: ROS time 0, so nothing is stale
-        node = PreloadControllerNode(namespace=self.namespace, context=self.context,
-                                     parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
-        self._add(node)
+        node = self.add(PreloadControllerNode(namespace=self.namespace, context=self.context,
+                                              parameter_overrides=[Parameter(k, value=v)
+                                                                   for k, v in overrides.items()]))
         if feed_regimes:
             # the controller's regime reader is transient-local: so must its feeder be
             self.regime_pub = self.probe.create_publisher(DiagnosticArray, 'tdrive/regime', LATCHED_STREAM_QOS)
@@ -174,31 +160,6 @@ class Graph:
                         and (self.regime_pub is None or self.regime_pub.get_subscription_count() >= 1)
                         and self.clock_pub.get_subscription_count() >= 1, 'the topics to match')
         return node
-
-    def _add(self, node: Node) -> None:
-        self.nodes.append(node)
-        self.executor.add_node(node)
-
-    # waiting
-    def spin_until(self, predicate, what: str, timeout: float = WAIT_S):
-        """Spin the executor until predicate() is truthy (return it) or fail after `timeout` s."""
-        deadline = time.monotonic() + timeout
-        while True:
-            result = predicate()
-            if result:
-                return result
-            assert time.monotonic() < deadline, f'timed out after {timeout} s waiting for {what}'
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def diagnostic(self, name: str, predicate, what: str, timeout: float = WAIT_S) -> DiagnosticStatus:
-        """The first status named `name` on /diagnostics (received so far or later) that satisfies predicate."""
-        def found():
-            for msg in self.diagnostics:
-                for status in msg.status:
-                    if status.name == name and predicate(status):
-                        return status
-            return None
-        return self.spin_until(found, what, timeout)
 
     # feeding
     def send(self, samples: list[Sample], outputs: list) -> None:
@@ -219,34 +180,11 @@ class Graph:
             done = node.regimes.received + len(items[i:i + CHUNK])
             self.spin_until(lambda: node.regimes.received >= min(done, target), 'the regimes to arrive')
 
-    # parameter services
-    def call(self, node: Node, service_type, service: str, request):
-        client = self.probe.create_client(service_type, f'{node.get_fully_qualified_name()}/{service}')
-        try:
-            self.spin_until(lambda: client.service_is_ready(), f'service {service}')
-            future = client.call_async(request)
-            self.spin_until(future.done, f'the answer of {service}')
-            return future.result()
-        finally:
-            self.probe.destroy_client(client)
-
-    def set_parameter(self, node: Node, name: str, value) -> object:
-        msg = Parameter(name, value=value).to_parameter_msg()
-        return self.call(node, SetParameters, 'set_parameters', SetParameters.Request(parameters=[msg])).results[0]
-
-    def get_parameter(self, node: Node, name: str):
-        return self.call(node, GetParameters, 'get_parameters', GetParameters.Request(names=[name])).values[0]
-
 
 @pytest.fixture
-def graph(ros_domain_id):
+def graph(ros_graphs) -> Graph:
     """A Graph for this test; closed at the end, and nothing may be left running."""
-    threads_before = set(threading.enumerate())
-    made = Graph(ros_domain_id)
-    yield made
-    made.close()
-    left = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
-    assert not left, f'threads left behind: {left}'
+    return ros_graphs(Graph)
 
 
 # --- the stage detector -------------------------------------------------------------------------------
@@ -263,7 +201,7 @@ def check_regime_messages(received: list[DiagnosticArray], samples: list[Sample]
 
 
 def check_regime_messages_against(received: list[DiagnosticArray], samples: list[Sample], detections,
-                                  features: tuple[str, ...] = DECISION_FEATURES) -> None:
+                                  features: tuple[str, ...] = DECISION_FEATURES + IDENTIFICATION_KEYS) -> None:
     assert [stamp_ns(m.header.stamp) for m in received] == [s.stamp_ns for s in samples]
     for msg, expected in zip(received, detections):
         assert len(msg.status) == 1
@@ -313,7 +251,7 @@ def test_detector_publishes_every_feature_on_request_and_rejects_an_unknown_set(
     detections = [reference.update(s.reading()) for s in samples]
     assert len(detections[-1].features) > len(DECISION_FEATURES)
     check_regime_messages_against(graph.regimes, samples, detections, features=())
-    result = graph.set_parameter(node, 'features', 'some')
+    result = graph.set_parameter(node, Parameter('features', value='some'))
     assert not result.successful
     assert 'features' in result.reason and 'decision' in result.reason and 'all' in result.reason
     assert node.get_parameter('features').value == 'all', 'a rejected value keeps the old one'
@@ -443,7 +381,7 @@ def test_controller_holds_the_last_thrust_on_bad_input_and_reports_it(graph):
     # good input again: control resumes where the pure controller, fed the same, is
     resumed = Sample(bad_arm.stamp_ns + PERIOD_NS, preload=15.0)
     graph.send([resumed], graph.thrusts)
-    assert not node.last_command.status.startswith('held')
+    assert not node.last_command.status.held
     reference = PreloadController(ControllerParams())
     expected = []
     for sample in samples + [nan, no_arm, bad_arm, resumed]:
@@ -466,7 +404,7 @@ def test_controller_holds_the_last_thrust_on_bad_input_and_reports_it(graph):
     old = Sample(resumed.stamp_ns + PERIOD_NS, preload=5.0)
     graph.send([old], graph.thrusts)
     assert graph.thrusts[-1].wrench.force.x == thrust
-    assert node.last_command.status.startswith('held: stale reading')
+    assert node.last_command.status is ControlStatus.HELD_STALE
     stale = graph.diagnostic(CONTROLLER_STATUS, lambda s: 'stale reading' in s.message, 'the stale reading')
     assert level(stale) == ERROR
 
@@ -489,6 +427,9 @@ def test_parameters_are_declared_with_their_descriptors(graph):
                     assert descriptor.type == ParameterType.PARAMETER_STRING, name
                     assert not descriptor.floating_point_range and all(c in descriptor.description
                                                                        for c in decl.choices), name
+                elif decl.kind is bool:
+                    assert descriptor.type == ParameterType.PARAMETER_BOOL, name
+                    assert not descriptor.floating_point_range and not descriptor.integer_range, name
                 else:
                     assert descriptor.type == ParameterType.PARAMETER_DOUBLE, name
                     assert len(descriptor.floating_point_range) == 1, name
@@ -516,7 +457,7 @@ def test_parameter_out_of_range_is_rejected_with_its_reason_and_the_old_value_ke
     ]
     for node, name, value, reason in cases:
         before = node.get_parameter(name).value
-        result = graph.set_parameter(node, name, value)
+        result = graph.set_parameter(node, Parameter(name, value=value))
         assert not result.successful, (name, value)
         assert result.reason.startswith(reason), result.reason
         assert '\n' not in result.reason
@@ -526,7 +467,7 @@ def test_parameter_out_of_range_is_rejected_with_its_reason_and_the_old_value_ke
     assert controller.controller.params == ControllerParams()
 
     # an integer for a double is accepted and stored as a double
-    result = graph.set_parameter(detector, 'filter_time', 0)
+    result = graph.set_parameter(detector, Parameter('filter_time', value=0))
     assert result.successful, result.reason
     stored = graph.get_parameter(detector, 'filter_time')
     assert (stored.type, stored.double_value) == (ParameterType.PARAMETER_DOUBLE, 0.0)
@@ -551,7 +492,7 @@ def test_a_gain_change_takes_effect_at_run_time_and_the_controller_keeps_its_sta
     before, after = phase(0, 30, preload=20.0), phase(30, 30, preload=20.0)
     graph.send_regimes(node, [(s.stamp_ns, Regime.STATIC) for s in before + after])
     graph.send(before, graph.thrusts)
-    result = graph.set_parameter(node, 'feedback_gain', 3)   # int for a double
+    result = graph.set_parameter(node, Parameter('feedback_gain', value=3))   # int for a double
     assert result.successful, result.reason
     graph.send(after, graph.thrusts)
 
@@ -577,8 +518,8 @@ def test_a_threshold_change_takes_effect_in_the_detector_at_run_time(graph):
     before, after = phase(0, 20, preload=30.0), phase(20, 20, preload=35.0)
     graph.send(before, graph.regimes)
     assert graph.regimes[-1].status[0].message == 'static'
-    assert graph.set_parameter(node, 'contact_on', 50.0).successful
-    assert graph.set_parameter(node, 'contact_off', 40.0).successful   # 35 N is now below contact
+    assert graph.set_parameter(node, Parameter('contact_on', value=50.0)).successful
+    assert graph.set_parameter(node, Parameter('contact_off', value=40.0)).successful   # 35 N is now below contact
     graph.send(after, graph.regimes)
 
     reference = StageDetector(DetectorParams())

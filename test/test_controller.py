@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from tdrive_control.controller import ControlInput, ControllerParams, PreloadController
+from tdrive_control.controller import ControlInput, ControllerParams, ControlStatus, PreloadController
 from tdrive_control.model.equilibrium import radial_preload
 from tdrive_control.model.regimes import Regime
 
@@ -38,7 +38,7 @@ def test_jam_limit_caps_the_step_target_by_the_drive_torque():
     c = PreloadController(params)
     beta = math.radians(14.0)
     target, note = c.preload_target(Regime.TRANSITIONAL_ROLLING, 5.5e-3, beta)
-    assert note.startswith('limited: drive torque')
+    assert note is ControlStatus.LIMITED_JAM
     torque = (c.demand(target, 5.5e-3) + target * math.sin(beta)) / math.cos(beta) * params.wheel_radius
     assert torque == pytest.approx(params.motor_torque_max / params.jam_margin, rel=1e-6)
 
@@ -59,14 +59,14 @@ def test_demand_falls_by_the_stage_load_ratio_after_each_transition():
 def test_the_feedforward_thrust_gives_the_target_through_the_models_equilibrium():
     c = PreloadController(dataclasses.replace(ControllerParams(), feedback_gain=0.0))
     out = c.update(sample(0.0, preload=float('nan')))
-    assert out.status.startswith('held')
+    assert out.status.held
     out = c.update(sample(0.001))
     p = c.params
     alpha = p.thrust_angle + NOMINAL_ARM - p.arm_angle_nominal
     hub = c.pivot_height + p.arm_length * math.sin(NOMINAL_ARM)
     f_t = p.return_preload + p.return_stiffness * (hub - p.hub_retracted)
     mobilised = c.demand(out.preload_target, 5.5e-3) / out.preload_target
-    back = radial_preload(thrust=out.thrust, alpha=alpha, mu=mobilised, f_t=f_t, f_gz=p.arm_mass * p.gravity)
+    back = radial_preload(thrust=out.thrust, alpha=alpha, mu=mobilised, f_t=f_t, f_gz=p.hub_mass * p.gravity)
     assert back == pytest.approx(out.preload_target, rel=1e-9)
 
 
@@ -75,16 +75,16 @@ def test_non_finite_and_stale_readings_hold_the_last_thrust():
     first = c.update(sample(0.0)).thrust
     for bad in (sample(0.001, preload=float('nan')), sample(0.001, v=float('inf'))):
         out = c.update(bad)
-        assert out.thrust == first and out.status.startswith('held: non-finite')
+        assert out.thrust == first and out.status is ControlStatus.HELD_BAD_READING
     stale = c.update(sample(0.002), now=0.002 + 2 * c.params.stale_timeout)
-    assert stale.thrust == first and stale.status.startswith('held: stale')
+    assert stale.thrust == first and stale.status is ControlStatus.HELD_STALE
 
 
 def test_an_arm_angle_outside_the_model_holds_instead_of_raising():
     c = PreloadController()
     first = c.update(sample(0.0)).thrust
     out = c.update(sample(0.001, arm=0.2))  # alpha = 15 deg + 0.2 rad - 30 deg < 0
-    assert out.thrust == first and 'alpha' in out.status
+    assert out.thrust == first and out.status is ControlStatus.HELD_OUTSIDE_MODEL and 'alpha' in out.detail
 
 
 def test_rate_limit_holds_for_a_repeated_stamp():
@@ -114,7 +114,7 @@ def test_a_jam_limit_lowers_the_target_at_once():
     c.update(sample(0.0, Regime.STATIC, v=0.0))
     c.update(sample(0.001, Regime.TRANSITIONAL_ROLLING, x=0.0))
     out = c.update(sample(0.011, Regime.TRANSITIONAL_ROLLING, x=0.0105))
-    assert out.status.startswith('limited: drive torque (jam)')
+    assert out.status is ControlStatus.LIMITED_JAM
     assert out.preload_target < c.update(sample(0.0, Regime.STATIC, v=0.0)).preload_target - 1.0
 
 

@@ -23,7 +23,7 @@ from tdrive_sim.physics.plant import PlantModel
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.scene import load_scene
 
-STATUSES = {'deployed', 'jammed', 'slipped', 'infeasible'}
+STATUSES = {'deployed', 'jammed', 'slipped', 'incomplete', 'infeasible'}
 
 
 def run(name, overrides=()):
@@ -134,10 +134,10 @@ def test_zero_load_deploys(overrides):
 def test_zero_drive_speed_goes_nowhere_without_slipping():
     """Speed set point zero: the PI loop holds the wheel, nothing asks for traction beyond holding
     the load, so the carriage stays stowed, the wheel never slides and the motor never saturates.
-    Not deployed, no slip and no jam event: the summary calls it 'jammed' (did not get through)."""
+    Not deployed, no slip and no jam: the time ran out, 'incomplete'."""
     scene, summary, record = run('prototype', ['drive_speed=0', 'rate=200', 'duration=6'])
     assert_finite_record(summary, record)
-    assert summary['status'] == 'jammed'
+    assert summary['status'] == 'incomplete'
     assert summary['slip_events'] == 0 and summary['jam_events'] == 0
     assert Regime.SLIDING.index not in set(record.true_regime)
     assert float(np.max(np.abs(record.position))) < 1e-4
@@ -162,7 +162,7 @@ def test_thrust_too_small_to_hold_the_wheel():
     plant = scene.plant
     assert best_traction(plant, 2 * 5.0) < resistance_at_stow(plant)
     assert_finite_record(summary, record)
-    assert summary['status'] in {'jammed', 'slipped'}
+    assert summary['status'] in {'jammed', 'slipped', 'incomplete'}
     assert float(np.max(record.position)) <= 0.0
     assert float(np.max(record.preload)) <= 5.0
 

@@ -44,3 +44,14 @@ def test_the_buffer_keeps_the_last_size_regimes():
         buffer.add(key, Regime.STATIC)
     assert [key in buffer for key in range(5)] == [False, False, True, True, True]
     assert buffer.received == 5
+
+
+def test_the_payload_comes_with_the_regime_it_was_sent_with():
+    """What the detector identified reaches the controller from the same message as the regime."""
+    buffer = RegimeBuffer()
+    buffer.add(10, Regime.STATIC, 1.0e6)
+    buffer.add(20, Regime.STEADY_ROLLING, 1.1e6)
+    assert (buffer.regime_for(10), buffer.payload) == (Regime.STATIC, 1.0e6)
+    assert (buffer.regime_for(15), buffer.payload) == (Regime.STATIC, 1.0e6)  # the latest before it
+    assert (buffer.regime_for(20), buffer.payload) == (Regime.STEADY_ROLLING, 1.1e6)
+    assert (RegimeBuffer().regime_for(5), RegimeBuffer().payload) == (DEFAULT_REGIME, None)

@@ -56,7 +56,9 @@ def test_shipped_scene_loads_and_states_only_what_differs_from_the_defaults(name
     path = SCENE_DIR / f'{name}.yaml'
     document = yaml.safe_load(path.read_text())
     assert set(document['plant']) == {'ros__parameters'}
-    stated = dict(flat_items(document['plant']['ros__parameters']))
+    shared = dict(flat_items(document.get('/**', {}).get('ros__parameters', {})))
+    stated = {**{k: v for k, v in shared.items() if k in plant_declarations()},
+              **dict(flat_items(document['plant']['ros__parameters']))}
     assert stated, 'a scene that changes nothing is the defaults'
     decls = plant_declarations()
     scene = load_scene(name)
@@ -72,8 +74,12 @@ def test_shipped_scene_loads_and_states_only_what_differs_from_the_defaults(name
     for key, decl in decls.items():
         if key not in stated:
             assert scene_attribute(scene, key) == decl.default, key
-    # other nodes' sections are kept for those nodes
-    assert set(scene.node_parameters) == set(document) - {'plant'}
+    # other nodes' sections are kept for those nodes, and the shared facts reach the control nodes
+    assert set(scene.node_parameters) == set(document) - {'plant', '/**'}
+    for node in ('stage_detector', 'preload_controller'):
+        values = scene.node_values(node)
+        assert all(values[k] == v for k, v in shared.items() if k in values)
+    assert set(shared) <= set(plant_declarations()) | set(scene.node_values('preload_controller'))
 
 
 def test_list_parameters_names_every_field():
@@ -252,3 +258,43 @@ def test_an_error_leaves_nothing_half_applied():
     assert good.run.duration == 3.0 and good.plant == before.plant
     assert PlantParams() == dataclasses.replace(PlantParams())
     assert math.isclose(PlantParams().wheel_radius, defaults['wheel_radius'])
+
+
+def test_the_device_facts_reach_every_node_and_a_node_section_overrides_them(tmp_path):
+    """One description of the device: /** for all, a node's own section for a deliberate mismatch."""
+    from tdrive_sim.offline import controller_params, detector_params
+    path = tmp_path / 'mismatch.yaml'
+    path.write_text('/**:\n  ros__parameters: {load: 100.0, gravity: 0.0, wheel_radius: 0.03}\n'
+                    'preload_controller:\n  ros__parameters: {load: 80.0}\n')
+    scene = load_scene(str(path))
+    controller, detector = controller_params(scene), detector_params(scene)
+    assert (scene.plant.load, scene.plant.gravity, scene.plant.wheel_radius) == (100.0, 0.0, 0.03)
+    assert (controller.load, controller.gravity, controller.wheel_radius) == (80.0, 0.0, 0.03)
+    assert detector.wheel_radius == 0.03
+    # --set: NAME is the plant's alone, /**.NAME every node's
+    scene = load_scene(str(path), ['load=120', '/**.gravity=1.5'])
+    assert (scene.plant.load, controller_params(scene).load) == (120.0, 80.0)
+    assert scene.plant.gravity == controller_params(scene).gravity == 1.5
+
+
+def test_a_shared_name_no_node_has_is_refused(tmp_path):
+    path = tmp_path / 'typo.yaml'
+    path.write_text('/**:\n  ros__parameters: {lode: 100.0}\n')
+    with pytest.raises(ParameterError, match=r'^/\*\*\.lode: no node has this parameter'):
+        load_scene(str(path))
+
+
+def test_the_stack_params_file_keeps_every_override_in_its_node_section(tmp_path):
+    """`tdrive run --set stage_detector.NAME=... --set preload_controller.NAME=...` reach the nodes, and
+    the file ROS reads gives each node what the offline loop gives it."""
+    from tdrive_sim.orchestrate import write_stack_params
+    scene = load_scene('orbit', ['stage_detector.dwell_time=0.004', 'preload_controller.traction_margin=2.2',
+                                 'friction_scale=0.7', 'sensors.seed=9', '/**.load=90'])
+    document = yaml.safe_load(write_stack_params(scene, tmp_path / 'bag', tmp_path / 'm.json',
+                                                 tmp_path / 'params.yaml').read_text())
+    assert document['stage_detector']['ros__parameters']['dwell_time'] == 0.004
+    assert document['preload_controller']['ros__parameters']['traction_margin'] == 2.2
+    assert document['plant']['ros__parameters']['friction_scale'] == 0.7
+    assert document['plant']['ros__parameters']['sensors.seed'] == 9
+    assert document['/**']['ros__parameters'] == {'gravity': 0.0, 'load': 90.0}
+    assert isinstance(document['/**']['ros__parameters']['load'], float)  # ROS takes no int for a double

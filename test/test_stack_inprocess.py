@@ -126,6 +126,7 @@ class InProcessStack:
         self.diagnostics: list[DiagnosticArray] = []
         self.done: list[str] = []
         self.regime_used: dict[int, Regime] = {}
+        self.modulus_used: dict[int, float] = {}
         try:
             self.probe = self._add(Node('probe', namespace=namespace, context=self.context))
             probe = self.probe
@@ -146,6 +147,8 @@ class InProcessStack:
             def spy(key: int) -> Regime:
                 regime = original(key)
                 self.regime_used[key] = regime
+                payload = self.controller.regimes.payload
+                self.modulus_used[key] = math.nan if payload is None else payload
                 return regime
             self.controller.regimes.regime_for = spy
             # The plant last: it waits (wait_for_subscribers 3) for the detector, the controller and
@@ -298,7 +301,8 @@ def test_prototype_closed_loop_follows_the_model_through_a_step(stack):
         msg = sensors[k]
         command = model.update(ControlInput(k * 1e-9, used, joint(msg, 'axial', 'position'),
                                             joint(msg, 'axial', 'velocity'), joint(msg, 'arm', 'position'),
-                                            joint(msg, 'embedment', 'position'), joint(msg, 'preload', 'effort')))
+                                            joint(msg, 'embedment', 'position'), joint(msg, 'preload', 'effort'),
+                                            joint(msg, 'wheel', 'velocity'), s.modulus_used[k]))
         targets[k] = command.preload_target
         sent = thrusts[k].wrench.force.x
         assert math.isfinite(sent) and 0.0 <= sent <= ControllerParams().thrust_max

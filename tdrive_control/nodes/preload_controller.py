@@ -19,14 +19,14 @@ import math
 import sys
 from collections import OrderedDict
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-from tdrive_control.controller import Command, ControlInput, ControllerParams, PreloadController
+from tdrive_control.controller import Command, ControlInput, ControllerParams, ControlStatus, PreloadController
 from tdrive_control.health import ERROR, OK, WARN
-from tdrive_control.interfaces import (HARDWARE_ID, REGIME_STATUS, REGIME_TOPIC, SENSORS_TOPIC, THRUST_FRAME_ID,
-                                       THRUST_TOPIC, command_status)
+from tdrive_control.interfaces import (ESTIMATE_KEYS, ESTIMATE_STATUS, ESTIMATE_TOPIC, HARDWARE_ID, REGIME_STATUS,
+                                       REGIME_TOPIC, SENSORS_TOPIC, THRUST_FRAME_ID, THRUST_TOPIC, command_status)
 from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes.control_node import ControlNode, fmt, read_joints, run_node
 from tdrive_control.nodes.diagnostics import status as diagnostic_status
@@ -38,15 +38,13 @@ from tdrive_control.regime_buffer import DEFAULT_REGIME, RegimeBuffer
 NODE_NAME = 'preload_controller'
 
 CONTROLLER_NEEDS = (('axial', 'position'), ('axial', 'velocity'), ('arm', 'position'), ('embedment', 'position'),
-                    ('preload', 'effort'))
+                    ('preload', 'effort'), ('wheel', 'velocity'))
 """The (joint, field) pairs of a `ControlInput`, in its field order after stamp and regime."""
 
 PENDING_PERIOD = 0.005
 """Wall seconds between looks for samples that waited regime_wait for their regime."""
-MODEL_LIMITS = ('limited: traction margin', 'limited: drive torque')
-"""Command notes that mean the model cannot give what the regime asks for (WARN)."""
-SEVERE_HOLDS = ('held: stale', 'held: controller error')
-"""Holds that make the command status ERROR while they last (the others are WARN)."""
+ESTIMATE_PERIOD = 0.1
+"""Sample-time seconds between estimate messages at most; one goes out at once when the belief changes."""
 
 
 class PreloadControllerNode(ControlNode):
@@ -84,6 +82,13 @@ class PreloadControllerNode(ControlNode):
         events = self.diagnostics
         self._thrust_pub = self.create_publisher(WrenchStamped, THRUST_TOPIC, LATCHED_STREAM_QOS,
                                                  event_callbacks=events.publisher_events())
+        self._estimate_pub = self.create_publisher(DiagnosticArray, ESTIMATE_TOPIC, LATCHED_STREAM_QOS,
+                                                   event_callbacks=events.publisher_events())
+        self._estimate_status = DiagnosticStatus(name=ESTIMATE_STATUS, hardware_id=HARDWARE_ID)
+        self._estimate_status.values = [KeyValue(key=key) for key in ESTIMATE_KEYS]
+        self._estimate_msg = DiagnosticArray(status=[self._estimate_status])
+        self._estimate_sent: tuple | None = None
+        self._estimate_sent_at = -math.inf
         self._regime_sub = self.create_subscription(DiagnosticArray, REGIME_TOPIC, self._on_regime, LATCHED_STREAM_QOS,
                                                     event_callbacks=events.subscription_events())
         self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self._on_sensors, STREAM_QOS,
@@ -114,7 +119,7 @@ class PreloadControllerNode(ControlNode):
                                                      'regime: ignored')
             return
         key = stamp_ns(msg.header.stamp)
-        self.regimes.add(key, regime)
+        self.regimes.add(key, regime, _value(status, 'device_modulus'))
         waiting = self._pending.pop(key, None)
         if waiting is not None:
             self._answer(waiting[0])
@@ -149,9 +154,10 @@ class PreloadControllerNode(ControlNode):
         now = self.get_clock().now().nanoseconds * 1e-9
         controller = self.controller
         try:
-            command = controller.update(ControlInput(t, regime, *values), now=now)
+            modulus = self.regimes.payload if self.regimes.payload is not None else math.nan
+            command = controller.update(ControlInput(t, regime, *values, modulus), now=now)
         except Exception as error:  # noqa: BLE001 - the pure code raised: hold, never crash the loop
-            command = controller.hold(t, f'controller error: {type(error).__name__}: {error}')
+            command = controller.hold(t, ControlStatus.HELD_ERROR, f'{type(error).__name__}: {error}')
             self.errors += 1
             self._window['errors'] += 1
             self.throttled_log.error('controller error',
@@ -165,9 +171,29 @@ class PreloadControllerNode(ControlNode):
         self._thrust_msg.wrench.force.x = float(thrust)
         self._thrust_pub.publish(self._thrust_msg)
         self._last_thrust = thrust
+        self._publish_estimate(command, stamp)
         self.commands += 1
         self.last_command = command
         self._account(command, problem)
+
+    def _publish_estimate(self, command: Command, stamp) -> None:
+        """What the controller believes of the device, on tdrive/estimate: at once when the ratios or
+        their sources change, and every ESTIMATE_PERIOD of sample time otherwise."""
+        estimate = command.estimate
+        if estimate is None:
+            return
+        belief = (estimate.friction_ratio, estimate.friction_source, estimate.demand_ratio, estimate.demand_source,
+                  command.contact_modulus)
+        if belief == self._estimate_sent and command.stamp - self._estimate_sent_at < ESTIMATE_PERIOD:
+            return
+        self._estimate_sent, self._estimate_sent_at = belief, command.stamp
+        texts = (fmt(estimate.friction_ratio), estimate.friction_source.value, fmt(estimate.demand_ratio),
+                 estimate.demand_source.value, fmt(command.contact_modulus), fmt(estimate.traction),
+                 fmt(estimate.utilisation), fmt(estimate.age))
+        for item, text in zip(self._estimate_status.values, texts):
+            item.value = text
+        self._estimate_msg.header.stamp = stamp
+        self._estimate_pub.publish(self._estimate_msg)
 
     def _account(self, command: Command, problem: str | None) -> None:
         """Counts for /diagnostics; publishes at once when this sample may change a status level
@@ -181,24 +207,25 @@ class PreloadControllerNode(ControlNode):
             self._last_problem = problem
             self.throttled_log.warning('bad sample', f'bad sensor sample: {problem}; thrust held')
         status = command.status
-        if status.startswith('held'):
+        described = _describe(command)
+        if status.held:
             self.held += 1
             window['held'] += 1
             notable |= window['held'] == 1
-            self._last_held = f'{status} ({problem})' if problem else status
+            self._last_held = f'{described} ({problem})' if problem else described
             if not problem:
-                self.throttled_log.warning('held', f'thrust {status}')
-        elif status.startswith(MODEL_LIMITS):
+                self.throttled_log.warning('held', f'thrust {described}')
+        elif status.model_limit:
             window['limits'] += 1
             notable |= window['limits'] == 1
-            self._last_limit = status
+            self._last_limit = described
         if command.thrust >= self.controller.params.thrust_max:
             window['saturated'] += 1
             notable |= window['saturated'] == 1
         if self.regimes.age > self.stale_timeout:
             window['old_regime'] += 1
             notable |= window['old_regime'] == 1
-        severe = status.startswith(SEVERE_HOLDS)
+        severe = status.severe
         if severe != self._severe:
             self._severe = severe
             notable = True
@@ -219,10 +246,10 @@ class PreloadControllerNode(ControlNode):
             return WARN, 'no sensor sample answered yet'
         level, notes = OK, []
         status = command.status
-        if status.startswith(SEVERE_HOLDS):
+        if status.severe:
             level = ERROR
-            notes.append(status)
-            if status.startswith('held: stale') and self._clock_mismatch(command.stamp):
+            notes.append(_describe(command))
+            if status is ControlStatus.HELD_STALE and self._clock_mismatch(command.stamp):
                 notes.append('sample stamps and the node clock differ by years: is use_sim_time set?')
         if window['errors']:
             level = ERROR
@@ -244,7 +271,7 @@ class PreloadControllerNode(ControlNode):
             level = max(level, WARN)
             notes.append(f'{window["old_regime"]} sample(s) served with a regime older than stale_timeout '
                          f'(detector silent or behind?)')
-        message = '; '.join(notes) if notes else f'{status}: {command.thrust:.3f} N'
+        message = '; '.join(notes) if notes else f'{status.value}: {command.thrust:.3f} N'
         return level, message
 
     def _clock_mismatch(self, stamp: float) -> bool:
@@ -271,7 +298,7 @@ class PreloadControllerNode(ControlNode):
 
         ros_time = self.get_clock().now().nanoseconds * 1e-9
         commands = diagnostic_status(level, command_status(self.get_name()), message, HARDWARE_ID, [
-            ('status', command.status if command else ''),
+            ('status', _describe(command) if command else ''),
             ('thrust_N', fmt(float(self._last_thrust))),
             ('preload_target_N', value('preload_target')),
             ('mu', value('mu')),
@@ -295,6 +322,22 @@ class PreloadControllerNode(ControlNode):
             ('integral_N', fmt(float(self.controller.integral))),
         ])
         return [inputs, commands]
+
+
+def _describe(command: Command) -> str:
+    """A command's status as one line: the status, and its detail if any."""
+    return f'{command.status.value} ({command.detail})' if command.detail else command.status.value
+
+
+def _value(status: DiagnosticStatus, key: str) -> float:
+    """A float value of a status by key; NaN when it is absent or unreadable (the model then holds)."""
+    for item in status.values:
+        if item.key == key:
+            try:
+                return float(item.value)
+            except ValueError:
+                return math.nan
+    return math.nan
 
 
 def build_arg_parser() -> argparse.ArgumentParser:

@@ -22,7 +22,7 @@ from sensor_msgs.msg import JointState
 
 from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams, Reading, StageDetector
 from tdrive_control.health import WARN
-from tdrive_control.interfaces import HARDWARE_ID, REGIME_STATUS, REGIME_TOPIC, SENSORS_TOPIC
+from tdrive_control.interfaces import HARDWARE_ID, IDENTIFICATION_KEYS, REGIME_STATUS, REGIME_TOPIC, SENSORS_TOPIC
 from tdrive_control.nodes.control_node import ControlNode, fmt, read_joints, run_node, with_params
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
 from tdrive_control.nodes.stamps import stamp_seconds
@@ -118,7 +118,7 @@ class StageDetectorNode(ControlNode):
         status.level = DiagnosticStatus.WARN if confidence < LOW_CONFIDENCE else DiagnosticStatus.OK
         status.message = detection.regime.value
         features = detection.features
-        names = DECISION_FEATURES if self.node_params.features == 'decision' else tuple(features)
+        names = DECISION_FEATURES + IDENTIFICATION_KEYS if self.node_params.features == 'decision' else tuple(features)
         keys = ('stage', 'confidence', *names)
         if keys != self._keys:  # the same keys every sample: the KeyValues are reused
             self._keys = keys

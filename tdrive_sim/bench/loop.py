@@ -430,7 +430,7 @@ def write_params_file(run_dir: Path, overrides: list[str], bag: Path, metrics: P
     from tdrive_sim.scene import load_scene
 
     scene = load_scene(SCENE, overrides)
-    return scene, write_stack_params(SCENE, scene, overrides, bag, metrics, run_dir / 'params.yaml')
+    return scene, write_stack_params(scene, bag, metrics, run_dir / 'params.yaml')
 
 
 def _int(values: dict, key: str) -> int | None:

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
 
     metrics = run_dir / 'plant_metrics.json'
-    params_file = write_stack_params(args.scene, scene, overrides, bag, metrics, run_dir / 'params.yaml')
+    params_file = write_stack_params(scene, bag, metrics, run_dir / 'params.yaml')
 
     wall_limit = scene.run.duration / scene.run.real_time_factor * 3 + 60 if scene.run.real_time_factor else \
         scene.run.duration * 50 + 60
@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     with reserved_domain_id(args.domain_id) as domain, Stack(domain, run_dir / 'logs') as stack:
         try:
-            for name in ('recorder', 'stage_detector', 'preload_controller', 'plant'):
+            controller = ('preload_controller',) if scene.run.control == 'closed-loop' else ()
+            for name in ('recorder', 'stage_detector', *controller, 'plant'):
                 stack.start(name, ['--params-file', str(params_file)])
             plant_child = stack.children['plant']
             if not args.quiet:

@@ -10,8 +10,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='override a scene parameter (repeatable); sensors.NAME for a sensor parameter')
     parser.add_argument('--json', metavar='FILE', help='write the summary as JSON to FILE')
     parser.add_argument('--list-parameters', action='store_true', help='list the plant parameters and exit')
-    parser.add_argument('--mode', choices=('closed-loop', 'open-loop'), default='closed-loop',
-                        help="closed-loop (detector and controller; the default) or open-loop (the scene's thrust profile)")
+    parser.add_argument('--mode', choices=('closed-loop', 'open-loop'), default=None,
+                        help="closed-loop (detector and controller) or open-loop (the scene's thrust profile); "
+                             "default: the scene's control parameter")
     parser.add_argument('--regime-source', choices=('detector', 'truth'), default='detector',
                         help="where the controller's regime comes from: the detector, or the plant's truth")
     parser.add_argument('--constant-preload', type=float, metavar='N',

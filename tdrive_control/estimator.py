@@ -1,0 +1,194 @@
+"""What the controller learns of the device online: the traction it carries and the friction it has.
+
+`DeviceEstimator.update` takes one sample while the wheel rolls steadily on a wall and keeps two
+bounded ratios against the model: `demand_ratio` (the traction carried over the model's demand) and
+`friction_ratio` (the friction available over the model's at the same pressure). Both rest on
+equations the model already has (docs/estimation.md): the preload equilibrium of eq. 48 read as an
+observer of the traction, and the traction-creep law of eq. 31-32 read for the utilisation of the
+contact. A sample that makes no sense is refused; an estimate not refreshed within its lifetime
+falls back to the model (ratios 1). Pure Python, no rclpy.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+
+class EstimateSource(Enum):
+    """Where a ratio the controller uses comes from."""
+
+    MODEL = 'model'
+    """No estimate yet, or one refused or out of date: the model's value (ratio 1)."""
+    ESTIMATED = 'estimated'
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Limits and time constants of the estimate (the controller's parameters, in seconds)."""
+
+    relaxation_length: float = 0.009
+    filter_time: float = 0.5
+    settle_time: float = 1.0
+    update_time: float = 1.0
+    lifetime: float = 15.0
+    min_speed: float = 2e-3
+    min_utilisation: float = 0.2
+    max_loading_rate: float = 2.0
+    friction_ratio_min: float = 0.5
+    friction_ratio_max: float = 1.3
+    demand_ratio_max: float = 2.0
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What the controller believes of the device at one stamp."""
+
+    stamp: float
+    friction_ratio: float
+    friction_source: EstimateSource
+    demand_ratio: float
+    demand_source: EstimateSource
+    traction: float
+    """Traction the equilibrium observer reads (N), NaN while none."""
+    utilisation: float
+    """Share of the available friction the contact uses (eq. 31-32), NaN while none."""
+    age: float
+    """s since the last accepted sample (inf before the first)."""
+
+
+def creep_excess(utilisation: float) -> float:
+    """C |s| / F_x of the traction-creep law at a utilisation x = F_x / (mu F_N): 1 at x = 0, 3 at 1.
+
+    With u = |s| / s_sat, eq. 31-32 give ``x = 1 - (1 - u)^3`` and ``s_sat = 3 mu F_N / C``, so
+    ``C |s| / F_x = 3 u / x``, where ``C = 32 G a^2 / (4 - 3 nu)`` is eq. 33's creep stiffness.
+    """
+    x = min(max(utilisation, 0.0), 1.0)
+    if x < 1e-9:
+        return 1.0
+    u = 1.0 - (1.0 - x) ** (1.0 / 3.0)
+    return 3.0 * u / x
+
+
+def utilisation_from_excess(excess: float) -> float:
+    """The inverse of `creep_excess` on [1, 3] (bisection to 1e-9: the function is monotonic)."""
+    if excess <= 1.0:
+        return 0.0
+    if excess >= 3.0:
+        return 1.0
+    low, high = 0.0, 1.0
+    while high - low > 1e-9:
+        middle = 0.5 * (low + high)
+        if creep_excess(middle) < excess:
+            low = middle
+        else:
+            high = middle
+    return 0.5 * (low + high)
+
+
+class DeviceEstimator:
+    """Bounded online ratios of the device against the model (module docstring)."""
+
+    def __init__(self, settings: EstimatorSettings | None = None):
+        self.settings = settings or EstimatorSettings()
+        self.reset()
+
+    def reset(self) -> None:
+        self._filtered: dict[str, float] = {}
+        self._steady_since: float | None = None
+        self._last_stamp: float | None = None
+        self._accepted_at: float | None = None
+        self._friction = 1.0
+        self._demand = 1.0
+        self._deflection = 0.0
+        self._last_force = 0.0
+        self._traction = math.nan
+        self._utilisation = math.nan
+        self.refused = 0
+
+    def _filter(self, name: str, value: float, dt: float) -> float:
+        previous = self._filtered.get(name)
+        tau = self.settings.filter_time
+        value = value if previous is None else previous + (value - previous) * (1.0 - math.exp(-dt / tau))
+        self._filtered[name] = value
+        return value
+
+    def update(self, stamp: float, steady: bool, rolling_speed: float, slip_speed: float, normal_force: float,
+               traction: float, creep_stiffness: float, model_mu: float, model_demand: float) -> None:
+        """One sample.
+
+        Parameters
+        ----------
+        stamp : float
+            Sample time (s).
+        steady : bool
+            The wheel rolls steadily on one wall (the detector's steady rolling, no step).
+        rolling_speed, slip_speed : float
+            ``(|Omega R| + |v|) / 2`` and ``Omega R - v`` (m/s).
+        normal_force : float
+            The measured radial preload (N).
+        traction : float
+            The traction the equilibrium observer reads (N).
+        creep_stiffness : float
+            Eq. 33's C = 32 G a^2 / (4 - 3 nu) of the device's contact at this preload (N).
+        model_mu : float
+            The model's combined coefficient at this preload, on the device's contact.
+        model_demand : float
+            The traction the model expects the wheel to carry (N).
+        """
+        s = self.settings
+        dt = 0.0 if self._last_stamp is None else max(stamp - self._last_stamp, 0.0)
+        self._last_stamp = stamp
+        values = (rolling_speed, slip_speed, normal_force, traction, creep_stiffness, model_mu, model_demand)
+        if not all(math.isfinite(v) for v in values):
+            self.refused += 1
+            return
+        # the contact's deflection, as the plant's relaxation-length law builds it (the creep is q / sigma),
+        # saturating at the deflection of full sliding under the model's friction
+        sigma = s.relaxation_length
+        q = self._deflection
+        q_sat = sigma * 3.0 * model_mu * normal_force / creep_stiffness if creep_stiffness > 0.0 else math.inf
+        used = min(abs(q) / q_sat, 1.0) if q_sat > 0.0 else 1.0
+        q += dt * (slip_speed - rolling_speed * q / sigma - abs(slip_speed) * q * used ** 4 / max(q_sat, 1e-12))
+        self._deflection = min(max(q, -q_sat), q_sat)
+        loading_rate = (normal_force - self._last_force) / dt if dt > 0.0 else 0.0
+        self._last_force = normal_force
+        if not steady or rolling_speed < s.min_speed:
+            self._steady_since = None
+            self._filtered.clear()
+            return
+        if self._steady_since is None:
+            self._steady_since = stamp
+        creep = self._filter('creep', abs(self._deflection) / sigma, dt)
+        force = self._filter('force', normal_force, dt)
+        rate = self._filter('rate', loading_rate, dt)
+        carried = self._filter('traction', traction, dt)
+        stiffness = self._filter('stiffness', creep_stiffness, dt)
+        mu = self._filter('mu', model_mu, dt)
+        demand = self._filter('demand', model_demand, dt)
+        if stamp - self._steady_since < s.settle_time or abs(rate) > s.max_loading_rate:
+            return  # a regime change, or a preload on the move: the contact is not in its steady state
+        if carried <= 0.0 or force <= 0.0 or mu <= 0.0 or demand <= 0.0:
+            self.refused += 1
+            return
+        gain = 1.0 - math.exp(-dt / s.update_time)
+        fresh = self._accepted_at is None or stamp - self._accepted_at > s.lifetime
+        self._demand = carried / demand if fresh else self._demand + (carried / demand - self._demand) * gain
+        self._traction = carried
+        self._accepted_at = stamp
+        self._utilisation = utilisation = utilisation_from_excess(stiffness * creep / carried)
+        if utilisation < s.min_utilisation:
+            # within the creep law's linear part the limit does not show: nothing learned of the friction
+            return
+        friction = carried / (utilisation * force) / mu
+        self._friction = friction if fresh else self._friction + (friction - self._friction) * gain
+
+    def estimate(self, stamp: float) -> Estimate:
+        """The ratios to use at `stamp`: the estimate, or the model's 1 when it is out of date."""
+        age = math.inf if self._accepted_at is None else stamp - self._accepted_at
+        live = age <= self.settings.lifetime
+        source = EstimateSource.ESTIMATED if live else EstimateSource.MODEL
+        s = self.settings
+        friction = min(max(self._friction, s.friction_ratio_min), s.friction_ratio_max) if live else 1.0
+        demand = min(max(self._demand, 1.0), s.demand_ratio_max) if live else 1.0
+        return Estimate(stamp, friction, source, demand, source, self._traction, self._utilisation, age)
