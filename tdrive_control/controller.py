@@ -123,7 +123,7 @@ class ControllerParams:
     estimate_max_loading_rate: float = param(2.0, 'N/s', 0.0, 1e4,
                                              'no learning while the preload moves faster than this (the hub and '
                                              'the contact are not in their steady state)')
-    estimate_min_utilisation: float = param(0.2, '1', 0.0, 1.0,
+    estimate_min_utilisation: float = param(0.35, '1', 0.0, 1.0,
                                             'below this share of the friction in use the creep law is linear '
                                             'and shows no limit: the friction is not learned there')
     regime_wait: float = param(0.0, 's', 0.0, 1.0,

@@ -33,7 +33,7 @@ class EstimatorSettings:
     update_time: float = 1.0
     lifetime: float = 15.0
     min_speed: float = 2e-3
-    min_utilisation: float = 0.2
+    min_utilisation: float = 0.35
     max_loading_rate: float = 2.0
     friction_ratio_min: float = 0.5
     friction_ratio_max: float = 1.3

@@ -1,0 +1,100 @@
+"""The device estimate (tdrive_control/estimator.py) and the controller's use of it."""
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from tdrive_control.controller import ControlInput, ControllerParams, ControlStatus, PreloadController
+from tdrive_control.estimator import (DeviceEstimator, EstimateSource, EstimatorSettings, creep_excess,
+                                      utilisation_from_excess)
+from tdrive_control.model.regimes import Regime
+
+SIGMA = EstimatorSettings().relaxation_length
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.0, 1.0))
+def test_the_creep_excess_inverts(utilisation):
+    assert utilisation_from_excess(creep_excess(utilisation)) == pytest.approx(utilisation, abs=1e-6)
+
+
+def test_the_creep_excess_is_eq_33_at_rest_and_three_at_saturation():
+    assert creep_excess(0.0) == 1.0 and creep_excess(1.0) == pytest.approx(3.0)
+    assert creep_excess(0.5) > creep_excess(0.2) > 1.0  # the law bends as the adhesion zone shrinks
+
+
+def steady_device(estimator, mu_device, mu_model, traction, force=60.0, stiffness=200.0, speed=5e-3, seconds=6.0,
+                  dt=1e-3, steady=True):
+    """Steady rolling on a device whose creep follows eq. 31-32 with its own friction mu_device: first
+    the rolling that builds the contact's deflection (the detector's regime not yet steady), then
+    `seconds` of it as `steady` says."""
+    x = traction / (mu_device * force)
+    creep = creep_excess(x) * traction / stiffness
+    n = int(seconds / dt)
+    for k in range(2 * n):
+        estimator.update(k * dt, steady and k >= n, speed, creep * speed, force, traction, stiffness, mu_model, 14.9)
+    return 2 * n * dt
+
+
+@pytest.mark.parametrize('ratio', [0.6, 0.8, 1.0])
+def test_the_friction_ratio_is_learned_from_the_creep(ratio):
+    """Utilisations 0.66 to 0.4: the creep law bends enough there for 3 % (the creep read to 0.1 %)."""
+    estimator = DeviceEstimator()
+    end = steady_device(estimator, mu_device=ratio * 1.0, mu_model=1.0, traction=14.9 * 1.2, force=45.0)
+    estimate = estimator.estimate(end)
+    assert estimate.friction_source is EstimateSource.ESTIMATED
+    assert estimate.friction_ratio == pytest.approx(ratio, rel=0.03)
+    assert estimate.demand_ratio == pytest.approx(1.2, rel=0.01)  # the traction carried over the model's 14.9 N
+
+
+def test_the_estimate_is_bounded_and_falls_back_to_the_model_when_stale():
+    settings = EstimatorSettings(lifetime=5.0)
+    estimator = DeviceEstimator(settings)
+    end = steady_device(estimator, mu_device=0.2, mu_model=1.0, traction=6.0)
+    assert estimator.estimate(end).friction_ratio == settings.friction_ratio_min  # 0.2 believed as 0.5 at most
+    stale = estimator.estimate(end + settings.lifetime + 0.1)
+    assert (stale.friction_ratio, stale.demand_ratio, stale.friction_source) == (1.0, 1.0, EstimateSource.MODEL)
+
+
+def test_nothing_is_learned_off_steady_rolling_or_from_bad_readings():
+    estimator = DeviceEstimator()
+    end = steady_device(estimator, mu_device=0.6, mu_model=1.0, traction=14.9, steady=False)
+    estimator.update(end, True, 5e-3, math.nan, 30.0, 14.9, 200.0, 1.0, 14.9)
+    estimate = estimator.estimate(end)
+    assert estimate.friction_source is EstimateSource.MODEL and estimate.friction_ratio == 1.0
+    assert estimator.refused == 1
+
+
+def test_a_creep_in_the_linear_law_teaches_nothing_of_the_friction():
+    """Far from its limit the creep law is linear: the friction does not show, and is not raised."""
+    estimator = DeviceEstimator()
+    end = steady_device(estimator, mu_device=20.0, mu_model=1.0, traction=14.9)
+    assert estimator.estimate(end).friction_ratio == 1.0
+
+
+def rolling_sample(t, preload=30.0, modulus=math.nan, regime=Regime.STEADY_ROLLING):
+    return ControlInput(t, regime, 0.01 + 5e-3 * t, 5e-3, 30 * math.pi / 180 + 0.02, 0.003, preload,
+                        5.2e-3 / 0.025, modulus)
+
+
+def test_the_controller_computes_with_the_identified_modulus_within_its_bounds():
+    params = ControllerParams()
+    for identified, used in ((1.2e6, 1.2e6), (math.nan, params.contact_modulus),
+                             (params.contact_modulus * 10.0, params.contact_modulus)):
+        controller = PreloadController(params)
+        command = controller.update(rolling_sample(0.0, modulus=identified))
+        assert command.contact_modulus == pytest.approx(used)
+    # a stiffer device: higher pressure at the same preload, less friction by the model's law, more preload
+    soft, stiff = PreloadController(params), PreloadController(params)
+    assert stiff.update(rolling_sample(0.0, modulus=1.3e6)).preload_target > \
+        soft.update(rolling_sample(0.0)).preload_target
+
+
+def test_without_adaptation_the_controller_is_the_model_alone():
+    controller = PreloadController(ControllerParams(adapt=False))
+    command = controller.update(rolling_sample(0.0, modulus=1.3e6))
+    assert command.contact_modulus == ControllerParams().contact_modulus
+    assert command.status in (ControlStatus.OK, ControlStatus.LIMITED_ACTUATOR)
+    assert command.estimate.friction_ratio == 1.0
