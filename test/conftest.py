@@ -2,7 +2,8 @@
 
 `colcon_workspace` builds the package with colcon, as a ROS 2 workspace would, once per test session
 and only for the tests that ask for it; `ColconWorkspace.run` runs a command in a shell that sourced
-the workspace, which is what `ros2 run tdrive NAME` relies on.
+the workspace, which is what `ros2 run tdrive NAME` relies on. `ros_domain_id` gives a test its own
+ROS domain, and `ros_graphs` makes its ROS graphs there (`ros_graph.RosGraph`).
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -155,3 +157,24 @@ def ros_domain_id() -> int:
     """A ROS domain id for this test alone: distinct from every other test of this process (until
     101 tests have run), and offset by the pid so concurrent pytest processes mostly differ too."""
     return 1 + (os.getpid() * 37 + next(_ROS_DOMAIN_COUNTER)) % ROS_DOMAIN_IDS
+
+
+@pytest.fixture
+def ros_graphs(ros_domain_id):
+    """Make `ros_graph.RosGraph`s (or a test's subclass: ``make(Graph, ...)``) on this test's domain
+    (or ``domain_id=``); all closed at the end, and no Python thread may be left running."""
+    from ros_graph import RosGraph
+
+    threads_before = set(threading.enumerate())
+    made: list = []
+
+    def make(cls=RosGraph, *args, domain_id: int | None = None, **kwargs):
+        graph = cls(ros_domain_id if domain_id is None else domain_id, *args, **kwargs)
+        made.append(graph)
+        return graph
+
+    yield make
+    stopped = [graph.close() for graph in made]
+    assert all(stopped), 'an executor or a context did not shut down'
+    left = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
+    assert not left, f'threads left behind: {left}'

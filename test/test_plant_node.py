@@ -2,8 +2,8 @@
 
 Each test runs on its own `rclpy.Context` initialised with its own ROS domain id (`ros_domain_id`
 in conftest.py) and its own namespace, with the plant and a probe node in one executor spun on a
-background thread. Every wait is on a condition or a future with a deadline; the only polling is for
-DDS discovery (the graph has no future to wait on). The scenes are short and free-running
+background thread (`ros_graph.RosGraph`). Every wait has a deadline; before spinning, the graph waits
+for DDS discovery without stepping the plant. The scenes are short and free-running
 (real_time_factor 0) unless the test is about the pacing, and noise-free where values matter.
 """
 from __future__ import annotations
@@ -20,26 +20,25 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
-from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rcl_interfaces.srv import DescribeParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from tdrive_control.parameters import ParameterError
-from tdrive_control.nodes.ros_executor import make_executor, spin_in_slices
+from tdrive_control.nodes.stamps import stamp_ns
 from tdrive_control.interfaces import (JOINT_NAMES, PLANT_COMMAND_STATUS as COMMAND_STATUS,
                                        PLANT_SIMULATION_STATUS as SIM_STATUS, TRUTH_KEYS, TRUTH_STATUS)
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
 from tdrive_sim.nodes.plant import PlantNode
 from tdrive_sim.scene import load_scene
+from ros_graph import WAIT_S, RosGraph
 from ros_messages import level, overrides, values_of
 
 REPO = Path(__file__).resolve().parents[1]
 PERIOD_NS = 1_000_000  # rate 1000 Hz in every scene here
-WAIT_S = 20.0          # generous bound for any wait (the machine is shared); a pass takes far less
 NOMINAL_ARM = math.radians(30.0)
 
 pytestmark = pytest.mark.timeout(60)
@@ -63,47 +62,32 @@ def status_of(msg: DiagnosticArray, name: str) -> DiagnosticStatus | None:
     return None
 
 
-def stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-class Graph:
-    """A context, the plant, a probe node recording every topic, and an executor on a thread."""
+class Graph(RosGraph):
+    """The plant and a probe recording every topic (answering samples with `command_for`), the
+    executor spun on a thread once every pairing has matched."""
 
     def __init__(self, domain_id: int, parameters: dict, *, command_for=None, start: bool = True):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.namespace = f'/plant_test_{domain_id}'
-        self.condition = threading.Condition()
-        self.sensors: list[JointState] = []
-        self.truth: list[DiagnosticArray] = []
-        self.diagnostics: list[DiagnosticArray] = []
-        self.clock_best_effort: list[Clock] = []
-        self.clock_reliable: list[Clock] = []
+        super().__init__(domain_id, namespace=f'/plant_test_{domain_id}')
         self.sent: list[tuple[int, float]] = []  # (stamp of the sample answered, thrust sent)
         self.command_for = command_for
-        self.spin_error: BaseException | None = None
-        self.executor = None
-        self.thread = None
         self.plant = None
-        self.probe = Node('probe', namespace=self.namespace, context=self.context)
         try:
-            probe = self.probe
-            probe.create_subscription(JointState, 'tdrive/sensors', self._on_sensors, STREAM_QOS)
-            probe.create_subscription(DiagnosticArray, 'tdrive/sim/truth', self._recorder(self.truth), STREAM_QOS)
-            probe.create_subscription(DiagnosticArray, '/diagnostics', self._recorder(self.diagnostics), 10)
+            self.sensors = self.subscribe('tdrive/sensors', JointState, STREAM_QOS, callback=self._answer)
+            self.truth = self.subscribe('tdrive/sim/truth', DiagnosticArray, STREAM_QOS)
+            self.diagnostics = self.subscribe('/diagnostics', DiagnosticArray, 10)
             # A time source's subscription (best effort, depth 1) and a recorder's (reliable).
-            probe.create_subscription(Clock, '/clock', self._recorder(self.clock_best_effort),
-                                      QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-            probe.create_subscription(Clock, '/clock', self._recorder(self.clock_reliable), STREAM_QOS)
+            self.clock_best_effort = self.subscribe('/clock', Clock, QoSProfile(
+                depth=1, reliability=ReliabilityPolicy.BEST_EFFORT), key='clock best effort')
+            self.clock_reliable = self.subscribe('/clock', Clock, STREAM_QOS, key='clock reliable')
             # A default-QoS publisher (reliable, depth 10), as a controller would have.
-            self.thrust_pub = probe.create_publisher(WrenchStamped, 'tdrive/thrust_cmd', 10)
+            self.thrust_pub = self.probe.create_publisher(WrenchStamped, 'tdrive/thrust_cmd', 10)
             self.plant = PlantNode(namespace=self.namespace, context=self.context,
                                    parameter_overrides=overrides(**parameters))
-            self.executor = make_executor(self.context)
             if start:
                 self.start()
         except BaseException:
+            if self.plant is not None:
+                self.plant.destroy_node()
             self.close()
             raise
 
@@ -115,105 +99,41 @@ class Graph:
                         and plant._clock_pub.get_subscription_count() >= 2
                         and plant.diagnostics.publisher.get_subscription_count() >= 1
                         and self.thrust_pub.get_subscription_count() >= 1, 'the topics to match')
-        self.executor.add_node(self.plant)
-        self.executor.add_node(self.probe)
-        self._stop = Future()
-        self.thread = threading.Thread(target=self._spin, name='plant-test-spin', daemon=True)
-        self.thread.start()
+        self.add(plant)
+        super().start()
 
-    def _spin(self) -> None:
-        try:
-            spin_in_slices(self.executor, self.context, self._stop)
-        except BaseException as error:  # a callback raised: the waits fail at once, naming it
+    def _answer(self, msg: JointState) -> None:
+        if self.command_for is None:
+            return
+        stamp = stamp_ns(msg.header.stamp)
+        value = self.command_for(stamp * 1e-9)
+        if value is not None:
+            cmd = WrenchStamped()
+            cmd.header.stamp = msg.header.stamp
+            cmd.wrench.force.x = value
+            self.thrust_pub.publish(cmd)
             with self.condition:
-                self.spin_error = error
-                self.condition.notify_all()
-            raise
-
-    def close(self) -> None:
-        if self.thread is not None:
-            self._stop.set_result(True)
-            self.executor.wake()
-            self.thread.join(timeout=10)
-            assert not self.thread.is_alive(), 'the executor thread did not stop'
-        if self.executor is not None:
-            self.executor.shutdown()
-        for node in (self.plant, self.probe):
-            if node is not None:
-                node.destroy_node()
-        rclpy.shutdown(context=self.context)
-        self.context.destroy()
-
-    # --- recording ------------------------------------------------------------------------------
-
-    def _recorder(self, into: list):
-        def record(msg):
-            with self.condition:
-                into.append(msg)
-                self.condition.notify_all()
-        return record
-
-    def _on_sensors(self, msg: JointState) -> None:
-        with self.condition:
-            self.sensors.append(msg)
-            self.condition.notify_all()
-        if self.command_for is not None:
-            stamp = stamp_ns(msg.header.stamp)
-            value = self.command_for(stamp * 1e-9)
-            if value is not None:
-                cmd = WrenchStamped()
-                cmd.header.stamp = msg.header.stamp
-                cmd.wrench.force.x = value
-                self.thrust_pub.publish(cmd)
-                with self.condition:
-                    self.sent.append((stamp, value))
+                self.sent.append((stamp, value))
 
     # --- waiting --------------------------------------------------------------------------------
 
-    def wait_for(self, predicate, what: str, timeout: float = WAIT_S):
-        """Wait (on the condition the callbacks notify) until predicate() is truthy; return it."""
-        with self.condition:
-            result = self.condition.wait_for(lambda: self.spin_error is not None or predicate(), timeout=timeout)
-            assert self.spin_error is None, f'the executor stopped on {self.spin_error!r} waiting for {what}'
-        assert result, f'timed out after {timeout} s waiting for {what}'
-        return result
-
     def wait_sim_time(self, seconds: float) -> None:
         target = int(round(seconds * 1e9))
-        self.wait_for(lambda: self.sensors and stamp_ns(self.sensors[-1].header.stamp) >= target,
-                      f'sim time {seconds} s')
+        self.spin_until(lambda: self.sensors and stamp_ns(self.sensors[-1].header.stamp) >= target,
+                        f'sim time {seconds} s')
 
     def wait_diagnostics(self, predicate, what: str, timeout: float = WAIT_S) -> DiagnosticArray:
         """The first /diagnostics message (old or new) for which predicate(msg) holds."""
-        def found():
-            return next((m for m in self.diagnostics if predicate(m)), None)
-        return self.wait_for(found, what, timeout)
+        return self.spin_until(lambda: next((m for m in self.diagnostics if predicate(m)), None), what, timeout)
 
-    def poll_graph(self, predicate, what: str, timeout: float = WAIT_S) -> None:
+    @staticmethod
+    def poll_graph(predicate, what: str, timeout: float = WAIT_S) -> None:
+        """Wait for DDS discovery without spinning (nothing may be stepped before it)."""
         deadline = time.monotonic() + timeout
         pause = threading.Event()
         while not predicate():
             assert time.monotonic() < deadline, f'timed out after {timeout} s waiting for {what}'
             pause.wait(0.01)
-
-    def call(self, service_type, name: str, request):
-        client = self.probe.create_client(service_type, f'{self.namespace}/plant/{name}')
-        try:
-            assert client.wait_for_service(timeout_sec=WAIT_S), f'service {name} not available'
-            future = client.call_async(request)
-            done = threading.Event()
-            future.add_done_callback(lambda _: done.set())
-            assert done.wait(WAIT_S), f'no answer from {name} within {WAIT_S} s (spin error: {self.spin_error!r})'
-            return future.result()
-        finally:
-            self.probe.destroy_client(client)
-
-    def set_parameter(self, parameter: Parameter):
-        return self.call(SetParameters, 'set_parameters',
-                         SetParameters.Request(parameters=[parameter.to_parameter_msg()])).results[0]
-
-    def get_parameter(self, name: str):
-        return self.call(GetParameters, 'get_parameters', GetParameters.Request(names=[name])).values[0]
 
 
 def os_threads() -> int:
@@ -226,26 +146,21 @@ once per process; after that, every graph must give back all the threads it star
 
 
 @pytest.fixture
-def graphs(ros_domain_id):
-    """Make Graphs on this test's domain; close them all at the end and check nothing is left."""
-    threads_before = set(threading.enumerate())
-    made: list[Graph] = []
-
-    def make(parameters: dict, **kwargs) -> Graph:
-        graph = Graph(ros_domain_id, parameters, **kwargs)
-        made.append(graph)
-        return graph
-
-    yield make
-    for graph in made:
-        graph.close()
-    left = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
-    assert not left, f'Python threads left behind: {left}'
-    if made and Path('/proc/self/task').is_dir():
+def no_os_threads_left():
+    """After the test's graphs closed (this fixture is torn down after `ros_graphs`): no OS thread
+    left beyond those the first graph of the process left."""
+    yield
+    if Path('/proc/self/task').is_dir():
         if not _os_threads_after_first:
             _os_threads_after_first.append(os_threads())
         else:
             assert os_threads() <= _os_threads_after_first[0], 'OS threads left behind (executor, DDS)'
+
+
+@pytest.fixture
+def graphs(no_os_threads_left, ros_graphs):
+    """Make Graphs on this test's domain; all closed at the end, and nothing may be left running."""
+    return lambda parameters, **kwargs: ros_graphs(Graph, parameters, **kwargs)
 
 
 # --- the sensor stream, /clock and the truth --------------------------------------------------------
@@ -256,16 +171,17 @@ def test_a_late_reader_gets_the_truth_and_the_clock_from_the_first_sample(graphs
     message - on one CI run a recorder subscribed to the truth 200 ms late and lost the first 200."""
     graph = graphs(dict(PROTOTYPE, duration=0.3))
     clocks = 30   # every 10 ms of the 300 samples (the last is one of them)
-    graph.wait_for(lambda: len(graph.truth) >= 300 and len(graph.clock_reliable) >= clocks, 'every message')
+    graph.spin_until(lambda: len(graph.truth) >= 300 and len(graph.clock_reliable) >= clocks, 'every message')
     late_truth: list[DiagnosticArray] = []
     late_clock: list[Clock] = []
     node = Node('late_recorder', namespace=graph.namespace, context=graph.context)
-    node.create_subscription(DiagnosticArray, 'tdrive/sim/truth', graph._recorder(late_truth), LATCHED_STREAM_QOS)
-    node.create_subscription(Clock, '/clock', graph._recorder(late_clock),
+    node.create_subscription(DiagnosticArray, 'tdrive/sim/truth', late_truth.append, LATCHED_STREAM_QOS)
+    node.create_subscription(Clock, '/clock', late_clock.append,
                              QoSProfile(depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     graph.executor.add_node(node)
     try:
-        graph.wait_for(lambda: len(late_truth) >= 300 and len(late_clock) >= clocks, 'the history for the late reader')
+        graph.spin_until(lambda: len(late_truth) >= 300 and len(late_clock) >= clocks,
+                         'the history for the late reader')
     finally:
         graph.executor.remove_node(node)
         node.destroy_node()
@@ -281,7 +197,7 @@ def test_sensors_stream_every_sample_with_sim_time_stamps_and_clock(graphs):
         'the plant to report that it finished')
     assert 'finished' in status_of(finished, SIM_STATUS).message
     assert 'stepping stopped' in status_of(finished, SIM_STATUS).message
-    graph.wait_for(lambda: len(graph.sensors) >= 1200, 'all 1200 samples')
+    graph.spin_until(lambda: len(graph.sensors) >= 1200, 'all 1200 samples')
 
     samples = list(graph.sensors)
     assert len(samples) == 1200, 'one sample per control period up to duration, none after'
@@ -341,12 +257,12 @@ def test_plant_waits_for_the_whole_loop_in_the_graph_before_stepping(graphs):
     time.sleep(0.5)
     assert graph.plant._state == 'waiting for the graph' and not graph.sensors, 'stepped without a command reader'
     graph.probe.create_subscription(WrenchStamped, 'tdrive/thrust_cmd', lambda msg: None, STREAM_QOS)
-    graph.wait_for(lambda: len(graph.sensors) >= 200, 'the plant to step once the loop is in the graph')
+    graph.spin_until(lambda: len(graph.sensors) >= 200, 'the plant to step once the loop is in the graph')
 
 
 def test_truth_follows_the_regimes_in_order_with_the_sample_stamps(graphs):
     graph = graphs(dict(PROTOTYPE, duration=1.0))
-    graph.wait_for(lambda: len(graph.truth) >= 1000, 'all 1000 truth samples')
+    graph.spin_until(lambda: len(graph.truth) >= 1000, 'all 1000 truth samples')
     truth = list(graph.truth)
     assert [stamp_ns(m.header.stamp) for m in truth] == [stamp_ns(m.header.stamp) for m in graph.sensors]
     regimes = []
@@ -460,25 +376,25 @@ def test_stale_commands_stop_the_drive_and_report_error_until_commands_return(gr
 
 def test_parameter_sets_are_validated_and_read_only_parameters_stay(graphs):
     graph = graphs(dict(PROTOTYPE, duration=0.05))
-    result = graph.set_parameter(Parameter('real_time_factor', value=5000.0))
+    result = graph.set_parameter(graph.plant, Parameter('real_time_factor', value=5000.0))
     assert not result.successful
     assert result.reason.startswith('real_time_factor:') and '[0, 1000]' in result.reason, result.reason
-    assert graph.get_parameter('real_time_factor').double_value == 0.0, 'the old value is kept'
+    assert graph.get_parameter(graph.plant, 'real_time_factor').double_value == 0.0, 'the old value is kept'
 
-    result = graph.set_parameter(Parameter('command_timeout', value='soon'))
+    result = graph.set_parameter(graph.plant, Parameter('command_timeout', value='soon'))
     assert not result.successful and result.reason.startswith('command_timeout:'), result.reason
-    assert graph.get_parameter('command_timeout').double_value == pytest.approx(0.1)
+    assert graph.get_parameter(graph.plant, 'command_timeout').double_value == pytest.approx(0.1)
 
-    result = graph.set_parameter(Parameter('command_timeout', value=2))  # an integer for a double
+    result = graph.set_parameter(graph.plant, Parameter('command_timeout', value=2))  # an integer for a double
     assert result.successful, result.reason
-    value = graph.get_parameter('command_timeout')
+    value = graph.get_parameter(graph.plant, 'command_timeout')
     assert value.type == ParameterType.PARAMETER_DOUBLE and value.double_value == 2.0
 
-    result = graph.set_parameter(Parameter('load', value=30.0))
+    result = graph.set_parameter(graph.plant, Parameter('load', value=30.0))
     assert not result.successful and 'read-only' in result.reason and 'load' in result.reason, result.reason
-    assert graph.get_parameter('load').double_value == 60.0
+    assert graph.get_parameter(graph.plant, 'load').double_value == 60.0
 
-    described = graph.call(DescribeParameters, 'describe_parameters',
+    described = graph.call(graph.plant, DescribeParameters, 'describe_parameters',
                            DescribeParameters.Request(names=['load', 'real_time_factor', 'thrust_times',
                                                              'integrator', 'step_count'])).descriptors
     load, rtf, times, integrator, steps = described
@@ -488,7 +404,7 @@ def test_parameter_sets_are_validated_and_read_only_parameters_stay(graphs):
     assert times.type == ParameterType.PARAMETER_DOUBLE_ARRAY
     assert integrator.type == ParameterType.PARAMETER_STRING and 'RK45' in integrator.additional_constraints
     assert (steps.integer_range[0].from_value, steps.integer_range[0].to_value) == (0, 10)
-    assert list(graph.get_parameter('thrust_times').double_array_value) == [0.05, 0.25]
+    assert list(graph.get_parameter(graph.plant, 'thrust_times').double_array_value) == [0.05, 0.25]
 
 
 def test_start_up_overrides_are_validated_like_a_scene(ros_domain_id):
@@ -570,14 +486,14 @@ def test_executable_help_and_bad_parameters(tmp_path):
 
 def test_real_time_factor_paces_the_steps_on_the_steady_clock(graphs):
     graph = graphs(dict(PROTOTYPE, duration=10.0, real_time_factor=1.0, rate=200.0))
-    graph.wait_for(lambda: len(graph.sensors) >= 10, 'the first samples')
+    graph.spin_until(lambda: len(graph.sensors) >= 10, 'the first samples')
     started, count = time.monotonic(), len(graph.sensors)
-    graph.wait_for(lambda: len(graph.sensors) >= count + 200, '200 samples at 200 Hz')
+    graph.spin_until(lambda: len(graph.sensors) >= count + 200, '200 samples at 200 Hz')
     elapsed = time.monotonic() - started
     assert 0.85 <= elapsed <= 1.35, f'200 steps at 200 Hz and real_time_factor 1 took {elapsed:.2f} s'
-    result = graph.set_parameter(Parameter('real_time_factor', value=0.0))
+    result = graph.set_parameter(graph.plant, Parameter('real_time_factor', value=0.0))
     assert result.successful, result.reason
     count = len(graph.sensors)
     started = time.monotonic()
-    graph.wait_for(lambda: len(graph.sensors) >= count + 400, 'free running after real_time_factor 0', timeout=10.0)
+    graph.spin_until(lambda: len(graph.sensors) >= count + 400, 'free running after real_time_factor 0', timeout=10.0)
     assert time.monotonic() - started < 1.5, 'real_time_factor 0 runs faster than real time'

@@ -2,8 +2,8 @@
 the installed executable stopped by SIGINT, SIGTERM and SIGKILL (the bag writer's checkpoints and
 recovery without ROS are in test_bag_writer.py).
 
-Each ROS test has its own `rclpy.Context` on its own domain (`ros_domain_id` in conftest.py); every
-wait is bounded (`WAIT_S`) and spins the executor instead of sleeping; every process is reaped.
+Each ROS test has its own graph (`ros_graphs` in conftest.py: a context on the test's own domain);
+every wait is bounded and spins the executor instead of sleeping; every process is reaped.
 
 What a SIGKILL may lose (the recorder's documented bound): the messages received since its last
 checkpoint - at most `flush_every` seconds of them - plus those DDS had not yet delivered to it. The
@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -39,8 +38,8 @@ from sensor_msgs.msg import JointState
 from tdrive_sim.bag import read_bag
 from tdrive_sim.nodes import recorder
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_DEPTH
-from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_sim.nodes.recorder import RecorderNode, adapted_qos
+from ros_graph import RosGraph
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 
@@ -112,17 +111,6 @@ TOPICS = {  # topic -> (message class, QoS the probe offers, maker)
 }
 
 
-def spin_until(executor, predicate, what, timeout: float = WAIT_S):
-    deadline = time.monotonic() + timeout
-    while True:
-        result = predicate()
-        if result:
-            return result
-        assert time.monotonic() < deadline, \
-            f'timed out after {timeout} s waiting for {what() if callable(what) else what}'
-        executor.spin_once(timeout_sec=0.01)
-
-
 def assert_same(decoded, sent) -> None:
     """A rosbags-decoded message equals the rclpy message that was published (field by field)."""
     for name in sent.get_fields_and_field_types():
@@ -150,32 +138,18 @@ def probe_statuses(reader) -> list:
     return out
 
 
-@pytest.fixture
-def ros_context(ros_domain_id):
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain_id)
-    try:
-        yield context
-    finally:
-        rclpy.shutdown(context=context)
-        context.destroy()
-
-
 # --- in process ----------------------------------------------------------------------------------
 
-def test_records_every_topic_message_for_message(ros_context, tmp_path):
+def test_records_every_topic_message_for_message(ros_graphs, tmp_path):
     bag = tmp_path / 'bag'
-    rec = RecorderNode(context=ros_context, parameter_overrides=[
+    graph = ros_graphs()
+    rec = graph.add(RecorderNode(context=graph.context, parameter_overrides=[
         Parameter('bag', value=str(bag)), Parameter('flush_every', value=0.2),
-        Parameter('diagnostics_period', value=0.2)])
-    probe = rclpy.create_node('probe', context=ros_context)
-    executor = make_executor(ros_context)
+        Parameter('diagnostics_period', value=0.2)]))
+    probe = graph.probe
     try:
-        executor.add_node(rec)
-        executor.add_node(probe)
         pubs = {topic: probe.create_publisher(cls, topic, qos) for topic, (cls, qos, _) in TOPICS.items()}
-        spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()),
-                   'the recorder to subscribe')
+        graph.spin_until(lambda: all(p.get_subscription_count() for p in pubs.values()), 'the recorder to subscribe')
         sent = {topic: [] for topic in TOPICS}
         wall_start = time.time_ns()
         for k in range(N):
@@ -184,27 +158,24 @@ def test_records_every_topic_message_for_message(ros_context, tmp_path):
                 pubs[topic].publish(msg)
                 sent[topic].append(msg)
             for _ in range(3):
-                executor.spin_once(timeout_sec=0.002)
+                graph.executor.spin_once(timeout_sec=0.002)
         streams = [t for t in TOPICS if t != '/diagnostics']
-        spin_until(executor, lambda: all(rec.topics[t].received >= N for t in streams), 'every message recorded')
+        graph.spin_until(lambda: all(rec.topics[t].received >= N for t in streams), 'every message recorded')
 
         # The bag is complete at a checkpoint, while the recorder is still running.
         def checkpointed_with_every_probe_report():
             rec.sink.checkpoint()
             with AnyReader([bag]) as reader:
                 return len(probe_statuses(reader)) == N
-        spin_until(executor, checkpointed_with_every_probe_report, 'a readable checkpoint holding every message')
+        graph.spin_until(checkpointed_with_every_probe_report, 'a readable checkpoint holding every message')
         assert rec.topics['/tdrive/sensors'].published == N
         assert rec.loss()['/tdrive/sensors']['lost'] == 0
         assert rec.loss()['/tdrive/sensors']['stamp_missing'] == 0
         hashes = {topic: {str(i.topic_type_hash) for i in probe.get_publishers_info_by_topic(topic)
                           if i.node_name == 'probe'} for topic in TOPICS}
     finally:
-        executor.shutdown(timeout_sec=1.0)
         rec.close()
         summary = rec.summary_text()
-        rec.destroy_node()
-        probe.destroy_node()
     wall_end = time.time_ns()
     assert summary.startswith('recording summary:')
     assert f'{N} received, {N} published, 0 lost' in summary
@@ -249,31 +220,26 @@ def test_records_every_topic_message_for_message(ros_context, tmp_path):
     assert loaded.recovered is None
 
 
-def test_a_late_recorder_gets_what_transient_local_writers_sent_before_it_matched(ros_context, tmp_path):
+def test_a_late_recorder_gets_what_transient_local_writers_sent_before_it_matched(ros_graphs, tmp_path):
     """The detector's and the controller's writers are transient-local: the recorder adapts its
     reader to them and records their history; a volatile writer's topic gets a volatile reader."""
-    probe = rclpy.create_node('probe', context=ros_context)
+    graph = ros_graphs()
+    probe = graph.probe
     thrust_pub = probe.create_publisher(WrenchStamped, '/tdrive/thrust_cmd', LATCHED_STREAM_QOS)
     sensors_pub = probe.create_publisher(JointState, '/tdrive/sensors', STREAM_QOS)
     early = [thrust_msg(k) for k in range(5)]
     for msg in early:
         thrust_pub.publish(msg)   # before any recorder exists
     bag = tmp_path / 'bag'
-    rec = RecorderNode(context=ros_context, parameter_overrides=[Parameter('bag', value=str(bag))])
-    executor = make_executor(ros_context)
+    rec = graph.add(RecorderNode(context=graph.context, parameter_overrides=[Parameter('bag', value=str(bag))]))
     try:
-        executor.add_node(rec)
-        executor.add_node(probe)
-        spin_until(executor, lambda: rec.topics['/tdrive/thrust_cmd'].received >= len(early),
-                   'the history of the transient-local writer')
-        spin_until(executor, lambda: sensors_pub.get_subscription_count() >= 1, 'the sensors reader')
+        graph.spin_until(lambda: rec.topics['/tdrive/thrust_cmd'].received >= len(early),
+                         'the history of the transient-local writer')
+        graph.spin_until(lambda: sensors_pub.get_subscription_count() >= 1, 'the sensors reader')
         readers = {topic: rec._subscriptions_by_topic[topic].qos_profile for topic in ('/tdrive/thrust_cmd',
                                                                                    '/tdrive/sensors')}
     finally:
-        executor.shutdown(timeout_sec=1.0)
         rec.close()
-        rec.destroy_node()
-        probe.destroy_node()
     assert readers['/tdrive/thrust_cmd'].durability == DurabilityPolicy.TRANSIENT_LOCAL
     assert readers['/tdrive/sensors'].durability == DurabilityPolicy.VOLATILE
     assert all(q.reliability == ReliabilityPolicy.RELIABLE for q in readers.values())
@@ -285,11 +251,12 @@ def test_a_late_recorder_gets_what_transient_local_writers_sent_before_it_matche
         assert_same(decoded, msg)
 
 
-def test_parameters_are_declared_read_only_with_their_types_and_ranges(ros_context, tmp_path):
+def test_parameters_are_declared_read_only_with_their_types_and_ranges(ros_graphs, tmp_path):
     """Through the declarations (`RecorderParams`): an integer is taken for seconds, topics is a string[]."""
-    rec = RecorderNode(context=ros_context, parameter_overrides=[
+    graph = ros_graphs()
+    rec = graph.add(RecorderNode(context=graph.context, parameter_overrides=[
         Parameter('bag', value=str(tmp_path / 'bag')), Parameter('flush_every', value=1),
-        Parameter('topics', value=['tdrive/sensors'])])
+        Parameter('topics', value=['tdrive/sensors'])]))
     try:
         assert rec.flush_every == 1.0 and isinstance(rec.get_parameter('flush_every').value, float)
         assert rec.topic_types == {'tdrive/sensors': 'sensor_msgs/msg/JointState'}
@@ -303,7 +270,6 @@ def test_parameters_are_declared_read_only_with_their_types_and_ranges(ros_conte
         assert not rec.set_parameters([Parameter('storage', value='sqlite3')])[0].successful
     finally:
         rec.close()
-        rec.destroy_node()
 
 
 def test_adapted_qos_follows_the_publishers():
@@ -352,16 +318,14 @@ class RecorderProcess:
             pass
 
 
-class Probe:
+class Probe(RosGraph):
     """A sensors publisher and a /diagnostics listener for the recorder's reports."""
 
-    def __init__(self, context) -> None:
-        self.node = rclpy.create_node('probe', context=context)
-        self.pub = self.node.create_publisher(JointState, 'tdrive/sensors', STREAM_QOS)
+    def __init__(self, domain_id: int) -> None:
+        super().__init__(domain_id)
+        self.pub = self.probe.create_publisher(JointState, 'tdrive/sensors', STREAM_QOS)
         self.reports: list[dict] = []
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
-        self.executor = make_executor(context)
-        self.executor.add_node(self.node)
+        self.subscribe('/diagnostics', DiagnosticArray, 50, callback=self._on_diagnostics)
         self.sent = 0
 
     def _on_diagnostics(self, msg) -> None:
@@ -373,9 +337,9 @@ class Probe:
         """Both ends matched: our publisher sees the recorder's subscription, and the recorder's
         /diagnostics counts our publisher (until its participant has discovered our writer, a reader
         drops what the writer sends, and a reliable writer of depth 50 may push it out unacknowledged)."""
-        spin_until(self.executor, lambda: self.pub.get_subscription_count() and self.reports
-                   and int(self.reports[-1].get('publishers:/tdrive/sensors', 0)) >= 1,
-                   'the recorder process to subscribe and to see our publisher')
+        self.spin_until(lambda: self.pub.get_subscription_count() and self.reports
+                        and int(self.reports[-1].get('publishers:/tdrive/sensors', 0)) >= 1,
+                        'the recorder process to subscribe and to see our publisher', WAIT_S)
 
     def received(self) -> int:
         return int(self.reports[-1].get('received:/tdrive/sensors', 0)) if self.reports else 0
@@ -389,10 +353,6 @@ class Probe:
             if ahead > 0:
                 self.executor.spin_once(timeout_sec=ahead)
 
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-
 
 def sensor_positions(bag: Path) -> np.ndarray:
     with AnyReader([bag]) as reader:  # rosbags' standard reader: no recovery needed
@@ -401,19 +361,18 @@ def sensor_positions(bag: Path) -> np.ndarray:
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_executable_closes_the_bag_on_sigint_and_sigterm(ros_context, ros_domain_id, tmp_path, sig):
+def test_executable_closes_the_bag_on_sigint_and_sigterm(ros_graphs, ros_domain_id, tmp_path, sig):
     bag = tmp_path / 'bag'
     proc = RecorderProcess(bag, ros_domain_id)
-    probe = Probe(ros_context)
+    probe = ros_graphs(Probe)
     try:
         probe.wait_until_matched()
         probe.publish(300)
-        spin_until(probe.executor, lambda: probe.received() >= 300, lambda: 'the recorder to report every sample '
+        probe.spin_until(lambda: probe.received() >= 300, lambda: 'the recorder to report every sample '
                    f'(last report: {probe.reports[-1] if probe.reports else None})')
         code, out, err = proc.stop(sig)
     finally:
         proc.reap()
-        probe.close()
     assert code == 0, err
     assert 'recording summary' in out and '300 received' in out, out
     np.testing.assert_allclose(sensor_positions(bag), [k * 1e-4 for k in range(300)])
@@ -421,18 +380,18 @@ def test_executable_closes_the_bag_on_sigint_and_sigterm(ros_context, ros_domain
         assert reader.message_count == 300
 
 
-def test_executable_sigkill_leaves_a_readable_bag(ros_context, ros_domain_id, tmp_path):
+def test_executable_sigkill_leaves_a_readable_bag(ros_graphs, ros_domain_id, tmp_path):
     flush_every, rate, burst = 0.25, 1000.0, 2000
     bag = tmp_path / 'bag'
     proc = RecorderProcess(bag, ros_domain_id, f'flush_every:={flush_every}')
-    probe = Probe(ros_context)
+    probe = ros_graphs(Probe)
     try:
         probe.wait_until_matched()
         probe.publish(200)
-        first = spin_until(probe.executor, lambda: probe.received() >= 200 and probe.reports[-1], 'the first 200')
+        first = probe.spin_until(lambda: probe.received() >= 200 and probe.reports[-1], 'the first 200')
         # a checkpoint that holds all of them: they are in the bag whatever happens next (it may have come
         # before the report that counted them, and no other comes while nothing new arrives)
-        spin_until(probe.executor, lambda: int(probe.reports[-1]['checkpointed']) >= int(first['messages']),
+        probe.spin_until(lambda: int(probe.reports[-1]['checkpointed']) >= int(first['messages']),
                    'a checkpoint with the first 200')
         probe.publish(burst, rate)
         last_report = probe.received()  # at most diagnostics_period (0.1 s) old
@@ -440,7 +399,6 @@ def test_executable_sigkill_leaves_a_readable_bag(ros_context, ros_domain_id, tm
         proc.process.wait(timeout=WAIT_S)
     finally:
         proc.reap()
-        probe.close()
     positions = sensor_positions(bag)
     saved = positions.size
     lost = 200 + burst - saved

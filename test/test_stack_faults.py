@@ -25,23 +25,19 @@ import contextlib
 import math
 import os
 import signal
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.task import Future
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
@@ -52,11 +48,11 @@ from tdrive_control.model.contact import HertzContact
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.stage_detector import StageDetectorNode
 from tdrive_sim.bag import read_bag
-from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_control.interfaces import PLANT_COMMAND_STATUS as COMMAND_STATUS, PLANT_SIMULATION_STATUS as SIM_STATUS
 from tdrive_sim.nodes.plant import PlantNode
 from tdrive_sim.orchestrate import Stack, reserved_domain_id
 from tdrive_sim.scene import load_scene, resolve_scene
+from ros_graph import RosGraph, stack_alive
 from ros_messages import joint, level, overrides, values_of
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
@@ -66,7 +62,6 @@ WAIT_S = 60.0           # bound of any other wait
 PERIOD_NS = 1_000_000
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-SPIN_SLICE_S = 0.02    # the probe spins in slices with a timeout (the EventsExecutor pitfall), checking between
 OK, WARN, ERROR = 0, 1, 2
 NAN = math.nan
 
@@ -97,84 +92,17 @@ def domain_for(preferred: int | None = None):
         yield domain
 
 
-class Probe:
-    """A node on its own context and domain, keeping what it receives; nodes under test may share
-    its executor (in process). Spun in the caller's thread (`spin_until`)."""
-
-    def __init__(self, domain_id: int):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = Node('probe', context=self.context)
-        self.nodes: list[Node] = [self.node]
-        self.executor = make_executor(self.context)
-        self.executor.add_node(self.node)
-        self._never = Future()   # spun in slices with a timeout (the EventsExecutor pitfall)
-        self.got: dict[str, list] = {}
-        self.arrival: dict[str, list[float]] = {}   # monotonic receive time of each message
-
-    def subscribe(self, topic: str, cls, qos=PROBE_QOS, callback=None):
-        into, times = self.got.setdefault(topic, []), self.arrival.setdefault(topic, [])
-
-        def keep(msg):
-            into.append(msg)
-            times.append(time.monotonic())
-            if callback is not None:
-                callback(msg)
-        return self.node.create_subscription(cls, topic, keep, qos)
-
-    def add(self, node: Node) -> Node:
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
-
-    def spin_until(self, predicate, what, timeout: float = WAIT_S, stack: Stack | None = None):
-        deadline = time.monotonic() + timeout
-        while True:
-            result = predicate()
-            if result:
-                return result
-            if stack is not None:
-                dead = [c for c in stack.children.values() if c.returncode not in (None, 0)
-                        and 'SIGKILL' not in c.stop_signals and not getattr(c, 'killed', False)]
-                assert not dead, '; '.join(f'{c.name} exited with {c.returncode}:\n{c.log_tail()}' for c in dead)
-            assert time.monotonic() < deadline, \
-                f'timed out after {timeout} s waiting for {what() if callable(what) else what}'
-            self.executor.spin_until_future_complete(self._never, timeout_sec=SPIN_SLICE_S)
-
-    def spin_for(self, seconds: float) -> None:
-        """Spin for `seconds` of wall time (only where the test is about wall time passing)."""
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_until_future_complete(self._never, timeout_sec=min(SPIN_SLICE_S, max(deadline - time.monotonic(), 0.0)))
-
-    def statuses(self, name: str, start: int = 0):
-        """(index of the message, status) of every /diagnostics status named `name` from message `start`."""
-        return [(i, s) for i, m in enumerate(self.got.get('/diagnostics', [])[start:], start)
-                for s in m.status if s.name == name]
-
-    def close(self) -> bool:
-        stopped = self.executor.shutdown(timeout_sec=10.0)
-        for node in reversed(self.nodes):
-            node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        stopped = stopped and not self.context.ok()
-        self.context.destroy()
-        return stopped
+@pytest.fixture
+def reserved_domain(ros_domain_id):
+    """This test's domain, reserved against concurrent runs until its graphs are closed."""
+    with domain_for(ros_domain_id) as domain:
+        yield domain
 
 
 @pytest.fixture
-def probe(ros_domain_id):
-    """A probe on this test's own (reserved) domain; closed at the end, nothing left running."""
-    threads_before = set(threading.enumerate())
-    with domain_for(ros_domain_id) as domain:
-        made = Probe(domain)
-        made.domain = domain
-        try:
-            yield made
-        finally:
-            assert made.close(), 'the executor or the context did not shut down'
-    left = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
-    assert not left, f'threads left behind: {left}'
+def probe(reserved_domain, ros_graphs) -> RosGraph:
+    """A probe graph on this test's reserved domain; closed at the end, nothing left running."""
+    return ros_graphs(domain_id=reserved_domain, wait_s=WAIT_S)
 
 
 def write_params(path: Path, plant: dict, **sections) -> Path:
@@ -216,12 +144,13 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
     scene = load_scene(str(params))
     omega_drive = scene.plant.drive_speed / scene.plant.wheel_radius
     sensors = probe.got.setdefault('tdrive/sensors', [])
-    probe.subscribe('tdrive/sensors', JointState)
-    probe.subscribe('tdrive/sim/truth', DiagnosticArray)
-    probe.subscribe('tdrive/thrust_cmd', WrenchStamped)
+    probe.subscribe('tdrive/sensors', JointState, PROBE_QOS)
+    probe.subscribe('tdrive/sim/truth', DiagnosticArray, PROBE_QOS)
+    probe.subscribe('tdrive/thrust_cmd', WrenchStamped, PROBE_QOS)
     probe.subscribe('/diagnostics', DiagnosticArray, 100)
     thrusts, truths = probe.got['tdrive/thrust_cmd'], probe.got['tdrive/sim/truth']
-    stack = Stack(probe.domain, tmp_path / 'logs')
+    stack = Stack(probe.domain_id, tmp_path / 'logs')
+    alive = stack_alive(stack)
     first = None
     try:
         first = stack.start('preload_controller', ['--params-file', str(params)])
@@ -239,7 +168,7 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
         # running: the controller's commands drive the plant and the wheel rolls at the drive speed; the
         # probe hears the commands too (its reader may match the controller after the plant's did)
         probe.spin_until(lambda: rolling() and len(thrusts) >= 5, lambda: f'the carriage to move (sim {stamp_ns(sensors[-1].header.stamp) * 1e-9 if sensors else 0:.3f} s)',
-                         START_S, stack)
+                         START_S, alive)
         before = probe.statuses(COMMAND_STATUS)
         assert before and level(before[-1][1]) == OK and values_of(before[-1][1])['stale'] == 'false', before[-1:]
         stale_events = int(values_of(before[-1][1])['stale_events'])
@@ -250,7 +179,7 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
         kill_wall = time.monotonic()
         index, error = probe.spin_until(
             lambda: next(((i, s) for i, s in probe.statuses(COMMAND_STATUS, reports_at_kill) if level(s) == ERROR), None),
-            'the plant to report the stale command as ERROR', WAIT_S, stack)
+            'the plant to report the stale command as ERROR', WAIT_S, alive)
         report_wall = time.monotonic()
         sent_before_kill = len(thrusts)
         values = values_of(error)
@@ -281,10 +210,10 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
         # --- the drive stops: the wheel comes to rest; the thrust settles at the held command ---
         stale_at = probe.spin_until(
             lambda: next((i for i, m in enumerate(sensors) if stamp_ns(m.header.stamp) * 1e-9 > last_stamp + timeout),
-                         None), 'the samples after the timeout', WAIT_S, stack)
+                         None), 'the samples after the timeout', WAIT_S, alive)
         probe.spin_until(lambda: len(sensors) > stale_at + 50 and all(abs(omega(m)) < 0.05 * omega_drive
                                                                       for m in sensors[-50:]),
-                         lambda: f'the wheel to stop (omega {omega(sensors[-1]):.4f} rad/s)', WAIT_S, stack)
+                         lambda: f'the wheel to stop (omega {omega(sensors[-1]):.4f} rad/s)', WAIT_S, alive)
         stopped_by = stamp_ns(sensors[-50].header.stamp) * 1e-9 - stamp_ns(sensors[stale_at].header.stamp) * 1e-9
         assert stopped_by < 2.0, f'the wheel took {stopped_by:.2f} s of sim time to stop'
         held = [float(values_of(m.status[0])['thrust']) for m in truths[-50:]]
@@ -300,9 +229,9 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
         probe.spin_until(lambda: any(level(s) == OK and values_of(s)['stale'] == 'false'
                                      and values_of(s)['drive_held'] == 'false'
                                      for _i, s in probe.statuses(COMMAND_STATUS, reports_at_restart)),
-                         'the plant to report the commands back (OK, drive released)', START_S, stack)
-        probe.spin_until(lambda: rolling(resumed_from), 'the carriage to move again', WAIT_S, stack)
-        probe.spin_until(lambda: len(thrusts) > sent_before_kill, 'the new controller\'s commands', WAIT_S, stack)
+                         'the plant to report the commands back (OK, drive released)', START_S, alive)
+        probe.spin_until(lambda: rolling(resumed_from), 'the carriage to move again', WAIT_S, alive)
+        probe.spin_until(lambda: len(thrusts) > sent_before_kill, 'the new controller\'s commands', WAIT_S, alive)
         codes = stack.stop_all(grace=10.0)
         assert codes['plant'] == 0 and codes['preload_controller'] == 0, codes
         assert second.stop_signals == ['SIGINT']
@@ -337,11 +266,11 @@ def test_sensor_dropout_controller_holds_and_reports_stale(probe):
     stale = overrides(use_sim_time=True, stale_timeout=1.0)
     controller = probe.add(PreloadControllerNode(namespace=ns, context=probe.context, parameter_overrides=stale))
     detector = probe.add(StageDetectorNode(namespace=ns, context=probe.context, parameter_overrides=stale))
-    node = probe.node
+    node = probe.probe
     sensors_pub = node.create_publisher(JointState, f'{ns}/tdrive/sensors', PROBE_QOS)
     clock_pub = node.create_publisher(Clock, '/clock', 10)
-    probe.subscribe(f'{ns}/tdrive/thrust_cmd', WrenchStamped)
-    probe.subscribe(f'{ns}/tdrive/regime', DiagnosticArray)
+    probe.subscribe(f'{ns}/tdrive/thrust_cmd', WrenchStamped, PROBE_QOS)
+    probe.subscribe(f'{ns}/tdrive/regime', DiagnosticArray, PROBE_QOS)
     probe.subscribe('/diagnostics', DiagnosticArray, 100)
     thrusts, regimes = probe.got[f'{ns}/tdrive/thrust_cmd'], probe.got[f'{ns}/tdrive/regime']
     probe.spin_until(lambda: sensors_pub.get_subscription_count() >= 2 and clock_pub.get_subscription_count() >= 2
@@ -446,7 +375,7 @@ def test_bad_thrust_commands_rejected_or_clamped_nothing_non_finite(probe):
         real_time_factor=0.0, command_timeout=timeout, wait_for_subscribers=1)))
     thrust_max = plant.plant.thrust_max
     applied: dict[int, float] = {}   # the thrust the plant held over the step that produced sample k
-    thrust_pub = probe.node.create_publisher(WrenchStamped, f'{ns}/tdrive/thrust_cmd', PROBE_QOS)
+    thrust_pub = probe.probe.create_publisher(WrenchStamped, f'{ns}/tdrive/thrust_cmd', PROBE_QOS)
 
     def answer(msg: JointState) -> None:
         k = stamp_ns(msg.header.stamp) // PERIOD_NS
@@ -457,8 +386,8 @@ def test_bad_thrust_commands_rejected_or_clamped_nothing_non_finite(probe):
             cmd.wrench.force.x = value
             thrust_pub.publish(cmd)
 
-    probe.subscribe(f'{ns}/tdrive/sensors', JointState, callback=answer)
-    probe.subscribe(f'{ns}/tdrive/sim/truth', DiagnosticArray)
+    probe.subscribe(f'{ns}/tdrive/sensors', JointState, PROBE_QOS, callback=answer)
+    probe.subscribe(f'{ns}/tdrive/sim/truth', DiagnosticArray, PROBE_QOS)
     probe.subscribe('/diagnostics', DiagnosticArray, 100)
     sensors, truth = probe.got[f'{ns}/tdrive/sensors'], probe.got[f'{ns}/tdrive/sim/truth']
     probe.spin_until(lambda: plant._state in ('finished', 'failed'), lambda: f'the scene (state {plant._state})')
@@ -500,104 +429,70 @@ def test_bad_thrust_commands_rejected_or_clamped_nothing_non_finite(probe):
 
 # --- 4. parameters out of range on running nodes --------------------------------------------------------
 
-def test_out_of_range_parameters_rejected_with_reason_old_value_kept(probe):
+def test_out_of_range_parameters_rejected_with_reason_old_value_kept(probe, ros_graphs):
     ns = '/params'
     plant = probe.add(PlantNode(namespace=ns, context=probe.context, parameter_overrides=overrides(
         duration=3600.0, real_time_factor=0.1, sensors__noise=False)))
     sim_time = overrides(use_sim_time=True)
     detector = probe.add(StageDetectorNode(namespace=ns, context=probe.context, parameter_overrides=sim_time))
     controller = probe.add(PreloadControllerNode(namespace=ns, context=probe.context, parameter_overrides=sim_time))
-    # running: spin the executor on a thread, as the executables do (EventsExecutor in slices)
-    from tdrive_control.nodes.ros_executor import spin_in_slices
-    stop = Future()
-    errors: list[BaseException] = []
+    # running: the executor spins on a thread, as the executables do; the clients are another graph
+    probe.start()
+    clients = ros_graphs(domain_id=probe.domain_id, wait_s=WAIT_S)
+    def wait(future, what):
+        clients.spin_until(lambda: probe.spin_error or future.done(), f'the answer to {what}')
+        assert probe.spin_error is None, probe.spin_error
+        return future.result()
 
-    def spin():
-        try:
-            spin_in_slices(probe.executor, probe.context, stop)
-        except BaseException as error:  # noqa: BLE001 - reported by the test
-            errors.append(error)
-    thread = threading.Thread(target=spin, name='params-spin', daemon=True)
-    client_context = rclpy.Context()
-    rclpy.init(context=client_context, domain_id=probe.domain)
-    client_node = Node('param_probe', context=client_context)
-    from rclpy.executors import SingleThreadedExecutor
-    client_executor = SingleThreadedExecutor(context=client_context)
-    client_executor.add_node(client_node)
-    thread.start()
-    try:
-        def wait(future, what):
-            deadline = time.monotonic() + WAIT_S
-            while not future.done():
-                assert not errors, errors
-                assert time.monotonic() < deadline, f'no answer to {what}'
-                client_executor.spin_once(timeout_sec=0.05)
-            return future.result()
+    def client(node):
+        made = AsyncParameterClient(clients.probe, node.get_fully_qualified_name())
+        clients.spin_until(made.services_are_ready, f'parameter services of {node.get_name()}')
+        return made
 
-        def client(node):
-            made = AsyncParameterClient(client_node, node.get_fully_qualified_name())
-            deadline = time.monotonic() + WAIT_S
-            while not made.services_are_ready():
-                assert time.monotonic() < deadline, f'parameter services of {node.get_name()}'
-                client_executor.spin_once(timeout_sec=0.05)
-            return made
+    def value(c, name):
+        msg = wait(c.get_parameters([name]), f'get {name}').values[0]
+        return {ParameterType.PARAMETER_DOUBLE: msg.double_value, ParameterType.PARAMETER_INTEGER: msg.integer_value,
+                ParameterType.PARAMETER_BOOL: msg.bool_value, ParameterType.PARAMETER_STRING: msg.string_value}[msg.type]
 
-        def value(c, name):
-            msg = wait(c.get_parameters([name]), f'get {name}').values[0]
-            return {ParameterType.PARAMETER_DOUBLE: msg.double_value, ParameterType.PARAMETER_INTEGER: msg.integer_value,
-                    ParameterType.PARAMETER_BOOL: msg.bool_value, ParameterType.PARAMETER_STRING: msg.string_value}[msg.type]
+    def rejected(c, node, name, new):
+        old = value(c, name)
+        result = wait(c.set_parameters([Parameter(name, value=new)]), f'set {name}').results[0]
+        assert not result.successful, f'{node.get_name()}: {name} = {new!r} accepted'
+        assert name in result.reason, f'{node.get_name()}: the reason does not name {name}: {result.reason!r}'
+        kept = value(c, name)
+        assert kept == old, f'{node.get_name()}: {name} changed from {old!r} to {kept!r} by a rejected set'
+        return result.reason
 
-        def rejected(c, node, name, new):
-            old = value(c, name)
-            result = wait(c.set_parameters([Parameter(name, value=new)]), f'set {name}').results[0]
-            assert not result.successful, f'{node.get_name()}: {name} = {new!r} accepted'
-            assert name in result.reason, f'{node.get_name()}: the reason does not name {name}: {result.reason!r}'
-            kept = value(c, name)
-            assert kept == old, f'{node.get_name()}: {name} changed from {old!r} to {kept!r} by a rejected set'
-            return result.reason
-
-        plant_c, detector_c, controller_c = client(plant), client(detector), client(controller)
-        ticks = plant.sim.ticks
-        # the plant: mutable parameters out of range / of a wrong type; a read-only one
-        reason = rejected(plant_c, plant, 'real_time_factor', 5000.0)
-        assert '1000' in reason, reason   # the range is given
-        rejected(plant_c, plant, 'command_timeout', -1.0)
-        rejected(plant_c, plant, 'command_timeout', math.nan)
-        rejected(plant_c, plant, 'real_time_factor', 'fast')
-        rejected(plant_c, plant, 'load', 120.0)          # read-only while running
-        assert plant.run.real_time_factor == 0.1 and plant.run.command_timeout == 0.1
-        # the detector and the controller: out of range, and against a cross-field rule
-        rejected(detector_c, detector, 'stale_timeout', 0.0)
-        rejected(detector_c, detector, 'contact_off', 5.0)   # above contact_on 0.8
-        rejected(controller_c, controller, 'feedback_gain', -1.0)
-        rejected(controller_c, controller, 'thrust_max', math.inf)
-        reason = rejected(controller_c, controller, 'slip_boost', 5.0)   # above slip_boost_max 1.8
-        assert 'slip_boost_max' in reason
-        assert controller.controller.params.feedback_gain == 0.5 and detector.detector.params.contact_off == 0.4
-        # a good value is taken, by the node and by its pure object
-        result = wait(controller_c.set_parameters([Parameter('feedback_gain', value=0.75)]), 'set gain').results[0]
-        assert result.successful, result.reason
-        assert value(controller_c, 'feedback_gain') == 0.75 and controller.controller.params.feedback_gain == 0.75
-        result = wait(plant_c.set_parameters([Parameter('command_timeout', value=1)]), 'set timeout').results[0]
-        assert result.successful, result.reason   # an integer for a double is accepted on purpose
-        assert value(plant_c, 'command_timeout') == 1.0 and plant.run.command_timeout == 1.0
-        # and the plant kept stepping all along
-        deadline = time.monotonic() + WAIT_S
-        while plant.sim.ticks <= ticks + 10:
-            assert time.monotonic() < deadline and not errors, errors
-            time.sleep(0.01)
-        assert plant._state == 'running' and not errors
-        # a sensor parameter: the reason must name it as the node has it (sensors.preload_noise)
-        rejected(plant_c, plant, 'sensors.preload_noise', 1e9)
-    finally:
-        stop.set_result(True)
-        probe.executor.wake()
-        thread.join(timeout=WAIT_S)
-        client_executor.shutdown(timeout_sec=5.0)
-        client_node.destroy_node()
-        rclpy.try_shutdown(context=client_context)
-        client_context.destroy()
-    assert not thread.is_alive(), 'the spinning thread did not stop'
+    plant_c, detector_c, controller_c = client(plant), client(detector), client(controller)
+    ticks = plant.sim.ticks
+    # the plant: mutable parameters out of range / of a wrong type; a read-only one
+    reason = rejected(plant_c, plant, 'real_time_factor', 5000.0)
+    assert '1000' in reason, reason   # the range is given
+    rejected(plant_c, plant, 'command_timeout', -1.0)
+    rejected(plant_c, plant, 'command_timeout', math.nan)
+    rejected(plant_c, plant, 'real_time_factor', 'fast')
+    rejected(plant_c, plant, 'load', 120.0)          # read-only while running
+    assert plant.run.real_time_factor == 0.1 and plant.run.command_timeout == 0.1
+    # the detector and the controller: out of range, and against a cross-field rule
+    rejected(detector_c, detector, 'stale_timeout', 0.0)
+    rejected(detector_c, detector, 'contact_off', 5.0)   # above contact_on 0.8
+    rejected(controller_c, controller, 'feedback_gain', -1.0)
+    rejected(controller_c, controller, 'thrust_max', math.inf)
+    reason = rejected(controller_c, controller, 'slip_boost', 5.0)   # above slip_boost_max 1.8
+    assert 'slip_boost_max' in reason
+    assert controller.controller.params.feedback_gain == 0.5 and detector.detector.params.contact_off == 0.4
+    # a good value is taken, by the node and by its pure object
+    result = wait(controller_c.set_parameters([Parameter('feedback_gain', value=0.75)]), 'set gain').results[0]
+    assert result.successful, result.reason
+    assert value(controller_c, 'feedback_gain') == 0.75 and controller.controller.params.feedback_gain == 0.75
+    result = wait(plant_c.set_parameters([Parameter('command_timeout', value=1)]), 'set timeout').results[0]
+    assert result.successful, result.reason   # an integer for a double is accepted on purpose
+    assert value(plant_c, 'command_timeout') == 1.0 and plant.run.command_timeout == 1.0
+    # and the plant kept stepping all along
+    probe.spin_until(lambda: plant.sim.ticks > ticks + 10, 'the plant to step on')
+    assert plant._state == 'running'
+    # a sensor parameter: the reason must name it as the node has it (sensors.preload_noise)
+    rejected(plant_c, plant, 'sensors.preload_noise', 1e9)
 
 
 # --- 5. the recorder killed ----------------------------------------------------------------------------
@@ -610,17 +505,18 @@ def test_recorder_sigkill_leaves_a_readable_prefix(probe, tmp_path):
         'duration': 600.0, 'real_time_factor': 0.5, 'wait_for_subscribers': 2,   # recorder, probe
         'graph_timeout': START_S},
         recorder={'bag': str(bag_path), 'flush_every': flush_every, 'use_sim_time': True})
-    probe.subscribe('tdrive/sensors', JointState)
-    probe.subscribe('tdrive/sim/truth', DiagnosticArray)
+    probe.subscribe('tdrive/sensors', JointState, PROBE_QOS)
+    probe.subscribe('tdrive/sim/truth', DiagnosticArray, PROBE_QOS)
     sensors, arrival = probe.got['tdrive/sensors'], probe.arrival['tdrive/sensors']
     truth = probe.got['tdrive/sim/truth']
-    stack = Stack(probe.domain, tmp_path / 'logs')
+    stack = Stack(probe.domain_id, tmp_path / 'logs')
+    alive = stack_alive(stack)
     recorder = plant = None
     try:
         recorder = stack.start('recorder', ['--params-file', str(params)])
         plant = stack.start('plant', ['--params-file', str(params)])
         # two seconds of wall time (a second of sim time: 1000 samples, several checkpoints)
-        probe.spin_until(lambda: len(sensors) >= 1000, lambda: f'1000 samples (have {len(sensors)})', START_S, stack)
+        probe.spin_until(lambda: len(sensors) >= 1000, lambda: f'1000 samples (have {len(sensors)})', START_S, alive)
         killed_at = time.monotonic()
         assert kill(recorder) == -signal.SIGKILL
         codes = stack.stop_all(grace=10.0)
