@@ -61,7 +61,7 @@ def _sweep(args: argparse.Namespace) -> int:
     results = Path(args.out) if args.out else Path('out') / 'sweeps' / f'{spec.name}.parquet'
     if results.is_dir():
         raise UsageError(f'--out: names the results file; {results} is a directory')
-    where = args.scheduler or f'{args.workers or "one per core"} worker(s)'
+    where = args.scheduler or (f'{args.workers} worker(s)' if args.workers else 'one worker per core')
     print(f'tdrive sweep {spec.name}: {len(cases)} cases on {where}, results {results}', file=sys.stderr)
     started = time.monotonic()
     final = {}
