@@ -6,7 +6,7 @@ The scenes are the shipped ones (`load_scene`) made short with overrides, and ru
 `real_time_factor` 0: the plant steps only when the command answering its last sample has arrived,
 so the closed loop is deterministic and nothing here depends on the speed of a loaded machine. The
 executor is spun in the test's own thread until a condition holds or a generous deadline passes
-(`InProcessStack.spin_until`); there are no sleeps.
+(`ros_graph.RosGraph.spin_until`); there are no sleeps.
 
 What is checked against what:
 - the regimes: the truth's sequence and the detector's, by stamp, against each other;
@@ -21,17 +21,12 @@ from __future__ import annotations
 
 import contextlib
 import math
-import threading
-import time
 
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
@@ -39,11 +34,11 @@ from tdrive_control.controller import ControlInput, ControllerParams, PreloadCon
 from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.stage_detector import StageDetectorNode
-from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_control.interfaces import PLANT_COMMAND_STATUS as COMMAND_STATUS, PLANT_SIMULATION_STATUS as SIM_STATUS
 from tdrive_sim.nodes.plant import PlantNode
 from tdrive_sim.orchestrate import reserved_domain_id
 from tdrive_sim.scene import load_scene
+from ros_graph import RosGraph
 from ros_messages import joint, level, values_of
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
@@ -51,7 +46,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 WAIT_S = 120.0          # bound of a whole scene's run (a loaded 2-core machine takes ~5 ms per lockstep step)
 GRAPH_WAIT_S = 30.0     # bound of any other wait
 PERIOD_NS = 1_000_000   # 1 kHz in every scene here
-SPIN_SLICE_S = 0.05     # spun in slices with a timeout (the EventsExecutor pitfall), the condition checked between
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 """The probe keeps 1000 per topic (as the recorder): it never loses what the nodes publish."""
@@ -109,38 +103,26 @@ def domain_for(preferred: int):
         yield domain
 
 
-class InProcessStack:
-    """A context on its own domain; the plant, detector and controller nodes and a probe; one executor."""
+class InProcessStack(RosGraph):
+    """The plant, detector and controller nodes in one graph, whose probe keeps every topic."""
 
     def __init__(self, domain_id: int, scene, *, namespace: str):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.namespace = namespace
-        self.executor = None
-        self.nodes: list[Node] = []
-        self.sensors: list[JointState] = []
-        self.truth: list[DiagnosticArray] = []
-        self.regimes: list[DiagnosticArray] = []
-        self.thrusts: list[WrenchStamped] = []
-        self.clock: list[Clock] = []
-        self.diagnostics: list[DiagnosticArray] = []
+        super().__init__(domain_id, namespace=namespace, wait_s=GRAPH_WAIT_S)
         self.done: list[str] = []
         self.regime_used: dict[int, Regime] = {}
         self.modulus_used: dict[int, float] = {}
         try:
-            self.probe = self._add(Node('probe', namespace=namespace, context=self.context))
-            probe = self.probe
-            probe.create_subscription(JointState, 'tdrive/sensors', self.sensors.append, PROBE_QOS)
-            probe.create_subscription(DiagnosticArray, 'tdrive/sim/truth', self.truth.append, PROBE_QOS)
-            probe.create_subscription(DiagnosticArray, 'tdrive/regime', self.regimes.append, PROBE_QOS)
-            probe.create_subscription(WrenchStamped, 'tdrive/thrust_cmd', self.thrusts.append, PROBE_QOS)
-            probe.create_subscription(Clock, '/clock', self.clock.append, PROBE_QOS)
-            probe.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append, 100)
+            self.sensors = self.subscribe('tdrive/sensors', JointState, PROBE_QOS)
+            self.truth = self.subscribe('tdrive/sim/truth', DiagnosticArray, PROBE_QOS)
+            self.regimes = self.subscribe('tdrive/regime', DiagnosticArray, PROBE_QOS)
+            self.thrusts = self.subscribe('tdrive/thrust_cmd', WrenchStamped, PROBE_QOS)
+            self.clock = self.subscribe('/clock', Clock, PROBE_QOS)
+            self.diagnostics = self.subscribe('/diagnostics', DiagnosticArray, 100)
             sim_time = [Parameter('use_sim_time', value=True)]
-            self.detector = self._add(StageDetectorNode(namespace=namespace, context=self.context,
-                                                        parameter_overrides=sim_time))
-            self.controller = self._add(PreloadControllerNode(namespace=namespace, context=self.context,
-                                                              parameter_overrides=sim_time))
+            self.detector = self.add(StageDetectorNode(namespace=namespace, context=self.context,
+                                                       parameter_overrides=sim_time))
+            self.controller = self.add(PreloadControllerNode(namespace=namespace, context=self.context,
+                                                             parameter_overrides=sim_time))
             # Observe (never change) which regime the controller pairs each sample with.
             original = self.controller.regimes.regime_for
 
@@ -153,30 +135,12 @@ class InProcessStack:
             self.controller.regimes.regime_for = spy
             # The plant last: it waits (wait_for_subscribers 3) for the detector, the controller and
             # the probe before its first step, so no sample goes out unheard.
-            self.plant = self._add(PlantNode(namespace=namespace, context=self.context,
-                                             parameter_overrides=plant_overrides(scene)))
+            self.plant = self.add(PlantNode(namespace=namespace, context=self.context,
+                                            parameter_overrides=plant_overrides(scene)))
             self.plant.on_done = self.done.append
-            self.executor = make_executor(self.context)
-            self._never = Future()   # spun in slices with a timeout (the EventsExecutor pitfall)
-            for node in self.nodes:
-                self.executor.add_node(node)
         except BaseException:
             self.close()
             raise
-
-    def _add(self, node: Node) -> Node:
-        self.nodes.append(node)
-        return node
-
-    def spin_until(self, predicate, what, timeout: float = GRAPH_WAIT_S):
-        deadline = time.monotonic() + timeout
-        while True:
-            result = predicate()
-            if result:
-                return result
-            assert time.monotonic() < deadline, \
-                f'timed out after {timeout} s waiting for {what() if callable(what) else what}'
-            self.executor.spin_until_future_complete(self._never, timeout_sec=SPIN_SLICE_S)
 
     def run_scene(self) -> None:
         """Spin until the plant has stepped the scene through and the last sample is answered."""
@@ -204,36 +168,25 @@ class InProcessStack:
                     return status
         return None
 
-    def close(self) -> bool:
-        """Shut everything down; True when the executor stopped in time."""
-        stopped = True
-        if self.executor is not None:
-            stopped = self.executor.shutdown(timeout_sec=10.0)
-        for node in self.nodes:
-            node.destroy_node()
-        with contextlib.suppress(Exception):
-            rclpy.shutdown(context=self.context)
-        stopped = stopped and not self.context.ok()
-        self.context.destroy()
-        return stopped
+
+@pytest.fixture
+def reserved_domain(ros_domain_id):
+    """This test's domain, reserved against concurrent `tdrive run`s until its graphs are closed."""
+    with domain_for(ros_domain_id) as domain:
+        yield domain
 
 
 @pytest.fixture
-def stack(ros_domain_id):
-    """Make the stack of a scene on this test's own domain; tear it down and check nothing is left."""
-    threads_before = set(threading.enumerate())
+def stack(reserved_domain, ros_graphs):
+    """Make the stack of a scene on this test's own domain; torn down at the end, nothing left."""
     made: list[InProcessStack] = []
-    with domain_for(ros_domain_id) as domain:
-        def make(scene) -> InProcessStack:
-            built = InProcessStack(domain, scene, namespace=f'/stack_{domain}_{len(made)}')
-            made.append(built)
-            return built
 
-        yield make
-        for built in made:
-            assert built.close(), 'the executor or the context did not shut down within 10 s'
-    left = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
-    assert not left, f'threads left behind: {left}'
+    def make(scene) -> InProcessStack:
+        built = ros_graphs(InProcessStack, scene, domain_id=reserved_domain,
+                           namespace=f'/stack_{reserved_domain}_{len(made)}')
+        made.append(built)
+        return built
+    return make
 
 
 def by_stamp(messages) -> dict:

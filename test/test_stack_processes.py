@@ -41,22 +41,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.task import Future
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from tdrive_control.interfaces import TOPIC_TYPES
 from tdrive_control.model.regimes import REGIMES
 from tdrive_sim.bag import TRUTH_FLOAT_FIELDS, read_bag
 from tdrive_sim.orchestrate import EXECUTABLES, Stack, executable, reserved_domain_id
 from tdrive_sim.scene import load_scene, resolve_scene
+from tdrive_control.nodes.stamps import stamp_ns
+from ros_graph import RosGraph, stack_alive
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -72,69 +72,29 @@ this process, sharing 2 cores with the stack, takes them out when it gets to (at
 lost 241 samples it had not taken for over 2.5 s)."""
 STREAM_TOPICS = ('/tdrive/sensors', '/tdrive/sim/truth', '/tdrive/regime', '/tdrive/thrust_cmd')
 DURATION_S = 2.0
-SPIN_SLICE_S = 0.05     # the probe spins in slices with a timeout (the EventsExecutor pitfall), checking between
 LOSS_TOLERANCE = 0.05
 """Share of a topic's messages one subscriber may miss on a loaded machine (see the module doc)."""
 
 
 # --- the probe --------------------------------------------------------------------------------------
 
-def stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-class Probe:
-    """A node of this process on the stack's domain that keeps every message of every topic."""
+class Probe(RosGraph):
+    """A graph of this process on the stack's domain whose probe keeps every message of every topic."""
 
     TOPICS = {'/tdrive/sensors': JointState, '/tdrive/sim/truth': DiagnosticArray,
               '/tdrive/regime': DiagnosticArray, '/tdrive/thrust_cmd': WrenchStamped, '/clock': Clock,
               '/diagnostics': DiagnosticArray}
 
     def __init__(self, domain_id: int):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = Node('probe', context=self.context)
-        self.got: dict[str, list] = {topic: [] for topic in self.TOPICS}
+        super().__init__(domain_id)
         self.reports_before_first_sample: int | None = None
-        self.subscriptions = {
-            topic: self.node.create_subscription(cls, topic, self._keeper(topic),
-                                                 100 if topic == '/diagnostics' else PROBE_QOS)
-            for topic, cls in self.TOPICS.items()}
-        from tdrive_control.nodes.ros_executor import make_executor
-        self.executor = make_executor(self.context)
-        self.executor.add_node(self.node)
-        self._never = Future()   # spun in slices (the EventsExecutor pitfall): C++ takes a slice's messages
+        for topic, cls in self.TOPICS.items():
+            self.subscribe(topic, cls, 100 if topic == '/diagnostics' else PROBE_QOS,
+                           callback=self._first_sample if topic == '/tdrive/sensors' else None)
 
-    def _keeper(self, topic: str):
-        into = self.got[topic]
-        if topic != '/tdrive/sensors':
-            return into.append
-
-        def keep(msg):
-            if self.reports_before_first_sample is None:
-                self.reports_before_first_sample = len(self.got['/diagnostics'])
-            into.append(msg)
-        return keep
-
-    def spin_until(self, predicate, what, timeout: float, stack: Stack | None = None):
-        """Spin until predicate() is truthy; fail on the deadline or when a stack process died."""
-        deadline = time.monotonic() + timeout
-        while True:
-            result = predicate()
-            if result:
-                return result
-            if stack is not None:
-                dead = [c for c in stack.children.values() if c.returncode not in (None, 0)]
-                assert not dead, '; '.join(f'{c.name} exited with {c.returncode}:\n{c.log_tail()}' for c in dead)
-            assert time.monotonic() < deadline, \
-                f'timed out after {timeout} s waiting for {what() if callable(what) else what}'
-            self.executor.spin_until_future_complete(self._never, timeout_sec=SPIN_SLICE_S)
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=5.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self.context.destroy()
+    def _first_sample(self, msg) -> None:
+        if self.reports_before_first_sample is None:
+            self.reports_before_first_sample = len(self.got['/diagnostics'])
 
 
 # --- decoding, the same way for rclpy's messages and rosbags' ----------------------------------------
@@ -275,17 +235,18 @@ def test_installed_executables_exist():
         assert path.is_file() and os.access(path, os.X_OK), path
 
 
-def test_stack_topics_and_bag_agree_message_for_message(domain, tmp_path):
+def test_stack_topics_and_bag_agree_message_for_message(domain, ros_graphs, tmp_path):
     bag_path, metrics = tmp_path / 'bag', tmp_path / 'plant_metrics.json'
     params = write_params(tmp_path / 'params.yaml', bag_path, metrics)
     n = int(round(DURATION_S * 1000)) + 1
-    probe = Probe(domain)
+    probe = ros_graphs(Probe, domain_id=domain)
     stack = Stack(domain, tmp_path / 'logs')
+    alive = stack_alive(stack)
     codes: dict = {}
     try:
         for name in ('recorder', 'stage_detector', 'preload_controller'):
             stack.start(name, ['--params-file', str(params)])
-        node = probe.node
+        node = probe.probe
         # The probe matched with the detector's and the controller's publishers, and the recorder is up,
         # before the plant starts (it then waits for four sensor subscribers and a thrust publisher:
         # the recorder subscribes a topic once its first publisher is in the graph).
@@ -294,11 +255,11 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, tmp_path):
                          and node.count_subscribers('/tdrive/regime') >= 3      # controller, recorder, probe
                          and node.count_subscribers('/tdrive/thrust_cmd') >= 2  # recorder, probe
                          and node.count_subscribers('/tdrive/sensors') >= 3,   # detector, controller, probe
-                         'the detector, the controller and the recorder to come up', START_S, stack)
+                         'the detector, the controller and the recorder to come up', START_S, alive)
         stack.start('plant', ['--params-file', str(params)])
         got = probe.got
         probe.spin_until(lambda: finished_report(got['/diagnostics']), 'the plant to step the scene through',
-                         START_S + RUN_S, stack)
+                         START_S + RUN_S, alive)
         # The last sample and its answer (the controller is in the lockstep loop: it answers every sample;
         # each topic is delivered in order, so what has not arrived before its last message is lost).
         # The detector is not in the loop: it is done when its own report says its input went quiet.
@@ -310,18 +271,17 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, tmp_path):
                          lambda: f'the last sample and its answer (sensors {len(got["/tdrive/sensors"])}, '
                                  f'thrust {len(got["/tdrive/thrust_cmd"])}; missing sensors '
                                  f'{ranges(set(range(n)) - {stamp_ns(m.header.stamp) // PERIOD_NS for m in got["/tdrive/sensors"]})})',
-                         30.0, stack)
+                         30.0, alive)
         for name, key, topic in (('stage_detector', 'classified', '/tdrive/regime'),
                                  ('preload_controller', 'commands', '/tdrive/thrust_cmd')):
             probe.spin_until(lambda: quiet_values(got['/diagnostics'], name), f'{name} to report its input quiet',
-                             30.0, stack)
+                             30.0, alive)
             with contextlib.suppress(AssertionError):  # then its output, all of it unless some was lost
                 probe.spin_until(lambda: quiet_report(got['/diagnostics'], name, key, len(got[topic])),
-                                 f'{name}\'s output', 5.0, stack)
+                                 f'{name}\'s output', 5.0, alive)
         codes = stack.stop_all(grace=STOP_GRACE_S)
     finally:
         stack.stop_all(grace=STOP_GRACE_S)
-        probe.close()
     pids = {c.name: c.process.pid for c in stack.children.values()}
     # every process ended on the first SIGINT, with status 0; none is left
     assert codes == {name: 0 for name in EXECUTABLES}, {c.name: (c.returncode, c.stop_signals, c.log_tail())
@@ -346,10 +306,7 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, tmp_path):
     # --- the bag, read by rosbags alone, against the probe: the same messages, field for field -----
     received = {topic: by_stamp(topic, messages) for topic, messages in probe.got.items() if topic != '/diagnostics'}
     messages, types, counts = read_with_anyreader(bag_path)
-    assert types == {'/tdrive/sensors': 'sensor_msgs/msg/JointState', '/tdrive/regime': 'diagnostic_msgs/msg/DiagnosticArray',
-                     '/tdrive/thrust_cmd': 'geometry_msgs/msg/WrenchStamped',
-                     '/tdrive/sim/truth': 'diagnostic_msgs/msg/DiagnosticArray', '/clock': 'rosgraph_msgs/msg/Clock',
-                     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+    assert types == {'/' + topic.lstrip('/'): msgtype for topic, msgtype in TOPIC_TYPES.items()}  # every topic
     assert all(counts[topic] == len(messages.get(topic, [])) for topic in counts), 'metadata counts != messages'
     recorded = {topic: by_stamp(topic, msgs) for topic, msgs in messages.items() if topic != '/diagnostics'}
     lost = {}
@@ -476,7 +433,8 @@ def test_tdrive_run_json_and_no_process_left(tmp_path):
 
     summary = json.loads(summary_path.read_text())
     # the documented exit status: 0 unless the run's status is error (1) or it was interrupted (130)
-    assert summary.get('status') in ('deployed', 'jammed', 'slipped', 'infeasible'), (summary.get('status'), output)
+    assert summary.get('status') in ('deployed', 'jammed', 'slipped', 'incomplete', 'infeasible'), \
+        (summary.get('status'), output)
     assert process.returncode == 0, output
     assert summary['scene'] == 'prototype' and summary['interrupted'] is False
     assert summary['process_exit_codes'] == {name: 0 for name in EXECUTABLES}, output
