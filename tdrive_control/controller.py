@@ -90,6 +90,8 @@ class ControllerParams:
     step_transit: float = param(0.021, 'm', 1e-4, 1.0, 'axial travel from the start to the end of a transition')
     slip_boost: float = param(1.15, '1', 1.0, 10.0, 'preload factor added after each slip (grip learned back)')
     slip_boost_max: float = param(1.8, '1', 1.0, 10.0, 'largest accumulated slip factor')
+    slip_boost_time: float = param(0.2, 's', 1e-3, 100.0, 'while a slip lasts, the factor grows by slip_boost '
+                                                         'every this long')
     slip_boost_decay: float = param(20.0, 's', 0.1, 1e4, 'time constant of the slip factor back to 1')
     backslide_speed: float = param(2e-3, 'm/s', 1e-5, 1.0,
                                    'the carriage running back faster than this is a slip too (the wheel may roll '
@@ -107,6 +109,9 @@ class ControllerParams:
                                      'an identified E* below this times the model is refused (the model holds)')
     modulus_ratio_max: float = param(3.0, '1', 1.0, 100.0,
                                      'an identified E* above this times the model is refused (the model holds)')
+    friction_prior: float = param(0.6, '1', 0.01, 10.0,
+                                  'friction believed, over the model, before the device has shown its own (and when '
+                                  'the estimate is out of date): cautious, so that the first steps do not slip')
     friction_ratio_min: float = param(0.5, '1', 0.01, 1.0,
                                       'least friction believed, over the model (bounds the preload it asks for)')
     friction_ratio_max: float = param(1.3, '1', 1.0, 10.0,
@@ -131,12 +136,19 @@ class ControllerParams:
                                'before using the latest one (0: never wait; lockstep runs wait, to be deterministic)')
 
     def estimator_settings(self) -> EstimatorSettings:
-        return EstimatorSettings(self.relaxation_length, self.estimate_filter_time, self.estimate_settle_time, self.estimate_update_time,
-                                 self.estimate_lifetime, self.estimate_min_speed, self.estimate_min_utilisation,
-                                 self.estimate_max_loading_rate,
-                                 self.friction_ratio_min, self.friction_ratio_max, self.demand_ratio_max)
+        return EstimatorSettings(
+            relaxation_length=self.relaxation_length, filter_time=self.estimate_filter_time,
+            settle_time=self.estimate_settle_time, update_time=self.estimate_update_time,
+            lifetime=self.estimate_lifetime, min_speed=self.estimate_min_speed,
+            min_utilisation=self.estimate_min_utilisation, max_loading_rate=self.estimate_max_loading_rate,
+            friction_prior=self.friction_prior, friction_ratio_min=self.friction_ratio_min,
+            friction_ratio_max=self.friction_ratio_max, demand_ratio_max=self.demand_ratio_max)
 
     def check(self) -> None:
+        if not self.friction_ratio_min <= self.friction_prior <= self.friction_ratio_max:
+            raise ParameterError(f'friction_prior: must be within [friction_ratio_min, friction_ratio_max] '
+                                 f'([{self.friction_ratio_min:g}, {self.friction_ratio_max:g}]), '
+                                 f'got {self.friction_prior!r}')
         if self.slip_boost > self.slip_boost_max:
             raise ParameterError(f'slip_boost: must not exceed slip_boost_max ({self.slip_boost_max:g}), '
                                  f'got {self.slip_boost!r}')
@@ -242,7 +254,8 @@ class PreloadController:
         self.estimator = DeviceEstimator(getattr(getattr(self, 'params', None), 'estimator_settings',
                                                  EstimatorSettings)())
         self.estimate: Estimate = self.estimator.estimate(0.0)
-        self._friction_ratio = self._demand_ratio = 1.0
+        self._friction_ratio = self.estimate.friction_ratio
+        self._demand_ratio = 1.0
 
     # --- the model ---------------------------------------------------------------------------------
     def traction_demand(self) -> float:
@@ -376,6 +389,8 @@ class PreloadController:
             # rounded, so that the preload roots are solved again only when the belief really moves
             self._friction_ratio = round(self.estimate.friction_ratio / 0.005) * 0.005
             self._demand_ratio = round(self.estimate.demand_ratio / 0.005) * 0.005
+        else:
+            self._friction_ratio = self._demand_ratio = 1.0
 
     # --- one control step ----------------------------------------------------------------------------
     def _track(self, sample: ControlInput, dt: float) -> tuple[float, float]:
@@ -389,8 +404,14 @@ class PreloadController:
                     and sample.axial_position - self._transition_start[0] >= 0.5 * p.step_transit):
                 self.stage_index += 1
         slipping = regime is Regime.SLIDING or sample.axial_velocity < -p.backslide_speed
-        if slipping and not self._slipping and self._rolled:
-            self.boost = min(self.boost * p.slip_boost, p.slip_boost_max)
+        if slipping and self._rolled:
+            if not self._slipping:
+                self.boost = min(self.boost * p.slip_boost, p.slip_boost_max)
+                if p.adapt:
+                    self.estimator.slipped(sample.stamp, self.traction_demand() * self._demand_ratio,
+                                           sample.preload, self.model_mu(Regime.STEADY_ROLLING, sample.preload, 0.0))
+            else:  # a slip that lasts: the grip is not back yet, raise the preload on
+                self.boost = min(self.boost * p.slip_boost ** (dt / p.slip_boost_time), p.slip_boost_max)
         elif not slipping:
             self.boost = 1.0 + (self.boost - 1.0) * math.exp(-dt / p.slip_boost_decay)
         self._slipping = slipping
@@ -423,9 +444,9 @@ class PreloadController:
         self.last_stamp = sample.stamp
         # the actuator's response to the command held since the last sample (first-order lag, exact)
         self.actuator = self.thrust + (self.actuator - self.thrust) * math.exp(-dt / p.thrust_time_constant)
+        beta, gamma = self._track(sample, dt)
         self._learn(sample)
         speed = sample.axial_velocity
-        beta, gamma = self._track(sample, dt)
         target, status = self.preload_target(sample.regime, speed, beta,
                                              self._last_target - p.preload_release_rate_max * dt)
         self._last_target = target

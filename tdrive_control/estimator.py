@@ -5,8 +5,8 @@ bounded ratios against the model: `demand_ratio` (the traction carried over the 
 `friction_ratio` (the friction available over the model's at the same pressure). Both rest on
 equations the model already has (docs/estimation.md): the preload equilibrium of eq. 48 read as an
 observer of the traction, and the traction-creep law of eq. 31-32 read for the utilisation of the
-contact. A sample that makes no sense is refused; an estimate not refreshed within its lifetime
-falls back to the model (ratios 1). Pure Python, no rclpy.
+contact. Until it has learned, and when its estimate is out of date, the friction is the model's
+times a cautious prior (`friction_prior`) and the traction the model's. Pure Python, no rclpy.
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ class EstimateSource(Enum):
     """Where a ratio the controller uses comes from."""
 
     MODEL = 'model'
-    """No estimate yet, or one refused or out of date: the model's value (ratio 1)."""
+    """No estimate yet, or one out of date: the model's value, the friction at its cautious prior."""
     ESTIMATED = 'estimated'
 
 
@@ -35,6 +35,7 @@ class EstimatorSettings:
     min_speed: float = 2e-3
     min_utilisation: float = 0.35
     max_loading_rate: float = 2.0
+    friction_prior: float = 0.6
     friction_ratio_min: float = 0.5
     friction_ratio_max: float = 1.3
     demand_ratio_max: float = 2.0
@@ -98,7 +99,7 @@ class DeviceEstimator:
         self._steady_since: float | None = None
         self._last_stamp: float | None = None
         self._accepted_at: float | None = None
-        self._friction = 1.0
+        self._friction = self.settings.friction_prior
         self._demand = 1.0
         self._deflection = 0.0
         self._last_force = 0.0
@@ -172,16 +173,29 @@ class DeviceEstimator:
             self.refused += 1
             return
         gain = 1.0 - math.exp(-dt / s.update_time)
-        fresh = self._accepted_at is None or stamp - self._accepted_at > s.lifetime
-        self._demand = carried / demand if fresh else self._demand + (carried / demand - self._demand) * gain
+        if self._accepted_at is None or stamp - self._accepted_at > s.lifetime:
+            self._friction, self._demand = s.friction_prior, 1.0  # out of date: learn again from the prior
+        self._demand += (carried / demand - self._demand) * gain
         self._traction = carried
         self._accepted_at = stamp
         self._utilisation = utilisation = utilisation_from_excess(stiffness * creep / carried)
-        if utilisation < s.min_utilisation:
-            # within the creep law's linear part the limit does not show: nothing learned of the friction
+        if utilisation >= s.min_utilisation:
+            friction = carried / (utilisation * force) / mu
+        else:
+            # Within the creep law's nearly linear part the limit does not show, but its being below
+            # min_utilisation bounds the friction from below: raise the belief to that bound, never lower it.
+            friction = max(carried / (s.min_utilisation * force) / mu, self._friction)
+        self._friction += (friction - self._friction) * gain
+
+    def slipped(self, stamp: float, traction: float, normal_force: float, model_mu: float) -> None:
+        """A slip: the contact could not carry `traction` at `normal_force`, so the device's friction
+        is below traction / normal_force; the belief drops to that at once (never raised by a slip)."""
+        if not all(math.isfinite(v) and v > 0.0 for v in (traction, normal_force, model_mu)):
             return
-        friction = carried / (utilisation * force) / mu
-        self._friction = friction if fresh else self._friction + (friction - self._friction) * gain
+        if self._accepted_at is None or stamp - self._accepted_at > self.settings.lifetime:
+            self._friction, self._demand = self.settings.friction_prior, 1.0
+        self._friction = min(self._friction, traction / normal_force / model_mu)
+        self._accepted_at = stamp
 
     def estimate(self, stamp: float) -> Estimate:
         """The ratios to use at `stamp`: the estimate, or the model's 1 when it is out of date."""
@@ -189,6 +203,6 @@ class DeviceEstimator:
         live = age <= self.settings.lifetime
         source = EstimateSource.ESTIMATED if live else EstimateSource.MODEL
         s = self.settings
-        friction = min(max(self._friction, s.friction_ratio_min), s.friction_ratio_max) if live else 1.0
+        friction = min(max(self._friction if live else s.friction_prior, s.friction_ratio_min), s.friction_ratio_max)
         demand = min(max(self._demand, 1.0), s.demand_ratio_max) if live else 1.0
         return Estimate(stamp, friction, source, demand, source, self._traction, self._utilisation, age)

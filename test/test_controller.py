@@ -130,8 +130,9 @@ def test_integral_does_not_wind_up_while_the_thrust_is_pinned():
 
 
 def test_a_slip_after_rolling_raises_every_target_and_it_relaxes_back():
-    # the release rate out of the way: the sliding target falls back to the boosted rolling one at once
-    c = PreloadController(dataclasses.replace(ControllerParams(), preload_release_rate_max=1e6))
+    # the release rate out of the way: the sliding target falls back to the boosted rolling one at once;
+    # the model alone (what a slip teaches the estimate is the next test's)
+    c = PreloadController(dataclasses.replace(ControllerParams(), preload_release_rate_max=1e6, adapt=False))
     c.update(sample(0.000))
     base = c.update(sample(0.001)).preload_target
     c.update(sample(0.002, Regime.SLIDING))
@@ -140,6 +141,20 @@ def test_a_slip_after_rolling_raises_every_target_and_it_relaxes_back():
     assert boosted == pytest.approx(base * c.params.slip_boost, rel=1e-4)  # less 1 ms of relaxation
     c.update(sample(0.003 + 5 * c.params.slip_boost_decay))
     assert c.boost < 1.0 + 0.01 * (c.params.slip_boost - 1.0)
+
+
+def test_a_slip_teaches_the_friction_it_could_not_carry_and_a_lasting_one_raises_the_preload_on():
+    c = PreloadController()
+    c.update(sample(0.000))
+    c.update(sample(0.001, Regime.SLIDING, preload=30.0))
+    demand = c.traction_demand()
+    implied = demand / 30.0 / c.model_mu(Regime.STEADY_ROLLING, 30.0, 0.0)
+    assert c.params.friction_ratio_min < implied < c.params.friction_prior  # lower than believed: learned
+    assert c.estimate.friction_ratio == pytest.approx(implied)
+    first = c.boost
+    for k in range(2, 202):  # 0.2 s more of sliding
+        c.update(sample(k * 1e-3, Regime.SLIDING, preload=30.0))
+    assert c.boost == pytest.approx(first * c.params.slip_boost, rel=0.02)
 
 
 def test_break_away_is_not_a_slip():

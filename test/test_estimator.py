@@ -55,7 +55,8 @@ def test_the_estimate_is_bounded_and_falls_back_to_the_model_when_stale():
     end = steady_device(estimator, mu_device=0.2, mu_model=1.0, traction=6.0)
     assert estimator.estimate(end).friction_ratio == settings.friction_ratio_min  # 0.2 believed as 0.5 at most
     stale = estimator.estimate(end + settings.lifetime + 0.1)
-    assert (stale.friction_ratio, stale.demand_ratio, stale.friction_source) == (1.0, 1.0, EstimateSource.MODEL)
+    assert (stale.friction_ratio, stale.demand_ratio, stale.friction_source) == \
+        (settings.friction_prior, 1.0, EstimateSource.MODEL)
 
 
 def test_nothing_is_learned_off_steady_rolling_or_from_bad_readings():
@@ -63,15 +64,20 @@ def test_nothing_is_learned_off_steady_rolling_or_from_bad_readings():
     end = steady_device(estimator, mu_device=0.6, mu_model=1.0, traction=14.9, steady=False)
     estimator.update(end, True, 5e-3, math.nan, 30.0, 14.9, 200.0, 1.0, 14.9)
     estimate = estimator.estimate(end)
-    assert estimate.friction_source is EstimateSource.MODEL and estimate.friction_ratio == 1.0
+    assert estimate.friction_source is EstimateSource.MODEL
+    assert estimate.friction_ratio == EstimatorSettings().friction_prior
     assert estimator.refused == 1
 
 
-def test_a_creep_in_the_linear_law_teaches_nothing_of_the_friction():
-    """Far from its limit the creep law is linear: the friction does not show, and is not raised."""
-    estimator = DeviceEstimator()
+def test_a_creep_in_the_linear_law_raises_the_friction_only_to_the_bound_it_proves():
+    """Far from its limit the creep law is nearly linear: the friction does not show, but a utilisation
+    below min_utilisation proves at least F_x / (min_utilisation F_N): the belief rises to that, no more."""
+    settings = EstimatorSettings()
+    estimator = DeviceEstimator(settings)
     end = steady_device(estimator, mu_device=20.0, mu_model=1.0, traction=14.9)
-    assert estimator.estimate(end).friction_ratio == 1.0
+    bound = 14.9 / (settings.min_utilisation * 60.0)
+    assert settings.friction_prior < bound < 20.0
+    assert estimator.estimate(end).friction_ratio == pytest.approx(bound, rel=0.01)
 
 
 def rolling_sample(t, preload=30.0, modulus=math.nan, regime=Regime.STEADY_ROLLING):
@@ -93,8 +99,9 @@ def test_the_controller_computes_with_the_identified_modulus_within_its_bounds()
 
 
 def test_without_adaptation_the_controller_is_the_model_alone():
-    controller = PreloadController(ControllerParams(adapt=False))
-    command = controller.update(rolling_sample(0.0, modulus=1.3e6))
-    assert command.contact_modulus == ControllerParams().contact_modulus
-    assert command.status in (ControlStatus.OK, ControlStatus.LIMITED_ACTUATOR)
-    assert command.estimate.friction_ratio == 1.0
+    fixed = PreloadController(ControllerParams(adapt=False)).update(rolling_sample(0.0, modulus=1.3e6))
+    trusting = PreloadController(ControllerParams(friction_prior=1.0)).update(rolling_sample(0.0))
+    cautious = PreloadController(ControllerParams()).update(rolling_sample(0.0))
+    assert fixed.contact_modulus == ControllerParams().contact_modulus
+    assert fixed.status in (ControlStatus.OK, ControlStatus.LIMITED_ACTUATOR)
+    assert fixed.preload_target == trusting.preload_target < cautious.preload_target
