@@ -355,7 +355,9 @@ def evaluate(spec: dict, check_feasibility: bool = False, keep_arrays: bool = Fa
             out['learned'] = learned_result(_model(model_path), t, rows, true, share, params.wheel_radius)
     if keep_arrays:
         out['_arrays'] = {'t': t, 'rows': rows, 'true': true, 'share': share, 'wheel_radius': params.wheel_radius}
-    if check_feasibility:
+    if check_feasibility and scene.run.control == 'open-loop':
+        out.update({'feasible': None, 'reason': "open loop: the scene's thrust profile, no preload to choose"})
+    elif check_feasibility:
         out.update(feasibility(spec['scene'], spec['overrides']))
     else:
         out.update({'feasible': None, 'reason': 'not checked (--quick)' if spec['group'] == 'held_out'
@@ -496,7 +498,8 @@ def _run_row(r: dict) -> str:
     cells = ' | '.join(_f(r[d]['accuracy']) if d in r else '-' for d in DETECTORS)
     errors = ' / '.join(_f(r[d]['error_abs_median_ms'], '.0f') if d in r else '-' for d in DETECTORS[:2])
     chatter = ' / '.join(f'{r[d]["published_changes"]}' if d in r else '-' for d in DETECTORS)
-    feasible = {True: 'yes', False: '**no**', None: '-'}[r['feasible']]
+    feasible = {True: 'yes', False: '**no**', None: 'open loop' if r['reason'].startswith('open') else '-'}[
+        r['feasible']]
     return (f'| {r["label"]} | `{r["key"]}` | {r["status"]} | {feasible} | {cells} | {errors} | '
             f'{chatter} / {r["stage_detector"]["true_changes"]} |')
 
@@ -521,8 +524,9 @@ def _method(summary: dict) -> list[str]:
         'of the prototype, 11 of every other scene. Both lists, with scene, overrides and key, are in '
         'detector.json (`split`); no key is in both, and the learned peer was fitted on the training keys only.',
         '- **Feasible.** A held-out case counts for the targets when a constant preload of 60, 80 or 100 N '
-        '(`run_scene(..., constant_preload=P)`, tried in that order) deploys it; the others are listed with '
-        'the reason and scored, but out of the targets ("held out, all" includes them).',
+        '(`run_scene(..., constant_preload=P)`, tried in that order) deploys it (an open-loop scene, whose '
+        'thrust is its own profile, counts as it is); the others are listed with the reason and scored, but '
+        'out of the targets ("held out, all" includes them).',
         '- **Change-time error.** For each true regime change: the time of the detector\'s switch to the new '
         'regime less the truth\'s. Negative when it had already switched (no earlier than the start of the '
         'previous true stretch), positive when it switches later (before the next true change), *missed* '
@@ -552,9 +556,10 @@ def markdown(summary: dict) -> str:
              + (f' (quick: {QUICK_DURATION:g} s per run, a few runs, feasibility not checked).'
                 if summary['quick'] else '.'), '', *_method(summary), '',
              '## Side by side', '',
-             f'Training runs ({agg["training"]["stage_detector"]["runs"]}) and the feasible held-out runs '
-             f'({agg["held_out_feasible"].get("stage_detector", {}).get("runs", 0)}):', '',
-             *_side_by_side(agg, ('training', 'held_out_feasible')), '',
+             f'Training runs ({agg["training"]["stage_detector"]["runs"]}), the held-out runs in the targets '
+             f'({agg["held_out_feasible"].get("stage_detector", {}).get("runs", 0)}: feasible, or open loop) and '
+             f'every held-out run ({agg["held_out"]["stage_detector"]["runs"]}):', '',
+             *_side_by_side(agg, ('training', 'held_out_feasible', 'held_out')), '',
              '## Accuracy against the truth\'s step share', '',
              'Min / mean accuracy over the runs with the truth re-labelled; the detectors as they are.', '',
              *_share_table(agg, ('training', 'held_out_feasible')), '',
@@ -625,14 +630,25 @@ def _compact_json(data: dict, depth: int = 0) -> str:
     return '{\n' + ',\n'.join(items) + '\n}'
 
 
+def _rounded(value, digits: int = 5):
+    """Floats to `digits` significant digits, in nested dicts and lists too."""
+    if isinstance(value, float):
+        return float(f'{value:.{digits}g}')
+    if isinstance(value, dict):
+        return {k: _rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_rounded(v, digits) for v in value]
+    return value
+
+
 def _public(result: dict) -> dict:
-    """A run's record for the report: no arrays, no per-change lists or matrices."""
-    out = {k: v for k, v in result.items() if not k.startswith('_')}
+    """A run's record for the report: no arrays, per-change lists or matrices; the overrides are in
+    the split's lists, by key."""
+    out = {k: v for k, v in result.items() if not k.startswith('_') and k != 'overrides'}
     for d in DETECTORS:
         if d in out:
-            out[d] = {k: (round(v, 6) if isinstance(v, float) else v) for k, v in out[d].items()
-                      if k not in ('errors_ms', 'confusion')}
-    return out
+            out[d] = {k: v for k, v in out[d].items() if k not in ('errors_ms', 'confusion', 'samples')}
+    return _rounded(out)
 
 
 def _jobs(jobs: int | None) -> int:
