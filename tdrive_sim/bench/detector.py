@@ -582,6 +582,8 @@ def markdown(summary: dict) -> str:
               'Mean accuracy over the held-out envelope cases, split at the median of each drawn axis '
               '(factors of the model\'s value marked x), and the cases where the learned peer is the more '
               'accurate:', '', *_axis_table(held), '']
+    if summary.get('figure'):
+        lines += [f'![accuracy against the drawn axes]({summary["figure"]})', '']
     lines += _extremes(held)
     lines += ['## Learned peer: cross-validation on the training runs', '',
               '| ' + ' | '.join(summary['learned']['grid']) + ' | accuracy, mean over folds | spread |',
@@ -730,10 +732,43 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary['targets_met'] else 1
 
 
+FIGURE_AXES = ('contact_modulus', 'friction_scale', 'load', 'relaxation_time', 'step_angle', 'rate')
+
+
+def figure(runs: list[dict], path: Path) -> bool:
+    """detector.png: each held-out envelope case's accuracy, stage detector and learned peer, against
+    the drawn axes; False (no figure) without such cases."""
+    cases = [r for r in runs if r['group'] == 'held_out' and r['kind'] == 'envelope' and 'learned' in r]
+    if not cases:
+        return False
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(2, 3, figsize=(12, 7), sharey=True)
+    for ax, name in zip(axes.flat, FIGURE_AXES):
+        x = [r['values'][name] for r in cases]
+        for d, marker in (('stage_detector', 'o'), ('learned', 'x')):
+            ax.scatter(x, [r[d]['accuracy'] for r in cases], s=12, marker=marker, label=TITLES[d], alpha=0.7)
+        ax.axhline(ACCURACY_TARGET, color='grey', lw=0.8, ls='--')
+        ax.set_xlabel(name + (' (factor of the model)' if name in ('contact_modulus', 'relaxation_time', 'load')
+                              else ' (rad)' if name == 'step_angle' else ' (Hz)' if name == 'rate' else ''))
+        ax.set_ylim(max(0.0, min(min(r[d]['accuracy'] for r in cases) for d in ('stage_detector', 'learned'))
+                        - 0.02), 1.005)
+    for ax in axes[:, 0]:
+        ax.set_ylabel('per-sample accuracy')
+    fig.suptitle('Held-out envelope cases: stage detector and learned peer (dashed: the 0.97 target)')
+    fig.tight_layout(rect=(0, 0, 0.88, 1))
+    fig.legend(*axes.flat[0].get_legend_handles_labels(), loc='center right')
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
 def write(summary: dict, args: argparse.Namespace) -> None:
-    """detector.md and the compact detector.json under --out (and --json FILE)."""
+    """detector.md, the compact detector.json and detector.png under --out (and --json FILE)."""
     out = args.out if args.out is not None else default_out_dir()
     out.mkdir(parents=True, exist_ok=True)
+    summary['figure'] = f'{NAME}.png' if figure(summary['runs'], out / f'{NAME}.png') else None
     (out / f'{NAME}.md').write_text(markdown(summary), encoding='utf-8')
     text = _compact_json(summary) + '\n'
     (out / f'{NAME}.json').write_text(text, encoding='utf-8')
