@@ -37,7 +37,7 @@ from tdrive_control.nodes import preload_controller, stage_detector
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
 from tdrive_control.nodes.control_node import with_params
-from tdrive_control.nodes.stamps import stamp_seconds
+from tdrive_control.nodes.stamps import stamp_ns, stamp_seconds, time_from_ns
 from tdrive_control.nodes.ros_executor import make_executor
 from tdrive_control.nodes.stage_detector import DETECTOR_DERIVED, DetectorNodeParams, StageDetectorNode
 from tdrive_control.parameters import ParameterError, declarations
@@ -77,7 +77,7 @@ class Sample:
 
     @property
     def stamp(self) -> Time:
-        return Time(sec=self.stamp_ns // 1_000_000_000, nanosec=self.stamp_ns % 1_000_000_000)
+        return time_from_ns(self.stamp_ns)
 
     @property
     def seconds(self) -> float:
@@ -108,17 +108,13 @@ def phase(start: int, count: int, **kwargs) -> list[Sample]:
     return [Sample(START_NS + (start + i) * PERIOD_NS, x=v * (start + i) * 1e-3, **kwargs) for i in range(count)]
 
 
-def stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
 OK, WARN, ERROR = 0, 1, 2
 
 
 def regime_msg(stamp_ns_: int, regime: Regime) -> DiagnosticArray:
     msg = DiagnosticArray(status=[DiagnosticStatus(name='tdrive/regime', message=regime.value, hardware_id='tdrive',
                                                    values=[KeyValue(key='stage', value=str(regime.paper_stages[0]))])])
-    msg.header.stamp = Time(sec=stamp_ns_ // 1_000_000_000, nanosec=stamp_ns_ % 1_000_000_000)
+    msg.header.stamp = time_from_ns(stamp_ns_)
     return msg
 
 

@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
@@ -39,6 +38,7 @@ from tdrive_sim.bag import read_bag
 from tdrive_sim.nodes import recorder
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_DEPTH
 from tdrive_sim.nodes.recorder import RecorderNode, adapted_qos
+from tdrive_control.nodes.stamps import time_from_ns
 from ros_graph import RosGraph
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
@@ -54,13 +54,9 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Rel
 REGIME_NAMES = ('unloaded', 'static', 'sliding', 'steady_rolling', 'transitional_rolling')
 
 
-def stamp(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
 def sensors_msg(k: int) -> JointState:
     msg = JointState(name=list(JOINTS))
-    msg.header.stamp = stamp(1_000_000_000 + k * 1_000_000)
+    msg.header.stamp = time_from_ns(1_000_000_000 + k * 1_000_000)
     msg.position = [k * 1e-4, k * 0.01, 0.5 + k * 1e-3, k * 1e-5, NAN]
     msg.velocity = [0.005 + k * 1e-6, 0.1 + k * 1e-3, NAN, NAN, NAN]
     msg.effort = [NAN, NAN, NAN, NAN, 30.0 + k]
@@ -71,13 +67,13 @@ def regime_msg(k: int) -> DiagnosticArray:
     msg = DiagnosticArray(status=[DiagnosticStatus(name='stage_detector: regime', message=REGIME_NAMES[k % 5],
                                                    values=[KeyValue(key='stage', value=str(k % 6 + 1)),
                                                            KeyValue(key='confidence', value=repr(k / N))])])
-    msg.header.stamp = stamp(1_000_000_000 + k * 1_000_000)
+    msg.header.stamp = time_from_ns(1_000_000_000 + k * 1_000_000)
     return msg
 
 
 def thrust_msg(k: int) -> WrenchStamped:
     msg = WrenchStamped()
-    msg.header.stamp = stamp(1_000_000_000 + k * 1_000_000)
+    msg.header.stamp = time_from_ns(1_000_000_000 + k * 1_000_000)
     msg.wrench.force.x = 40.0 + k * 0.25
     return msg
 
@@ -88,12 +84,12 @@ def truth_msg(k: int) -> DiagnosticArray:
     values = [str(k % 6 + 1)] + [repr(k * 0.1 + j) for j in range(8)] + ['true' if k % 2 else 'false']
     msg = DiagnosticArray(status=[DiagnosticStatus(name='tdrive/sim/truth', message=REGIME_NAMES[(k + 1) % 5],
                                                    values=[KeyValue(key=a, value=b) for a, b in zip(keys, values)])])
-    msg.header.stamp = stamp(1_000_000_000 + k * 1_000_000)
+    msg.header.stamp = time_from_ns(1_000_000_000 + k * 1_000_000)
     return msg
 
 
 def clock_msg(k: int) -> Clock:
-    return Clock(clock=stamp(1_000_000_000 + k * 1_000_000))
+    return Clock(clock=time_from_ns(1_000_000_000 + k * 1_000_000))
 
 
 def diagnostics_msg(k: int) -> DiagnosticArray:

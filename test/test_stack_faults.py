@@ -31,7 +31,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import ParameterType
@@ -52,6 +51,7 @@ from tdrive_control.interfaces import PLANT_COMMAND_STATUS as COMMAND_STATUS, PL
 from tdrive_sim.nodes.plant import PlantNode
 from tdrive_sim.orchestrate import Stack, reserved_domain_id
 from tdrive_sim.scene import load_scene, resolve_scene
+from tdrive_control.nodes.stamps import stamp_ns, time_from_ns
 from ros_graph import RosGraph, stack_alive
 from ros_messages import joint, level, overrides, values_of
 
@@ -67,14 +67,6 @@ NAN = math.nan
 
 
 # --- helpers ------------------------------------------------------------------------------------------
-
-def stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def time_msg(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
 
 MEANINGFUL = (('axial', 'position'), ('axial', 'velocity'), ('wheel', 'position'), ('wheel', 'velocity'),
               ('arm', 'position'), ('embedment', 'position'), ('preload', 'effort'))
@@ -251,7 +243,7 @@ CONTACT = HertzContact(e_star=DetectorParams().contact_modulus, radius=DetectorP
 def sample(k: int, x0: float = 0.0, v: float = 0.005, preload: float = 30.0) -> JointState:
     """Sample k (stamp k ms) of steady rolling at v with the given preload."""
     msg = JointState(name=['axial', 'wheel', 'arm', 'embedment', 'preload'])
-    msg.header.stamp = time_msg(k * PERIOD_NS)
+    msg.header.stamp = time_from_ns(k * PERIOD_NS)
     msg.position = [x0 + v * k * 1e-3, v / 0.025 * k * 1e-3, math.radians(30.0), float(CONTACT.depth(preload)), NAN]
     msg.velocity = [v, v / 0.025, NAN, NAN, NAN]
     msg.effort = [NAN, NAN, NAN, NAN, preload]
@@ -283,7 +275,7 @@ def test_sensor_dropout_controller_holds_and_reports_stale(probe):
     def feed(ks):
         for i in range(0, len(ks), 25):   # chunks within the queues' depth, each answered before the next
             for k in ks[i:i + 25]:
-                clock_pub.publish(Clock(clock=time_msg(k * PERIOD_NS)))
+                clock_pub.publish(Clock(clock=time_from_ns(k * PERIOD_NS)))
                 sensors_pub.publish(sample(k))
             sent_at[0] = time.monotonic()
             target = ks[min(i + 24, len(ks) - 1)] * PERIOD_NS
@@ -332,7 +324,7 @@ def test_sensor_dropout_controller_holds_and_reports_stale(probe):
     # --- a stale reading (sim time moved on, the sample is old): the last thrust, held, ERROR ---
     reports = len(probe.got['/diagnostics'])
     now_k = fed + 2000   # sim time 2 s on: the next sample is older than stale_timeout (1 s)
-    clock_pub.publish(Clock(clock=time_msg(now_k * PERIOD_NS)))
+    clock_pub.publish(Clock(clock=time_from_ns(now_k * PERIOD_NS)))
     probe.spin_until(lambda: controller.get_clock().now().nanoseconds == now_k * PERIOD_NS, 'the clock to move on')
     sensors_pub.publish(sample(fed + 1))
     probe.spin_until(lambda: len(thrusts) == fed + 1, 'the answer to the stale reading')

@@ -38,6 +38,7 @@ from tdrive_control.interfaces import PLANT_COMMAND_STATUS as COMMAND_STATUS, PL
 from tdrive_sim.nodes.plant import PlantNode
 from tdrive_sim.orchestrate import reserved_domain_id
 from tdrive_sim.scene import load_scene
+from tdrive_control.nodes.stamps import stamp_ns
 from ros_graph import RosGraph
 from ros_messages import joint, level, values_of
 
@@ -66,10 +67,6 @@ ORDER = (Regime.UNLOADED, Regime.STATIC, Regime.STEADY_ROLLING, Regime.TRANSITIO
 
 
 # --- helpers ------------------------------------------------------------------------------------------
-
-def stamp_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
 
 def plant_overrides(scene) -> list[Parameter]:
     """Every plant parameter of a loaded scene as a start-up override (lists typed double[])."""
