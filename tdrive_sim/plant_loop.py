@@ -5,9 +5,9 @@
 holds the last good one when commands go stale; `LatencyHistogram` and `LoopFigures` keep the loop's
 figures (samples out and answered, latency sample -> command) in bounded memory; `GraphCounts`
 says when the awaited peers are in the graph; `PlantReport` makes the statuses (levels from
-`simulation_health` and `CommandSupervisor.health`) and the loop metrics;
-`build_params` and `MUTABLE` are the node's parameters. Times are integer nanoseconds of the steady
-clock, or seconds of sim time where named so.
+`simulation_health` and `CommandSupervisor.health`) and the loop metrics; `build_params`, `MUTABLE`
+and `sensor_model_for` serve the node's parameters. Times are integer nanoseconds of the steady clock,
+or seconds of sim time where named so.
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from tdrive_control.health import ERROR, OK, WARN, with_qos
 from tdrive_control.interfaces import PLANT_COMMAND_STATUS, PLANT_SIMULATION_STATUS
 from tdrive_control.parameters import ParameterError, build, declarations
 from tdrive_sim.physics.params import PlantParams
-from tdrive_sim.physics.sensors import SensorParams
+from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams
 
 MIN_TIMER_PERIOD = 5e-4
@@ -59,6 +59,14 @@ def build_params(values: dict[str, Any]) -> tuple[PlantParams, RunParams, Sensor
     if not math.isfinite(run.duration * run.rate) or run.duration * run.rate > 1e8:
         raise ParameterError('duration: too many control ticks at this rate (at most 1e8)')
     return plant, run, sensors
+
+
+def sensor_model_for(params: SensorParams, old: SensorModel) -> SensorModel:
+    """The sensor model of new `params` (a run-time change) whose noise stream goes on from `old`'s."""
+    model = SensorModel(params)
+    if model.generator is not None and old.generator is not None:
+        model.generator = old.generator
+    return model
 
 
 def truth_values(truth) -> tuple[str, ...]:
@@ -201,6 +209,11 @@ class CommandSupervisor:
         if stale:
             self.stale_events += 1
         return self.last_command, stale
+
+    def stale_note(self, sim_time: float) -> str:
+        """The log line of commands gone stale."""
+        return (f'no thrust command for {self.age(sim_time):.3f} s of sim time (command_timeout '
+                f'{self.command_timeout:g} s): holding {self.last_command:g} N, drive stopped')
 
     def age(self, sim_time: float) -> float:
         """Sim seconds since the last good command (NaN before the first)."""

@@ -8,9 +8,10 @@ import pytest
 
 from tdrive_control.health import ERROR, OK, WARN
 from tdrive_control.parameters import ParameterError
+from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.plant_loop import (LATENCY_BINS, MAX_CATCH_UP_S, MIN_TIMER_PERIOD, PENDING_ANSWERS, CommandSupervisor,
                                    GraphCounts, LatencyHistogram, LoopFigures, StepScheduler, build_params,
-                                   simulation_health)
+                                   sensor_model_for, simulation_health)
 
 MS = 1_000_000
 
@@ -97,6 +98,7 @@ def test_stale_commands_hold_the_last_thrust_with_an_error_until_one_comes_back(
     assert commands.thrust(1.3, lambda t: 0.0) == (30.0, None)          # still stale: no change
     level, message = commands.health(1.3)
     assert level == ERROR and message.startswith('stale: no good command for 0.300 s')
+    assert commands.stale_note(1.3).startswith('no thrust command for 0.300 s of sim time')
     commands.take(35.0, 1.3, 1.3)
     assert commands.thrust(1.31, lambda t: 0.0) == (35.0, False)
     assert commands.stale_events == 1
@@ -170,3 +172,10 @@ def test_build_params_rejects_a_run_of_too_many_ticks():
     assert run.rate == 1000.0 and sensors.noise is False
     with pytest.raises(ParameterError, match='too many control ticks'):
         build_params({'rate': 5000.0, 'duration': 86400.0})
+
+
+def test_a_sensor_change_at_run_time_goes_on_with_the_same_noise_stream():
+    old = SensorModel(SensorParams(noise=True))
+    new = sensor_model_for(SensorParams(noise=True, preload_noise=0.5), old)
+    assert new.generator is old.generator and new.params.preload_noise == 0.5
+    assert sensor_model_for(SensorParams(noise=False), old).generator is None

@@ -35,11 +35,11 @@ from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.stamps import seconds_ns, stamp_ns, stamp_seconds
 from tdrive_control.nodes.throttled_log import ThrottledLog
 from tdrive_sim.physics.params import PlantParams
-from tdrive_sim.physics.sensors import SensorModel, SensorParams
+from tdrive_sim.physics.sensors import SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
 from tdrive_sim.nodes.plant_messages import PlantMessages
 from tdrive_sim.plant_loop import (MUTABLE, CommandSupervisor, GraphCounts, LoopFigures, PlantReport, StepScheduler,
-                                   build_params)
+                                   build_params, sensor_model_for)
 from tdrive_sim.scene import RunParams, plant_declarations
 
 NODE_NAME = 'plant'
@@ -109,11 +109,7 @@ class PlantNode(Node):
         self.commands.command_timeout = run.command_timeout
         if sensors != self.sensor_params:
             self.sensor_params = sensors
-            model = SensorModel(sensors)
-            old = self.sim.sensor_model
-            if model.generator is not None and old.generator is not None:
-                model.generator = old.generator  # the noise stream goes on
-            self.sim.sensor_model = model
+            self.sim.sensor_model = sensor_model_for(sensors, self.sim.sensor_model)
         if run.real_time_factor != old_run.real_time_factor and self._state == 'running':
             self._start_stepping()
 
@@ -194,9 +190,7 @@ class PlantNode(Node):
         if stale is not None:
             sim.hold_drive(stale)
             if stale:
-                self.get_logger().error(
-                    f'no thrust command for {commands.age(sim.time):.3f} s of sim time (command_timeout '
-                    f'{commands.command_timeout:g} s): holding {commands.last_command:g} N, drive stopped')
+                self.get_logger().error(commands.stale_note(sim.time))
             else:
                 self.get_logger().info('thrust commands are back: drive resumed')
             self.diagnostics.publish()
