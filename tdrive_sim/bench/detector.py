@@ -374,7 +374,7 @@ def evaluate_case(case: dict) -> dict:
 
 def run_all(specs: list[dict], jobs: int, label: str, **options) -> list[dict]:
     """`evaluate` of every spec through the sweep engine (`jobs` worker processes), in the order of
-    `specs`; a run that raised stops the bench with its message."""
+    `specs`; a run that raised is its spec with the sweep's `message` and no scores."""
     from tdrive_sim.sweep import run_cases
 
     def show(state) -> None:
@@ -382,9 +382,9 @@ def run_all(specs: list[dict], jobs: int, label: str, **options) -> list[dict]:
             progress(NAME, f'{label}: {state.line()}')
 
     rows = run_cases(evaluate_case, [{**spec, **options} for spec in specs], workers=jobs, progress=show)
-    failed = [f'{row["label"]}: {row["message"]}' for row in rows if 'stage_detector' not in row]
-    if failed:
-        raise RuntimeError(f'{len(failed)} runs failed; ' + '; '.join(failed))
+    for row in rows:
+        if 'stage_detector' not in row:
+            progress(NAME, f'{label}: {row["label"]} failed: {row["message"]}')
     return [{k: v for k, v in row.items() if k not in ('worker', *options)} for row in rows]
 
 
@@ -595,6 +595,8 @@ def markdown(summary: dict) -> str:
               '## Held-out runs', '', *RUN_HEAD, *(_run_row(r) for r in held), '']
     checks = [r['label'] for r in runs if not (r['readings_match_run'] and r['relabel_matches_truth'])]
     lines += ['## Checks', '',
+              f'- Runs that raised (not scored): {len(summary["failed_runs"])}'
+              + ''.join(f'; {f["label"]} (`{f["key"]}`): {f["message"]}' for f in summary['failed_runs']) + '.',
               '- Every sample of the loop reached its detector, and the re-labelling at 3 % equals the truth: '
               + ('every run.' if not checks else 'NOT for ' + ', '.join(checks) + '.'),
               f'- Training and held-out keys in common: {len(summary["split"]["overlap"])}; training keys the '
@@ -680,6 +682,11 @@ def summarize_runs(training: list[dict], held: list[dict]) -> dict:
     }
 
 
+def _scored(rows: list[dict]) -> tuple[list[dict], list[dict]]:
+    """The runs that were scored, and those that raised."""
+    return [r for r in rows if 'stage_detector' in r], [r for r in rows if 'stage_detector' not in r]
+
+
 def run(args: argparse.Namespace) -> int:
     jobs = _jobs(args.jobs)
     check_out_dir(args.out)
@@ -693,7 +700,8 @@ def run(args: argparse.Namespace) -> int:
         raise RuntimeError(f'training and held-out runs share cases: {", ".join(overlap)}')
     started = time.perf_counter()
     progress(NAME, f'{len(training_plan)} training runs, {len(held_plan)} held out, {jobs} at a time')
-    training = run_all(training_plan, jobs, 'training', check_feasibility=False, keep_arrays=True, model_path='')
+    training, failed = _scored(run_all(training_plan, jobs, 'training', check_feasibility=False, keep_arrays=True,
+                                       model_path=''))
     fitted = fit_learned(training)
     fitted_on_held_out = sorted(set(fitted.groups) & {c['key'] for c in held_plan})
     if fitted_on_held_out:
@@ -708,8 +716,9 @@ def run(args: argparse.Namespace) -> int:
         model_path = str(Path(directory) / 'learned.pickle')
         with open(model_path, 'wb') as file:
             pickle.dump(fitted.model, file)
-        held = run_all(held_plan, jobs, 'held out', check_feasibility=not args.quick, keep_arrays=False,
-                       model_path=model_path)
+        held, failed_held = _scored(run_all(held_plan, jobs, 'held out', check_feasibility=not args.quick,
+                                            keep_arrays=False, model_path=model_path))
+    failed += failed_held
     summary = {
         'bench': NAME, 'command': command_line(args), 'quick': bool(args.quick), 'jobs': jobs, 'machine': machine,
         'labels': [regime.value for regime in REGIMES],
@@ -725,7 +734,8 @@ def run(args: argparse.Namespace) -> int:
                   'held_out': [{k: c[k] for k in ('label', 'scene', 'overrides', 'key')} for c in held_plan]},
         'wall_time_s': time.perf_counter() - started,
     }
-    summary['targets_met'] = all(summary['targets'].values())
+    summary['failed_runs'] = [{k: r.get(k) for k in ('label', 'key', 'message')} for r in failed]
+    summary['targets_met'] = all(summary['targets'].values()) and not failed
     summary['runs'] = [_public(r) for r in training + held]
     write(summary, args)
     print_summary(summary)
