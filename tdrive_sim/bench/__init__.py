@@ -5,7 +5,7 @@ from __future__ import annotations
 # name -> (module, one-line help); each module provides add_arguments(parser) and run(args).
 BENCHES = {
     'solver': ('tdrive_sim.bench.solver', 'radial-preload solver: closed form against brentq and fixed point'),
-    'detector': ('tdrive_sim.bench.detector', 'stage detector in the closed loop against the threshold classifier'),
+    'detector': ('tdrive_sim.bench.detector', 'stage detector against a learned peer and the threshold classifier'),
     'control': ('tdrive_sim.bench.control', 'model controller against constant-preload baselines; robustness sweep'),
     'integrators': ('tdrive_sim.bench.integrators', "plant integrators: error against run time, ROS2 and solve_ivp's"),
     'loop': ('tdrive_sim.bench.loop', 'the ROS loop as processes: rate held, latency, drops, CPU per node; lockstep'),
