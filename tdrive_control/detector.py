@@ -1,151 +1,14 @@
-"""Friction-regime detection from the prototype's sensors alone (MODEL.md section 2).
+"""Friction-regime detection from the prototype's sensors alone (the paper's stages 1-6).
 
-`StageDetector.update(reading)` classifies every sensor sample into one of the five regimes, with the
-paper's stage number and a confidence. It knows the device's model (the Hertz law with the model's
-E*, the friction laws, the relaxation length, the rubber's Zener constants), never where the steps
-are. `ThresholdClassifier` is the plain alternative it is benchmarked against (`tdrive bench
-detector`, docs/bench/detector.md).
-
-Features
---------
-Every channel is first low-pass filtered (first order, `filter_time`). The step features (preload,
-embedment and the embedment's rate) are smoothed once more, all three alike (`rate_filter_time`):
-the rate needs it, and the same smoothing on the three keeps them in step, so that a quick preload
-change does not read as a step while the rate lags it. From the filtered readings:
-
-contact
-    the measured radial preload F. The wheel is loaded above `contact_on`, unloaded again below
-    `contact_off` (the plant's truth: normal force 0.5 N).
-motion
-    the rolling speed ``v_roll = (|Omega R| + |v|) / 2`` and the axial speed; the wheel moves when
-    either exceeds `moving_on` (back below `moving_off`) - the truth's own definition (0.5 mm/s).
-elastic force (Kelvin-Voigt correction)
-    the rubber is viscoelastic: while the embedment changes, the contact force carries a damping
-    part ``tau_c K(F) d_dot`` (K = dF/dd = 3F/(2d), the Hertz stiffness; tau_c the Kelvin-Voigt time
-    of the rubber's Zener model, (G_0/G_inf - 1) tau). The elastic part is
-    ``F_el = F / (1 + 3/2 tau_c d_dot / d)``, with d_dot the rate of the filtered embedment
-    (smoothed over `rate_filter_time`, because differentiation amplifies the sensor's noise).
-    Without it every preload change the controller makes (loading: 20 mm/s of embedment rate, a
-    30 % force error) reads as a step. tau_c is identified (below), not assumed: the stiff rubber's
-    is 100 times shorter than the model's.
-embedment ratio
-    ``rho = d / (c d_flat(F_el))``: the measured embedment over the depth the model's flat-wall
-    Hertz law gives for the elastic force, with c the device's learned ratio (it absorbs a rubber
-    stiffer or softer than the model's: c = (E*_model / E*_device)^(2/3)). On one flat stretch of
-    wall rho is 1 within the noise (about 0.15 % after the filter at 35 N). Its complement in force,
-    ``share = 1 - rho^(3/2)``, is the part of the force the deepest (flat) contact does not explain:
-    as the wheel meets a step the face takes load, the flat contact carries less than the whole, and
-    ``share`` estimates the share off the flat - the quantity the truth thresholds
-    (`TruthThresholds.step_fraction`, 3 %). Later in the crossing the wheel's deepest compression
-    is at the step's edge and rho rises far above 1 (1.3 to 1.5); as the wheel rolls off the edge,
-    onto the next stage's wall, the contact window is still cut by the edge (less force than a full
-    window of that depth: rho > 1) and rho falls back to 1 as the edge leaves the window.
-creep (relaxation length)
-    the contact's tangential deflection q, estimated from the slip speed ``Omega R - v`` with the
-    model's relaxation-length law, ``dq/dt = s - v_roll q / sigma - |s| q (|q|/q_sat)^4 / q_sat``
-    (s the slip speed less a noise dead band `slip_deadband`), against the deflection at which eq. 32
-    says the adhesion zone vanishes, ``q_sat = sigma s_sat``,
-    ``s_sat = 3 (4 - 3 nu) mu F / (32 G a^2)``. The device's stiffness enters s_sat twice (G, and
-    a^2 = R c d_flat(F)), so it uses the learned E*_device = E*_model c^(-3/2); mu is the model's
-    combined coefficient (eq. 44-46) at the device's contact pressure, moving from the static to the
-    steady-rolling law with the rolling speed (half-way at `still_speed`) and to the sliding law with
-    the slip ratio |s| / v_roll (half-way at `sliding_slip_ratio`): a wheel that turns while the
-    carriage stands has lost its grip. The contact slides when |q| / q_sat reaches `slip_on`. The
-    kinematic slip ratio alone would call every spin-up a slide: the contact's elastic deflection
-    takes up the first slip.
-
-Calibration (learned online, from the readings only)
-----------------------------------------------------
-- While the wheel is loaded and not yet rolling (the preload comes up against the wall at rest), a
-  least-squares fit of ``F = A d^(3/2) + B (3/2) d^(1/2) d_dot`` (ordinary least squares: the load
-  cell's noise is absolute) gives the device's Hertz coefficient A (so c = (k_model / A)^(2/3)) and
-  its damping time tau_c = B / A (on the shipped scenes: c to 0.1 %, tau_c = 0.0995 s for the
-  plant's 0.1 s; 4 ms for the stiff rubber's 1 ms, where the correction hardly matters). tau_c also
-  gives the rubber's relaxation time for the sliding law, tau_c / (G_0/G_inf - 1). The fit is
-  used once its samples span enough embedment (`identification_depth`); without it (a detector
-  started rolling) c starts at 1 and tau_c at the model's value.
-- While rolling steadily, c follows d / d_flat(F_el): freely over the first `calibration_time` of
-  steady rolling (time constant a fifth of it), then only where rho is within `learn_band` of 1 and
-  no step is being crossed (time constant `calibration_time` times 2), so that an approaching step
-  is not learned away. The step state machine is armed only after the free period.
-
-The step state machine
-----------------------
-Only while rolling (the ratio is meaningless at rest or sliding; a standstill inside a step keeps
-the state):
-
-- idle -> approach: ``share`` above `step_share_on` (the truth's 3 %), i.e. rho below 0.980, unless
-  the damping correction exceeds `step_correction_limit` (30 % of the force): a linear Kelvin-Voigt
-  term describes the slow changes of rolling and of the controller's preload (at most 17 % on the
-  training runs), not an impact (a wheel landing back on the wall after losing contact: 0.15 m/s
-  of embedment rate), where the ratio means nothing; and after a loss of contact or a slide, only
-  once the ratio has read a flat wall again (|share| below `step_share_off`), so that a wheel that
-  slid back and lands on the wall is not taken for one meeting a step;
-- approach -> leaving: rho above `step_leave_ratio` (the edge under the wheel);
-- leaving -> idle, one step crossed: rho back below `step_exit_ratio`, 1.12: about where the
-  truth's share falls below 3 % as the wheel rolls off the edge. From the radial-spring geometry at
-  rest that is rho = 1.13 to 1.18, depending on the depth (the window cut by the edge); rolling,
-  the traction leans the force back and adds ``F_x sin(beta)`` to the preload sensor's reading, and
-  the hub's descent over the edge makes the damping correction large (an embedment rate of
-  -1.5 mm/s: 6 % of the force), so the value is taken from the training runs (seeds 1-3, nominal
-  parameters, closed loop): the truth's exits came at rho = 1.119 to 1.130, and 1.12 gave the
-  fewest errors of 1.115 to 1.13 on them (the entry's threshold is the truth's own 3 %).
-- an approach that is not followed by the edge is abandoned (it was not a step): in a step rho
-  passes through 1 on its way to the edge in about 0.1 mm of travel (the radial-spring geometry:
-  rho rises by about 0.13 per mm there); an approach that spends `step_abort_travel` of travel
-  with |share| below `step_share_off` has returned to the flat wall.
-
-Thresholds and why
-------------------
-=========================  ==========  =========================================================
-parameter                  default     why
-=========================  ==========  =========================================================
-filter_time                3 ms        cuts the channels' noise by 2.4 (load cell 0.2 N, wheel rim
-                                       speed 50 um/s); its lag is small in the 20 ms delay budget
-rate_filter_time           15 ms       the embedment rate from the displacement sensor's 2 um
-                                       noise: its damping correction then adds about 0.15 % to rho
-dwell_time                 2 ms        two samples: one outlier never publishes a regime (the
-                                       hysteresis below does the rest)
-contact_on / off           0.8 / 0.4   around the truth's 0.5 N, each at least 4 times the
-                           N           filtered load cell noise (0.08 N) away from its neighbour
-moving_on / off            0.55 / 0.45 the truth's 0.5 mm/s +- 4 times the filtered rolling
-                           mm/s        speed's noise (12 um/s)
-slip_on / off              0.9 / 0.8   the truth's 0.9 of the saturation creep, off 0.1 lower
-slip_deadband              60 um/s     3 times the filtered slip speed's noise (22 um/s): at rest
-                                       the deflection estimate does not random-walk
-still_speed,               0.2 mm/s,   where the friction law passes from static to rolling, and
-sliding_slip_ratio         0.5         from rolling to sliding: the plant's documented blend
-                                       points; a real device would fit them
-step_share_on / off        0.03 / 0.01 on: the truth's own 3 %; off: 1 %, 7 times the share's
-                                       noise, for the abandon rule
-step_leave_ratio           1.16        the edge lifts rho to 1.3-1.5; 1.16 is well below that
-                                       and 0.04 (25 times rho's noise) above the exit
-step_exit_ratio            1.12        fitted on the training runs (above)
-step_abort_travel          1 mm        ten times the 0.1 mm a real crossing spends near flat
-step_correction_limit      0.3         1.8 times the largest correction rolling on training runs
-learn_band                 0.6 %       4 times rho's noise, under a third of the entry's 2 %
-identification_depth       0.5         the loading fit needs depths over a range, not one point
-calibration_time           1 s         the prototype rolls 2 s on the first stage before a step
-=========================  ==========  =========================================================
-
-`Detection.features` carries every feature by name: preload, rolling_speed, creep_used,
-embedment, flat_depth, residual, ratio (the learned c), then axial_speed, slip_speed,
-elastic_force, smoothed_embedment, smoothed_preload, embedment_rate, embedment_ratio (rho),
-step_share, saturation_deflection (q_sat), damping_time (tau_c) and damping_correction.
-
-Decisions
----------
-The regime is chosen in the truth's order: unloaded (contact), sliding (creep), static (motion),
-then transitional (the step machine) or steady rolling. Each decision has hysteresis (separate on
-and off thresholds) and the published regime changes only after a new candidate has persisted for
-`dwell_time`, so the output does not chatter on noise. The confidence is 0.5 at the deciding
-threshold and approaches 1 far from it (``0.5 + 0.5 tanh(|x - threshold| / scale)``, the scale the
-threshold itself, 1 % of force for the step share, the hysteresis gap for the creep), and 0.5 while
-a new candidate dwells. The stage is the paper's: steady rolling is 4 before the first step crossed
-and 6 after.
-
-`ThresholdClassifier` is the plain alternative: the same kind of features from raw readings, with
-on-thresholds only, no filter, hysteresis, dwell, damping correction or learning.
+`StageDetector.update(reading)` classifies every sensor sample, in stamp order, into one of the
+five regimes, with the paper's stage number, a confidence and the features it used. It knows the
+device's model (the Hertz law, the friction laws, the relaxation length, the rubber's Zener
+constants), never where the steps are, and learns online what differs: the contact's stiffness
+and damping while the preload comes up at rest (`device_modulus`, `damping_time`), the embedment
+ratio while rolling. Decisions in the truth's order (unloaded, sliding, static, then the step state
+machine or steady rolling), each with hysteresis and a dwell. `ThresholdClassifier` is the plain
+alternative it is benchmarked against. The features, the calibration, the step machine and each
+threshold's reason: docs/detector.md.
 """
 from __future__ import annotations
 
@@ -190,8 +53,13 @@ class DetectorParams:
     slip_ratio_on: float = param(0.35, '1', 0.0, 100.0, 'threshold classifier: slip ratio of a slide')
     step_share_on: float = param(0.03, '1', 0.0, 1.0, 'step approach: share of the force off the flat wall')
     step_share_off: float = param(0.01, '1', 0.0, 1.0, 'share back below this: the approach may be abandoned')
-    step_leave_ratio: float = param(1.16, '1', 1.0, 10.0, 'embedment ratio of the edge under the wheel')
-    step_exit_ratio: float = param(1.12, '1', 1.0, 10.0, 'embedment ratio below which the step is left')
+    step_leave_ratio: float = param(1.03, '1', 1.0, 10.0,
+                                    'embedment ratio of the edge under the wheel (20 times the ratio\'s noise '
+                                    'above 1; the edge lifts it to 1.15 at a 2 mm step, 1.5 at 6 mm)')
+    step_exit_travel: float = param(1.1, '1', 0.0, 10.0,
+                                    'the step is left after this many contact half-widths sqrt(R d) of travel '
+                                    'past the ratio\'s peak, less the peak\'s excess over 1 (the edge leaving '
+                                    'the contact window; fitted on the tuning geometries)')
     step_correction_limit: float = param(0.3, '1', 0.0, 10.0,
                                          'no step approach while the damping correction exceeds this share')
     step_abort_travel: float = param(0.001, 'm', 0.0, 1.0, 'travel near flat after which an approach is abandoned')
@@ -206,7 +74,7 @@ class DetectorParams:
     def check(self) -> None:
         from tdrive_control.parameters import ParameterError
         for on, off in (('contact_on', 'contact_off'), ('moving_on', 'moving_off'), ('slip_on', 'slip_off'),
-                        ('step_share_on', 'step_share_off'), ('step_leave_ratio', 'step_exit_ratio')):
+                        ('step_share_on', 'step_share_off')):
             if getattr(self, off) > getattr(self, on):
                 raise ParameterError(f'{off}: must not exceed {on} ({getattr(self, on):g}), got {getattr(self, off)!r}')
 
@@ -280,6 +148,8 @@ class StageDetector:
         self.step_armed = True
         """False after a loss of contact or a slide until the ratio reads a flat wall again."""
         self._abort_travel = 0.0
+        self._peak = (1.0, 0.0, 0.0)
+        """While leaving a step: the highest embedment ratio, the travel since it (m), the depth at it."""
         self.steps_crossed = 0
 
     # --- features ----------------------------------------------------------------------------
@@ -437,14 +307,29 @@ class StageDetector:
         elif self.step_phase == self.APPROACH:
             if rho > p.step_leave_ratio:
                 self.step_phase = self.LEAVING
+                self._peak = (rho, 0.0, f['smoothed_embedment'])
             elif abs(share) < p.step_share_off:
                 self._abort_travel += abs(f['axial_speed']) * dt
                 if self._abort_travel > p.step_abort_travel:
                     self.step_phase = None
-        elif rho < p.step_exit_ratio:
-            self.step_phase = None
-            self.steps_crossed += 1
+        else:
+            peak, travel, depth = self._peak
+            travel += f['axial_speed'] * dt
+            if rho > peak:  # the edge is still coming: the travel counts from the highest ratio
+                peak, travel, depth = rho, 0.0, f['smoothed_embedment']
+            self._peak = (peak, travel, depth)
+            if travel >= self.exit_travel():
+                self.step_phase = None
+                self.steps_crossed += 1
         return self.step_phase is not None
+
+    def exit_travel(self) -> float:
+        """Travel past the ratio's peak after which the step is left (m): `step_exit_travel` contact
+        half-widths a = sqrt(R d) at the peak, shortened by the peak's excess over 1 (a higher peak, a
+        steeper and taller edge, loads less of the window as it leaves; at least a third of a)."""
+        peak, _travel, depth = self._peak
+        half_width = math.sqrt(self.params.wheel_radius * max(depth, 0.0))
+        return self.params.step_exit_travel * half_width * max(2.0 - peak, 1.0 / 3.0)
 
     def _classify(self, f: dict[str, float], dt: float) -> tuple[Regime, float]:
         p = self.params
@@ -467,7 +352,8 @@ class StageDetector:
             if self.step_phase == self.APPROACH:
                 confidence = _margin(f['step_share'], p.step_share_on, SHARE_SCALE)
             else:
-                confidence = _margin(f['embedment_ratio'], p.step_exit_ratio, p.step_exit_ratio - 1.0)
+                exit_travel = self.exit_travel()
+                confidence = _margin(self._peak[1], exit_travel, exit_travel)
             return Regime.TRANSITIONAL_ROLLING, min(confidence, motion)
         return Regime.STEADY_ROLLING, min(_margin(f['step_share'], p.step_share_on, SHARE_SCALE), motion)
 

@@ -7,6 +7,7 @@ and the sensors' noise levels (tdrive_sim/physics/sensors.py).
 """
 from __future__ import annotations
 
+import math
 
 import numpy as np
 import pytest
@@ -211,7 +212,7 @@ def test_spin_up_with_the_carriage_held_slides_only_once_the_creep_saturates():
 
 def crossing(t: float) -> float:
     """An embedment-ratio profile like the closed loop's over a step (3.0 s to 7.3 s): the approach
-    dips it to 0.88, the edge lifts it to 1.33, rolling off it falls back to 1."""
+    dips it to 0.88, the edge lifts it to 1.33 at 5.5 s, rolling off it falls back to 1."""
     points = [(3.0, 1.0), (3.8, 0.88), (5.5, 1.33), (7.3, 1.0)]
     return float(np.interp(t, [p[0] for p in points], [p[1] for p in points]))
 
@@ -224,9 +225,11 @@ def test_a_step_crossing_is_reported_from_the_approach_to_the_exit():
     published = changes([d for d in detections if d.stamp > 1.0])
     assert [regime for _, regime in published] == [Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING,
                                                    Regime.STEADY_ROLLING]
-    # entry where the share off the flat reaches 3 % (rho = 0.97^(2/3) = 0.980), exit at step_exit_ratio
+    # entry where the share off the flat reaches 3 % (rho = 0.97^(2/3) = 0.980); exit step_exit_travel
+    # contact half-widths (less the peak's excess) past the peak at 5.5 s, rolling at ROLL_SPEED
     entry = 3.0 + (1.0 - 0.97 ** (2.0 / 3.0)) / 0.12 * 0.8
-    leave = 5.5 + (1.33 - DetectorParams().step_exit_ratio) / 0.33 * 1.8
+    depth = detections[next(k for k, d in enumerate(detections) if d.stamp >= 5.5)].features['smoothed_embedment']
+    leave = 5.5 + DetectorParams().step_exit_travel * math.sqrt(R * depth) * (2.0 - 1.33) / ROLL_SPEED
     assert published[1][0] == pytest.approx(entry, abs=0.04)
     assert published[2][0] == pytest.approx(leave, abs=0.04)
     assert detector.steps_crossed == 1
@@ -253,8 +256,8 @@ def test_an_approach_without_an_edge_is_abandoned():
 
 
 def test_parameters_reject_an_off_threshold_above_its_on_threshold():
-    with pytest.raises(ParameterError, match='step_exit_ratio'):
-        build(DetectorParams, {'step_exit_ratio': 1.2, 'step_leave_ratio': 1.16})
+    with pytest.raises(ParameterError, match='step_share_off'):
+        build(DetectorParams, {'step_share_off': 0.05, 'step_share_on': 0.03})
     with pytest.raises(ParameterError, match='moving_off'):
         build(DetectorParams, {'moving_off': 1e-3})
 
