@@ -46,7 +46,7 @@ from enum import Enum
 
 from scipy.optimize import brentq
 
-from tdrive_control.estimator import DeviceEstimator, Estimate, EstimatorSettings
+from tdrive_control.estimator import DeviceEstimator, Estimate, EstimateSource, EstimatorSettings
 from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.equilibrium import InfeasibleEquilibrium, required_thrust
 from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel, friction_coefficient_at_preload
@@ -81,7 +81,14 @@ class ControllerParams:
     # --- the control law -------------------------------------------------------------------------
     traction_margin: float = param(1.9, '1', 1.0, 10.0, 'available over needed traction')
     jam_margin: float = param(1.3, '1', 1.0, 10.0, 'torque limit over the torque a step needs')
-    engage_preload: float = param(30.0, 'N', 0.0, 1e4, 'preload target before the wheel moves')
+    engage_preload: float = param(30.0, 'N', 0.0, 1e4,
+                                  'preload held from engagement until the device has shown its friction (the '
+                                  "estimate's first reading while rolling) or the wheel has rolled steadily for "
+                                  'engage_hold_time, then released at the release rate')
+    engage_hold_time: float = param(1.5, 's', 0.0, 100.0,
+                                    'steady rolling after which the engagement preload goes even if the estimate '
+                                    'has read nothing: the friction then carried the load at it with the margin '
+                                    'its creep law shows')
     preload_min: float = param(10.0, 'N', 0.0, 1e4, 'lowest preload target (keeps the contact)')
     embedment_max: float = param(0.006, 'm', 1e-4, 0.05, 'deepest embedment allowed (over-compression)')
     step_inclination: float = param(14 * DEG, 'rad', 0.0, 80 * DEG,
@@ -109,9 +116,9 @@ class ControllerParams:
                                      'an identified E* below this times the model is refused (the model holds)')
     modulus_ratio_max: float = param(3.0, '1', 1.0, 100.0,
                                      'an identified E* above this times the model is refused (the model holds)')
-    friction_prior: float = param(0.6, '1', 0.01, 10.0,
+    friction_prior: float = param(1.0, '1', 0.01, 10.0,
                                   'friction believed, over the model, before the device has shown its own (and when '
-                                  'the estimate is out of date): cautious, so that the first steps do not slip')
+                                  'the estimate is out of date)')
     friction_ratio_min: float = param(0.5, '1', 0.01, 1.0,
                                       'least friction believed, over the model (bounds the preload it asks for)')
     friction_ratio_max: float = param(1.3, '1', 1.0, 10.0,
@@ -122,15 +129,21 @@ class ControllerParams:
     estimate_settle_time: float = param(1.0, 's', 0.0, 10.0,
                                         'steady rolling before the estimate learns (transients of a regime change)')
     estimate_update_time: float = param(1.0, 's', 1e-3, 100.0, 'time constant of the estimate')
-    estimate_lifetime: float = param(15.0, 's', 0.1, 1e4,
+    estimate_lifetime: float = param(60.0, 's', 0.1, 1e4,
                                      'an estimate not refreshed for this long falls back to the model')
     estimate_min_speed: float = param(2e-3, 'm/s', 1e-5, 1.0, 'slowest rolling the creep is read at')
-    estimate_max_loading_rate: float = param(2.0, 'N/s', 0.0, 1e4,
+    estimate_max_loading_rate: float = param(10.0, 'N/s', 0.0, 1e4,
                                              'no learning while the preload moves faster than this (the hub and '
-                                             'the contact are not in their steady state)')
-    estimate_min_utilisation: float = param(0.35, '1', 0.0, 1.0,
-                                            'below this share of the friction in use the creep law is linear '
-                                            'and shows no limit: the friction is not learned there')
+                                             'the contact are not in their steady state; the release after a '
+                                             'step is slower)')
+    estimate_creep_tolerance: float = param(0.03, '1', 0.0, 10.0,
+                                            'learning only while the creep q / sigma is within this share of the '
+                                            'slip ratio: the deflection has relaxed to its steady state (after a '
+                                            'step it takes a few sigma / v)')
+    estimate_min_utilisation: float = param(0.6, '1', 0.0, 1.0,
+                                            'below this share of the friction in use the creep law is too '
+                                            'nearly linear to show the limit (a 10 % error of the creep is a 30 % '
+                                            'error of the utilisation there): only a lower bound is learned')
     regime_wait: float = param(0.0, 's', 0.0, 1.0,
                                "node: wait up to this long (wall time) for the regime of a sample's own stamp "
                                'before using the latest one (0: never wait; lockstep runs wait, to be deterministic)')
@@ -141,6 +154,7 @@ class ControllerParams:
             settle_time=self.estimate_settle_time, update_time=self.estimate_update_time,
             lifetime=self.estimate_lifetime, min_speed=self.estimate_min_speed,
             min_utilisation=self.estimate_min_utilisation, max_loading_rate=self.estimate_max_loading_rate,
+            creep_tolerance=self.estimate_creep_tolerance,
             friction_prior=self.friction_prior, friction_ratio_min=self.friction_ratio_min,
             friction_ratio_max=self.friction_ratio_max, demand_ratio_max=self.demand_ratio_max)
 
@@ -254,6 +268,10 @@ class PreloadController:
         self.estimator = DeviceEstimator(getattr(getattr(self, 'params', None), 'estimator_settings',
                                                  EstimatorSettings)())
         self.estimate: Estimate = self.estimator.estimate(0.0)
+        self._learned = False
+        self._steady_time = 0.0
+        self._dt = 0.0
+        """The estimate has read the device once: the engagement preload may go."""
         self._friction_ratio = self.estimate.friction_ratio
         self._demand_ratio = 1.0
 
@@ -289,17 +307,9 @@ class PreloadController:
             return max(p.engage_preload, floor), ControlStatus.ENGAGING
         law = Regime.STEADY_ROLLING if regime is Regime.STATIC else regime
         transitional = regime is Regime.TRANSITIONAL_ROLLING
-        # The root depends on the speed only through the small rolling-resistance term, and beta and
-        # the estimate vary slowly: solved once per 0.1 mm/s of speed, 1 mrad of beta and 0.5 % of
-        # each ratio, and remembered.
-        key = (law, self.stage_index, round(speed, 4), round(beta, 3) if transitional else 0.0,
-               self._friction_ratio, self._demand_ratio)
-        cached = self._targets.get(key)
-        if cached is None:
-            cached = self._targets[key] = self._carrying_preload(law, key[2], key[3])
-        target, status = cached
+        target, status = self._cached(law, speed, beta if transitional else 0.0, p.traction_margin)
         high = self.preload_max
-        if regime is Regime.STATIC:
+        if regime is Regime.STATIC or (p.adapt and not self._learned):
             target = max(target, p.engage_preload)
         target = max(min(target * self.boost, high), floor)
         if transitional and beta > 0.0:
@@ -310,18 +320,33 @@ class PreloadController:
             torque_room = p.motor_torque_max / p.wheel_radius / p.jam_margin * math.cos(beta) - base
             jam_limit = torque_room / (math.sin(beta) + rho)
             if target > jam_limit:
-                target, status = max(jam_limit, p.preload_min), ControlStatus.LIMITED_JAM
+                # Never below the preload that carries the bare demand (margin 1): a slip back down the
+                # step is worse than a slow climb, and the torque model is the cautious one of the two.
+                bare = self._cached(law, speed, beta, 1.0)[0]
+                target = max(jam_limit, min(bare * self.boost, high), p.preload_min)
+                status = ControlStatus.LIMITED_JAM
         return target, status
 
-    def _carrying_preload(self, law: Regime, speed: float, beta: float) -> tuple[float, ControlStatus]:
+    def _cached(self, law: Regime, speed: float, beta: float, margin: float) -> tuple[float, ControlStatus]:
+        """`_carrying_preload`, solved once per 0.1 mm/s of speed, 1 mrad of beta and 0.5 % of each
+        ratio (the root depends on the speed only through the small rolling-resistance term, and beta
+        and the estimate vary slowly), and remembered."""
+        key = (law, self.stage_index, round(speed, 4), round(beta, 3), self._friction_ratio, self._demand_ratio,
+               margin)
+        cached = self._targets.get(key)
+        if cached is None:
+            cached = self._targets[key] = self._carrying_preload(law, key[2], key[3], margin)
+        return cached
+
+    def _carrying_preload(self, law: Regime, speed: float, beta: float,
+                          margin: float) -> tuple[float, ControlStatus]:
         """The smallest preload in [preload_min, preload_max] whose available traction (less the
         step's lean-back) covers the margin times the demand: eq. 55's coupling, by Brent's method."""
         p = self.params
         sin_b, cos_b = math.sin(beta), math.cos(beta)
 
         def surplus(preload: float) -> float:
-            return preload * (self.mu(law, preload, speed) * cos_b - sin_b) - p.traction_margin * self.demand(
-                preload, speed)
+            return preload * (self.mu(law, preload, speed) * cos_b - sin_b) - margin * self.demand(preload, speed)
 
         low, high = p.preload_min, self.preload_max
         if surplus(high) < 0.0:
@@ -385,6 +410,10 @@ class PreloadController:
                                   self.model_mu(Regime.STEADY_ROLLING, sample.preload, rolling),
                                   self.traction_demand())
         self.estimate = self.estimator.estimate(sample.stamp)
+        if sample.regime is Regime.STEADY_ROLLING:
+            self._steady_time += self._dt
+        self._learned |= self.estimate.friction_source is EstimateSource.ESTIMATED or \
+            self._steady_time >= p.engage_hold_time
         if p.adapt:
             # rounded, so that the preload roots are solved again only when the belief really moves
             self._friction_ratio = round(self.estimate.friction_ratio / 0.005) * 0.005
@@ -444,6 +473,7 @@ class PreloadController:
         self.last_stamp = sample.stamp
         # the actuator's response to the command held since the last sample (first-order lag, exact)
         self.actuator = self.thrust + (self.actuator - self.thrust) * math.exp(-dt / p.thrust_time_constant)
+        self._dt = dt
         beta, gamma = self._track(sample, dt)
         self._learn(sample)
         speed = sample.axial_velocity

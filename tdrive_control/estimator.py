@@ -31,11 +31,12 @@ class EstimatorSettings:
     filter_time: float = 0.5
     settle_time: float = 1.0
     update_time: float = 1.0
-    lifetime: float = 15.0
+    lifetime: float = 60.0
     min_speed: float = 2e-3
-    min_utilisation: float = 0.35
-    max_loading_rate: float = 2.0
-    friction_prior: float = 0.6
+    min_utilisation: float = 0.6
+    max_loading_rate: float = 10.0
+    creep_tolerance: float = 0.03
+    friction_prior: float = 1.0
     friction_ratio_min: float = 0.5
     friction_ratio_max: float = 1.3
     demand_ratio_max: float = 2.0
@@ -102,14 +103,13 @@ class DeviceEstimator:
         self._friction = self.settings.friction_prior
         self._demand = 1.0
         self._deflection = 0.0
-        self._last_force = 0.0
         self._traction = math.nan
         self._utilisation = math.nan
         self.refused = 0
 
-    def _filter(self, name: str, value: float, dt: float) -> float:
+    def _filter(self, name: str, value: float, dt: float, tau: float | None = None) -> float:
         previous = self._filtered.get(name)
-        tau = self.settings.filter_time
+        tau = self.settings.filter_time if tau is None else tau
         value = value if previous is None else previous + (value - previous) * (1.0 - math.exp(-dt / tau))
         self._filtered[name] = value
         return value
@@ -152,8 +152,6 @@ class DeviceEstimator:
         used = min(abs(q) / q_sat, 1.0) if q_sat > 0.0 else 1.0
         q += dt * (slip_speed - rolling_speed * q / sigma - abs(slip_speed) * q * used ** 4 / max(q_sat, 1e-12))
         self._deflection = min(max(q, -q_sat), q_sat)
-        loading_rate = (normal_force - self._last_force) / dt if dt > 0.0 else 0.0
-        self._last_force = normal_force
         if not steady or rolling_speed < s.min_speed:
             self._steady_since = None
             self._filtered.clear()
@@ -161,14 +159,21 @@ class DeviceEstimator:
         if self._steady_since is None:
             self._steady_since = stamp
         creep = self._filter('creep', abs(self._deflection) / sigma, dt)
+        slip_ratio = abs(self._filter('slip', slip_speed, dt)) / max(self._filter('rolling', rolling_speed, dt), 1e-9)
         force = self._filter('force', normal_force, dt)
-        rate = self._filter('rate', loading_rate, dt)
+        # the loading rate without differentiating the noise: two low-passes of the force lag a ramp by
+        # their time constants, so their difference over the constants' difference is its slope
+        slow = self._filter('force_slow', normal_force, dt, 2.0 * s.filter_time)
+        rate = (force - slow) / s.filter_time
         carried = self._filter('traction', traction, dt)
         stiffness = self._filter('stiffness', creep_stiffness, dt)
         mu = self._filter('mu', model_mu, dt)
         demand = self._filter('demand', model_demand, dt)
-        if stamp - self._steady_since < s.settle_time or abs(rate) > s.max_loading_rate:
-            return  # a regime change, or a preload on the move: the contact is not in its steady state
+        if stamp - self._steady_since < s.settle_time or abs(rate) > s.max_loading_rate or \
+                abs(slip_ratio - creep) > s.creep_tolerance * creep:
+            # A regime change, a preload on the move, or a deflection still relaxing from a step (its
+            # creep not yet the slip ratio): the traction is not the load, the contact not in its steady state.
+            return
         if carried <= 0.0 or force <= 0.0 or mu <= 0.0 or demand <= 0.0:
             self.refused += 1
             return
@@ -178,13 +183,17 @@ class DeviceEstimator:
         self._demand += (carried / demand - self._demand) * gain
         self._traction = carried
         self._accepted_at = stamp
-        self._utilisation = utilisation = utilisation_from_excess(stiffness * creep / carried)
+        # The creep excess takes the traction as the model's demand, raised by what the observer shows
+        # beyond it: the observer reads the traction to some 10 %, and near the linear law a 10 % error of
+        # the traction is a 30 % error of the utilisation; the model's demand is exact where it holds.
+        traction = demand * min(max(self._demand, 1.0), s.demand_ratio_max)
+        self._utilisation = utilisation = utilisation_from_excess(stiffness * creep / traction)
         if utilisation >= s.min_utilisation:
-            friction = carried / (utilisation * force) / mu
+            friction = traction / (utilisation * force) / mu
         else:
             # Within the creep law's nearly linear part the limit does not show, but its being below
             # min_utilisation bounds the friction from below: raise the belief to that bound, never lower it.
-            friction = max(carried / (s.min_utilisation * force) / mu, self._friction)
+            friction = max(traction / (s.min_utilisation * force) / mu, self._friction)
         self._friction += (friction - self._friction) * gain
 
     def slipped(self, stamp: float, traction: float, normal_force: float, model_mu: float) -> None:

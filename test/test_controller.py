@@ -18,7 +18,7 @@ def sample(t, regime=Regime.STEADY_ROLLING, preload=30.0, x=0.0, v=5.5e-3, arm=N
 
 
 def test_steady_target_carries_the_demand_with_the_margin():
-    c = PreloadController()
+    c = PreloadController(ControllerParams(adapt=False))  # the model's law alone (the engagement hold aside)
     target, _ = c.preload_target(Regime.STEADY_ROLLING, 5.5e-3, 0.0)
     demand = c.demand(target, 5.5e-3)
     available = c.mu(Regime.STEADY_ROLLING, target, 5.5e-3) * target
@@ -26,21 +26,26 @@ def test_steady_target_carries_the_demand_with_the_margin():
 
 
 def test_a_step_needs_more_preload_than_a_flat_and_a_steeper_reaction_more_still():
-    c = PreloadController()
+    c = PreloadController(ControllerParams(adapt=False))
     flat, _ = c.preload_target(Regime.STEADY_ROLLING, 5.5e-3, 0.0)
     gentle, _ = c.preload_target(Regime.TRANSITIONAL_ROLLING, 5.5e-3, math.radians(4.0))
     steep, _ = c.preload_target(Regime.TRANSITIONAL_ROLLING, 5.5e-3, math.radians(12.0))
     assert flat < gentle < steep
 
 
-def test_jam_limit_caps_the_step_target_by_the_drive_torque():
-    params = dataclasses.replace(ControllerParams(), motor_torque_max=0.7)
-    c = PreloadController(params)
+def test_jam_limit_caps_the_step_target_by_the_drive_torque_down_to_the_bare_demand():
     beta = math.radians(14.0)
-    target, note = c.preload_target(Regime.TRANSITIONAL_ROLLING, 5.5e-3, beta)
-    assert note is ControlStatus.LIMITED_JAM
-    torque = (c.demand(target, 5.5e-3) + target * math.sin(beta)) / math.cos(beta) * params.wheel_radius
-    assert torque == pytest.approx(params.motor_torque_max / params.jam_margin, rel=1e-6)
+    for torque_max in (0.7, 0.45):
+        params = dataclasses.replace(ControllerParams(), motor_torque_max=torque_max, adapt=False)
+        c = PreloadController(params)
+        target, note = c.preload_target(Regime.TRANSITIONAL_ROLLING, 5.5e-3, beta)
+        assert note is ControlStatus.LIMITED_JAM
+        torque = (c.demand(target, 5.5e-3) + target * math.sin(beta)) / math.cos(beta) * params.wheel_radius
+        carried = target * (c.mu(Regime.TRANSITIONAL_ROLLING, target, 5.5e-3) * math.cos(beta) - math.sin(beta))
+        limit = params.motor_torque_max / params.jam_margin
+        # the torque limit binds, or where it would leave less than the demand, the target carries the demand
+        assert (torque == pytest.approx(limit, rel=1e-6) and carried >= c.demand(target, 5.5e-3)) or \
+            (torque > limit and carried == pytest.approx(c.demand(target, 5.5e-3), rel=2e-3))  # the cache rounds speed
 
 
 def test_demand_falls_by_the_stage_load_ratio_after_each_transition():
@@ -96,7 +101,7 @@ def test_rate_limit_holds_for_a_repeated_stamp():
 
 
 def test_the_target_rises_at_once_and_falls_at_the_release_rate():
-    c = PreloadController(dataclasses.replace(ControllerParams(), preload_release_rate_max=100.0))
+    c = PreloadController(dataclasses.replace(ControllerParams(), preload_release_rate_max=100.0, adapt=False))
     rolling = c.update(sample(0.0)).preload_target
     over_step = c.update(sample(0.001, Regime.TRANSITIONAL_ROLLING, x=0.0)).preload_target
     peak = c.update(sample(0.011, Regime.TRANSITIONAL_ROLLING, x=0.0105)).preload_target  # mid-step: beta largest
@@ -110,12 +115,14 @@ def test_the_target_rises_at_once_and_falls_at_the_release_rate():
 
 
 def test_a_jam_limit_lowers_the_target_at_once():
-    c = PreloadController(dataclasses.replace(ControllerParams(), preload_release_rate_max=0.01, motor_torque_max=0.45))
-    c.update(sample(0.0, Regime.STATIC, v=0.0))
+    params = dataclasses.replace(ControllerParams(), preload_release_rate_max=0.01, motor_torque_max=0.55,
+                                 adapt=False)
+    c = PreloadController(params)
+    static = c.update(sample(0.0, Regime.STATIC, v=0.0)).preload_target
     c.update(sample(0.001, Regime.TRANSITIONAL_ROLLING, x=0.0))
     out = c.update(sample(0.011, Regime.TRANSITIONAL_ROLLING, x=0.0105))
     assert out.status is ControlStatus.LIMITED_JAM
-    assert out.preload_target < c.update(sample(0.0, Regime.STATIC, v=0.0)).preload_target - 1.0
+    assert out.preload_target < static - 1.0  # not held up by the 0.01 N/s release
 
 
 def test_integral_does_not_wind_up_while_the_thrust_is_pinned():
@@ -155,6 +162,18 @@ def test_a_slip_teaches_the_friction_it_could_not_carry_and_a_lasting_one_raises
     for k in range(2, 202):  # 0.2 s more of sliding
         c.update(sample(k * 1e-3, Regime.SLIDING, preload=30.0))
     assert c.boost == pytest.approx(first * c.params.slip_boost, rel=0.02)
+
+
+def test_the_engagement_preload_is_held_until_the_device_has_shown_its_friction():
+    params = ControllerParams(engage_preload=45.0, preload_release_rate_max=1e6)
+    c = PreloadController(params)
+    model = PreloadController(dataclasses.replace(params, adapt=False))
+    rolling, _ = model.preload_target(Regime.STEADY_ROLLING, 5.5e-3, 0.0)
+    assert rolling < params.engage_preload
+    held = [c.update(sample(k * 1e-3)).preload_target for k in range(int(params.engage_hold_time * 1e3))]
+    assert held[-1] == params.engage_preload  # no estimate read yet, not rolled long enough
+    after = c.update(sample(params.engage_hold_time + 0.01)).preload_target
+    assert after == pytest.approx(rolling, rel=1e-3)  # rolled steadily for engage_hold_time: released
 
 
 def test_break_away_is_not_a_slip():

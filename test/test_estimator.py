@@ -26,23 +26,24 @@ def test_the_creep_excess_is_eq_33_at_rest_and_three_at_saturation():
 
 
 def steady_device(estimator, mu_device, mu_model, traction, force=60.0, stiffness=200.0, speed=5e-3, seconds=6.0,
-                  dt=1e-3, steady=True):
+                  dt=1e-3, steady=True, demand=None):
     """Steady rolling on a device whose creep follows eq. 31-32 with its own friction mu_device: first
     the rolling that builds the contact's deflection (the detector's regime not yet steady), then
-    `seconds` of it as `steady` says."""
+    `seconds` of it as `steady` says; the model expects `demand` (default: the traction carried)."""
     x = traction / (mu_device * force)
     creep = creep_excess(x) * traction / stiffness
     n = int(seconds / dt)
     for k in range(2 * n):
-        estimator.update(k * dt, steady and k >= n, speed, creep * speed, force, traction, stiffness, mu_model, 14.9)
+        estimator.update(k * dt, steady and k >= n, speed, creep * speed, force, traction, stiffness, mu_model,
+                         traction if demand is None else demand)
     return 2 * n * dt
 
 
-@pytest.mark.parametrize('ratio', [0.6, 0.8, 1.0])
+@pytest.mark.parametrize('ratio', [0.6, 0.7, 0.8])
 def test_the_friction_ratio_is_learned_from_the_creep(ratio):
-    """Utilisations 0.66 to 0.4: the creep law bends enough there for 3 % (the creep read to 0.1 %)."""
+    """Utilisations 0.85 to 0.64: the creep law bends enough there for 3 % (the creep read to 0.1 %)."""
     estimator = DeviceEstimator()
-    end = steady_device(estimator, mu_device=ratio * 1.0, mu_model=1.0, traction=14.9 * 1.2, force=45.0)
+    end = steady_device(estimator, mu_device=ratio * 1.0, mu_model=1.0, traction=14.9 * 1.2, force=35.0, demand=14.9)
     estimate = estimator.estimate(end)
     assert estimate.friction_source is EstimateSource.ESTIMATED
     assert estimate.friction_ratio == pytest.approx(ratio, rel=0.03)
@@ -52,7 +53,7 @@ def test_the_friction_ratio_is_learned_from_the_creep(ratio):
 def test_the_estimate_is_bounded_and_falls_back_to_the_model_when_stale():
     settings = EstimatorSettings(lifetime=5.0)
     estimator = DeviceEstimator(settings)
-    end = steady_device(estimator, mu_device=0.2, mu_model=1.0, traction=6.0)
+    end = steady_device(estimator, mu_device=0.2, mu_model=1.0, traction=6.0, force=40.0)
     assert estimator.estimate(end).friction_ratio == settings.friction_ratio_min  # 0.2 believed as 0.5 at most
     stale = estimator.estimate(end + settings.lifetime + 0.1)
     assert (stale.friction_ratio, stale.demand_ratio, stale.friction_source) == \
@@ -72,10 +73,10 @@ def test_nothing_is_learned_off_steady_rolling_or_from_bad_readings():
 def test_a_creep_in_the_linear_law_raises_the_friction_only_to_the_bound_it_proves():
     """Far from its limit the creep law is nearly linear: the friction does not show, but a utilisation
     below min_utilisation proves at least F_x / (min_utilisation F_N): the belief rises to that, no more."""
-    settings = EstimatorSettings()
+    settings = EstimatorSettings(friction_prior=0.3, friction_ratio_min=0.3)
     estimator = DeviceEstimator(settings)
     end = steady_device(estimator, mu_device=20.0, mu_model=1.0, traction=14.9)
-    bound = 14.9 / (settings.min_utilisation * 60.0)
+    bound = 14.9 / (settings.min_utilisation * 60.0)  # the traction is the model's demand here
     assert settings.friction_prior < bound < 20.0
     assert estimator.estimate(end).friction_ratio == pytest.approx(bound, rel=0.01)
 
@@ -99,9 +100,11 @@ def test_the_controller_computes_with_the_identified_modulus_within_its_bounds()
 
 
 def test_without_adaptation_the_controller_is_the_model_alone():
+    params = ControllerParams()
     fixed = PreloadController(ControllerParams(adapt=False)).update(rolling_sample(0.0, modulus=1.3e6))
-    trusting = PreloadController(ControllerParams(friction_prior=1.0)).update(rolling_sample(0.0))
-    cautious = PreloadController(ControllerParams()).update(rolling_sample(0.0))
-    assert fixed.contact_modulus == ControllerParams().contact_modulus
+    adaptive = PreloadController(params).update(rolling_sample(0.0))
+    cautious = PreloadController(ControllerParams(friction_prior=0.6, engage_preload=0.0)).update(rolling_sample(0.0))
+    assert fixed.contact_modulus == params.contact_modulus
     assert fixed.status in (ControlStatus.OK, ControlStatus.LIMITED_ACTUATOR)
-    assert fixed.preload_target == trusting.preload_target < cautious.preload_target
+    assert fixed.preload_target < params.engage_preload == adaptive.preload_target  # no engagement hold
+    assert cautious.preload_target > fixed.preload_target  # a cautious prior asks for more
