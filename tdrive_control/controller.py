@@ -140,6 +140,9 @@ class ControllerParams:
                                             'learning only while the creep q / sigma is within this share of the '
                                             'slip ratio: the deflection has relaxed to its steady state (after a '
                                             'step it takes a few sigma / v)')
+    estimate_relaxations: float = param(3.0, '1', 0.0, 100.0,
+                                        'steady rolling, in relaxation times sigma / v of the contact\'s '
+                                        'deflection, before the estimate learns (at least estimate_settle_time)')
     estimate_min_utilisation: float = param(0.6, '1', 0.0, 1.0,
                                             'below this share of the friction in use the creep law is too '
                                             'nearly linear to show the limit (a 10 % error of the creep is a 30 % '
@@ -154,7 +157,7 @@ class ControllerParams:
             settle_time=self.estimate_settle_time, update_time=self.estimate_update_time,
             lifetime=self.estimate_lifetime, min_speed=self.estimate_min_speed,
             min_utilisation=self.estimate_min_utilisation, max_loading_rate=self.estimate_max_loading_rate,
-            creep_tolerance=self.estimate_creep_tolerance,
+            creep_tolerance=self.estimate_creep_tolerance, relaxations=self.estimate_relaxations,
             friction_prior=self.friction_prior, friction_ratio_min=self.friction_ratio_min,
             friction_ratio_max=self.friction_ratio_max, demand_ratio_max=self.demand_ratio_max)
 

@@ -36,6 +36,7 @@ class EstimatorSettings:
     min_utilisation: float = 0.6
     max_loading_rate: float = 10.0
     creep_tolerance: float = 0.03
+    relaxations: float = 3.0
     friction_prior: float = 1.0
     friction_ratio_min: float = 0.5
     friction_ratio_max: float = 1.3
@@ -169,10 +170,11 @@ class DeviceEstimator:
         stiffness = self._filter('stiffness', creep_stiffness, dt)
         mu = self._filter('mu', model_mu, dt)
         demand = self._filter('demand', model_demand, dt)
-        if stamp - self._steady_since < s.settle_time or abs(rate) > s.max_loading_rate or \
+        # The deflection relaxes with the time constant sigma / v: after a regime change (a step above
+        # all) it carries what the change left for a few of them, and the traction is not the load.
+        settle = max(s.settle_time, s.relaxations * sigma / max(rolling_speed, s.min_speed))
+        if stamp - self._steady_since < settle or abs(rate) > s.max_loading_rate or \
                 abs(slip_ratio - creep) > s.creep_tolerance * creep:
-            # A regime change, a preload on the move, or a deflection still relaxing from a step (its
-            # creep not yet the slip ratio): the traction is not the load, the contact not in its steady state.
             return
         if carried <= 0.0 or force <= 0.0 or mu <= 0.0 or demand <= 0.0:
             self.refused += 1

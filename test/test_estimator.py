@@ -25,7 +25,7 @@ def test_the_creep_excess_is_eq_33_at_rest_and_three_at_saturation():
     assert creep_excess(0.5) > creep_excess(0.2) > 1.0  # the law bends as the adhesion zone shrinks
 
 
-def steady_device(estimator, mu_device, mu_model, traction, force=60.0, stiffness=200.0, speed=5e-3, seconds=6.0,
+def steady_device(estimator, mu_device, mu_model, traction, force=60.0, stiffness=200.0, speed=5e-3, seconds=12.0,
                   dt=1e-3, steady=True, demand=None):
     """Steady rolling on a device whose creep follows eq. 31-32 with its own friction mu_device: first
     the rolling that builds the contact's deflection (the detector's regime not yet steady), then
