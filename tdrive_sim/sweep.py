@@ -519,41 +519,64 @@ def run_cases(function: Callable[[dict], dict], cases: Iterable[dict[str, Any]],
 
 def _run_on_dask(function: Callable, todo: list[dict], finished: Callable[[dict], None], *,
                  workers: int, scheduler: str | None) -> None:
-    import dask
-    from distributed import as_completed
-
-    environment = {**dask.config.get('distributed.nanny.pre-spawn-environ', {}), **WORKER_ENVIRONMENT}
-    # A LocalCluster's workers hold one case each, so that a worker's death touches no queued case.
-    with dask.config.set({'distributed.nanny.pre-spawn-environ': environment,
-                          'distributed.scheduler.worker-saturation': 1.0}):
-        client, cluster = _client(workers, scheduler)
-        try:
-            futures = {client.submit(call_case, function, case, key=f'case-{case["key"]}-{uuid.uuid4().hex[:8]}',
-                                     pure=False): case for case in todo}
-            for future in as_completed(futures):
-                try:
-                    row = future.result()
-                except Exception as error:  # KilledWorker, or a task the cluster lost: the case's error row
-                    row = _error_row(futures[future], error)
-                finished(row)
-                future.release()
-        finally:
-            if cluster is not None:
-                cluster.close()  # first: its workers stop before its scheduler does
-            client.close()
-
-
-def _client(workers: int, scheduler: str | None):
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler is not None:
         try:
-            return Client(scheduler, timeout='10s'), None
+            client = Client(scheduler, timeout='10s')
         except (OSError, TimeoutError, ValueError) as error:
             raise ParameterError(f'scheduler: cannot connect to {scheduler} ({str(error).splitlines()[0]})') from None
-    with _sigint_ignored():
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
-    return Client(cluster), cluster
+        try:
+            _gather(client, function, todo, finished)
+        finally:
+            client.close()
+        return
+    cluster = local_cluster(workers)
+    client = Client(cluster)
+    try:
+        _gather(client, function, todo, finished)
+    finally:
+        cluster.close()  # first: its workers stop before its scheduler does
+        client.close()
+
+
+def _gather(client, function: Callable, todo: list[dict], finished: Callable[[dict], None]) -> None:
+    """Submit every case, and pass on each row as its case finishes."""
+    from distributed import as_completed
+
+    futures = {client.submit(call_case, function, case, key=f'case-{case["key"]}-{uuid.uuid4().hex[:8]}',
+                             pure=False): case for case in todo}
+    for future in as_completed(futures):
+        try:
+            row = future.result()
+        except Exception as error:  # KilledWorker, or a task the cluster lost: the case's error row
+            row = _error_row(futures[future], error)
+        finished(row)
+        future.release()
+
+
+def local_cluster(workers: int):
+    """A dask LocalCluster for sweeps (close it, or use it as a context manager).
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes, of one thread each (`WORKER_ENVIRONMENT` set), without a dashboard; each
+        holds one case at a time, so that a worker's death touches no queued case; they ignore
+        SIGINT, which this process acts on.
+
+    Returns
+    -------
+    distributed.LocalCluster
+        The running cluster; its `scheduler_address` serves `run_cases(..., scheduler=...)`.
+    """
+    import dask
+    from distributed import LocalCluster
+
+    environment = {**dask.config.get('distributed.nanny.pre-spawn-environ', {}), **WORKER_ENVIRONMENT}
+    settings = {'distributed.nanny.pre-spawn-environ': environment, 'distributed.scheduler.worker-saturation': 1.0}
+    with dask.config.set(settings), _sigint_ignored():
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
 
 
 @contextlib.contextmanager

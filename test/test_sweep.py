@@ -380,12 +380,14 @@ def test_the_sweep_bench_runs_the_same_cases_serially_and_on_2_workers_and_repor
     from tdrive_sim.bench import BENCHES
 
     assert BENCHES['sweep'][0] == 'tdrive_sim.bench.sweep'
-    argv = ['bench', 'sweep', '--cases', '2', '--duration', '0.5', '--rate', '250', '--out', str(tmp_path)]
+    argv = ['bench', 'sweep', '--cases', '4', '--rounds', '2', '--duration', '0.5', '--rate', '250',
+            '--out', str(tmp_path)]
     assert cli.main(argv) == 0
     summary = json.loads((tmp_path / 'sweep.json').read_text())
     serial, parallel = summary['serial'], summary['parallel']
-    assert (serial['cases'], parallel['cases'], serial['processes'], parallel['processes']) == (2, 2, 1, 2)
+    assert (serial['cases'], parallel['cases'], serial['processes'], parallel['processes']) == (4, 4, 1, 2)
     assert summary['ratio'] == pytest.approx(parallel['cases_per_min'] / serial['cases_per_min'], abs=1e-3)
-    assert serial['cases_per_min'] == pytest.approx(60 * 2 / serial['wall_s'], rel=1e-2)
+    assert serial['cases_per_min'] == pytest.approx(60 * 4 / serial['wall_s'], rel=1e-2)
+    assert parallel['wall_s'] > summary['cluster_start_s'] + summary['cluster_stop_s']  # both counted
     assert summary['disagreements'] == [] and summary['sim_time_s'] == pytest.approx(0.5, abs=0.01)
     assert f"| {summary['ratio']:.2f}x |" in (tmp_path / 'sweep.md').read_text()
