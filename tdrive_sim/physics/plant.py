@@ -364,13 +364,23 @@ class PlantModel:
 
 
 class TruthThresholds:
-    """Regime boundaries of the plant's ground truth (MODEL.md section 7)."""
+    """Regime boundaries of the plant's ground truth: physics choices the paper leaves open.
+
+    Each sits where the physics changes, not where a detector does well; the detector bench scores
+    the step share at 1, 3, 5 and 10 % too, with the detector unchanged.
+    """
 
     contact_force = 0.5
-    """N: below this normal force the wheel is unloaded."""
+    """N: below this normal force the wheel is unloaded (a hundredth of the working preload, well
+    above the load cell's 0.2 N noise)."""
     saturated_creep = 0.9
-    """Share of the saturation creep at which the adhesion zone is gone: the contact slides."""
+    """Share of the saturation creep at which the contact slides: there eq. 31-32 give a traction of
+    ``1 - (1 - 0.9)^3 = 99.9 %`` of mu F_N and an adhesion zone of a tenth of the contact
+    (``c/a = (1 - 0.999)^(1/3)``): the contact carries all it can, and more slip is sliding."""
     moving_speed = 5e-4
-    """m/s: rolling or carriage speed above which the wheel counts as moving."""
+    """m/s: rolling or carriage speed above which the wheel counts as moving (a twelfth of the
+    drive's speed, 25 times the axial speed sensor's noise)."""
     step_fraction = 0.03
-    """Share of the contact force off the single flat stretch of wall that makes it transitional."""
+    """Share of the contact force off the single flat stretch of wall that makes the rolling
+    transitional: twenty times what the share reads rolling on a flat wall with the sensors' noise
+    (0.15 %), so that a crossing begins where the step takes force, not where the noise reaches."""
