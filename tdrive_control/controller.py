@@ -49,11 +49,13 @@ from scipy.optimize import brentq
 from tdrive_control.estimator import DeviceEstimator, Estimate, EstimateSource, EstimatorSettings
 from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.equilibrium import InfeasibleEquilibrium, required_thrust
-from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel, friction_coefficient_at_preload
+from tdrive_control.model.friction import TABLE1_E_STAR, FrictionLaw, RubberModel
 from tdrive_control.model.regimes import Regime
 from tdrive_control.parameters import ParameterError, param
 
 DEG = math.pi / 180.0
+LAW_INDEX = {Regime.STATIC: 0, Regime.SLIDING: 1, Regime.STEADY_ROLLING: 2, Regime.TRANSITIONAL_ROLLING: 3}
+"""Where each regime's coefficient stands in `FrictionLaw.coefficients`."""
 
 
 @dataclass(frozen=True)
@@ -250,6 +252,7 @@ class PreloadController:
         p = self.params
         self.contact = HertzContact(e_star=e_star, radius=p.wheel_radius)
         self.rubber = RubberModel(e_star=e_star, relaxation_time=p.relaxation_time)
+        self.law = FrictionLaw(self.rubber, p.wheel_radius)
         self.preload_max = float(self.contact.force(p.embedment_max))
         self._targets = {}
 
@@ -292,10 +295,17 @@ class PreloadController:
         rolling = 0.75 * abs(speed) * p.relaxation_time / p.wheel_radius * preload
         return self.traction_demand() * self._demand_ratio + rolling
 
+    def depth(self, preload: float) -> float:
+        """The Hertz depth of the contact in use at a preload (m), on scalars."""
+        return (max(preload, 0.0) / self.contact.coefficient) ** (2.0 / 3.0)
+
     def model_mu(self, regime: Regime, preload: float, speed: float) -> float:
-        """The model's combined coefficient on the contact in use (eq. 44-47 at its pressure)."""
-        return float(friction_coefficient_at_preload(regime, preload=max(preload, 1e-3), contact=self.contact,
-                                                     rubber=self.rubber, speed=speed, slip_speed=speed))
+        """The model's combined coefficient on the contact in use (eq. 44-47 at its mean pressure)."""
+        if regime is Regime.UNLOADED:
+            return 0.0
+        contact = self.contact
+        pressure = 4.0 / (3.0 * math.pi) * contact.e_star * math.sqrt(self.depth(max(preload, 1e-3)) / contact.radius)
+        return self.law.coefficients(pressure, speed, speed)[LAW_INDEX[regime]]
 
     def mu(self, regime: Regime, preload: float, speed: float) -> float:
         """The coefficient the controller counts on: the model's times the estimated friction ratio."""
@@ -390,7 +400,7 @@ class PreloadController:
     def creep_stiffness(self, preload: float) -> float:
         """Eq. 33's C = 32 G a^2 / (4 - 3 nu) of the contact in use at a preload (N)."""
         rubber = self.rubber
-        a2 = self.contact.radius * float(self.contact.depth(max(preload, 0.0)))
+        a2 = self.contact.radius * self.depth(preload)
         return 32.0 * rubber.shear_modulus * a2 / (4.0 - 3.0 * rubber.poisson)
 
     def _learn(self, sample: ControlInput) -> None:

@@ -213,3 +213,13 @@ def test_running_back_is_a_slip_even_while_the_wheel_rolls_with_the_carriage():
     assert c.boost == pytest.approx(c.params.slip_boost)
     c.update(sample(0.002, Regime.STEADY_ROLLING, v=-0.05))  # the same slip: counted once
     assert c.boost == pytest.approx(c.params.slip_boost, rel=1e-3)
+
+
+@settings(max_examples=100, deadline=None)
+@given(regime=st.sampled_from(list(Regime)), preload=st.floats(0.0, 200.0), speed=st.floats(-0.05, 0.05))
+def test_the_controllers_scalar_coefficient_is_the_models_law(regime, preload, speed):
+    from tdrive_control.model.friction import friction_coefficient_at_preload
+    c = PreloadController()
+    expected = float(friction_coefficient_at_preload(regime, preload=max(preload, 1e-3), contact=c.contact,
+                                                     rubber=c.rubber, speed=speed, slip_speed=speed))
+    assert c.model_mu(regime, preload, speed) == pytest.approx(expected, rel=1e-12, abs=1e-300)
