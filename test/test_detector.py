@@ -98,8 +98,9 @@ def test_loading_identifies_the_device_stiffness_and_damping():
     detector = StageDetector()
     detections = run(detector, loading(device))
     assert detector.identified
-    assert detector.ratio == pytest.approx(1.5 ** (-2.0 / 3.0), rel=0.01)
-    assert detector.damping_time == pytest.approx(0.05, rel=0.25)
+    # seeds 0-5 identify E* to 0.05-0.15 % and the damping time to 0.5-1.2 %
+    assert detector.device_modulus() == pytest.approx(1.5 * TABLE1_E_STAR, rel=0.003)
+    assert detector.damping_time == pytest.approx(0.05, rel=0.02)
     late = [d for d in detections if 0.45 <= d.stamp <= 0.8]
     assert max(abs(d.features['step_share']) for d in late) < 0.015
     raw = [1.0 - (d.features['smoothed_embedment']
