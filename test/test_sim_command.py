@@ -67,9 +67,8 @@ def test_json_summary_has_the_design_keys(prototype_summary):
                 'jam_events', 'thrust_mean_N', 'thrust_max_N'):
         assert key in summary, key
     assert summary['scene'] == 'prototype'
-    assert summary['status'] in {'deployed', 'jammed', 'slipped', 'infeasible', 'error'}
-    assert isinstance(summary['slip_events'], int) and summary['slip_events'] >= 0
-    assert isinstance(summary['jam_events'], int) and summary['jam_events'] >= 0
+    # the prototype at 200 Hz without noise deploys cleanly: the status and the event counts are exact
+    assert (summary['status'], summary['slip_events'], summary['jam_events']) == ('deployed', 0, 0)
     for transition in summary['transitions']:
         assert TRANSITION_KEYS <= set(transition)
     assert set(summary['table1']) == set(PAPER_TABLE1)
