@@ -1,42 +1,13 @@
 """Preload control with the paper's model: the thrust that keeps a traction margin in every regime.
 
-Each sample, from the detected regime and the readings:
-
-1. The traction the wheel must transmit, D: its share of the load, the moving mass's weight where
-   there is gravity, and the rolling resistance of eq. 40.
-2. The radial preload that transmits D with the margin m (`traction_margin`), using the model's
-   combined friction coefficient of the regime (eq. 44-47) at that preload (eq. 55's coupling, solved
-   by a bracketed root finder):
-   - static and rolling on a wall: ``mu(F) F = m D``;
-   - sliding: the same with the sliding coefficient (the contact must get its grip back);
-   - transitional rolling over a step whose reaction leans back by beta:
-     ``F (mu cos(beta) - sin(beta)) = m D``, and no more than the drive's torque can roll over the
-     step: ``(D + F sin(beta)) / cos(beta) <= torque_max / R / jam_margin``.
-   It is bounded to [preload_min, preload_max]; preload_max keeps the embedment under
-   `embedment_max` through the model's Hertz law.
-3. The thrust for that preload from the model's inverse equilibrium (eq. 50 on a wall, eq. 54 over a
-   step), with alpha from the arm angle, the arm's return spring as F_t at the clamping angle gamma,
-   the arm's weight as F_gz, and the friction the contact actually transmits (D over the preload) as
-   eq. 49's coefficient.
-4. A PI correction on the measured preload, a rate limit and the thrust limits.
-
-The target rises at once when the regime asks for more grip, but falls by at most
-`preload_release_rate_max`: the preload that carried the wheel over a step is let go over a couple
-of seconds, while the wheel settles on the next tube and the regime may still flip back. Limiting
-the target, not the command, keeps the PI correction tracking it (a release-limited command would
-run past the falling target and undershoot it). A jam limit at a step acts at once.
-
-In a transition, beta follows the model of the step: it rises and falls as ``beta_max sin(pi s / L)``
-with s the axial travel since the transition was detected and L the transit length (the inclination
-of the reaction itself is not observable from these sensors: the displacement sensor reads the
-deepest compression, not the contact's direction), and gamma is the arm's rotation since the
-transition began. The demand follows the stage: the load falls by `stage_load_ratio` at each
-transition completed. After a slip (the wheel sliding once it had rolled, or the carriage running back) every preload target is
-raised by `slip_boost`, a factor that relaxes back to 1 over `slip_boost_decay` of slip-free running:
-the controller learns grip back where the device has less friction or more load than its model.
-
-Safe on bad input: a non-finite reading or a stale one holds the last safe thrust; an infeasible
-equilibrium is reported and the last thrust held - never a NaN command.
+`PreloadController.update(sample)` answers each sensor sample, with the detected regime, by a
+thrust command: the traction the wheel must carry, the preload that carries it with the margin under
+the regime's friction law (eq. 44-47, eq. 55's coupling), the thrust for that preload from the
+inverse equilibrium (eq. 50, 54), a PI correction on the measured preload and the actuator's limits.
+It learns the device as it goes (`tdrive_control.estimator`: contact stiffness, traction, friction),
+each estimate bounded and falling back to the model. A bad or stale reading, an infeasible
+equilibrium or an arm outside the model holds the last thrust: never a NaN command. Each command's
+`ControlStatus` says which. The law in full: docs/controller.md.
 """
 from __future__ import annotations
 
