@@ -276,3 +276,18 @@ def test_closed_loop_through_the_first_step():
     assert summary['regime_accuracy'] >= 0.975
     true_changes = int(np.count_nonzero(np.diff(record.true_regime)))
     assert int(np.count_nonzero(np.diff(record.detected_regime))) == true_changes == 4
+
+
+def test_the_breakaway_scene_slides_by_design_and_the_detector_sees_it():
+    """The shipped open-loop break-away (the paper's stage 3): the preload held low while the drive's
+    torque rises. The contact slides for real (the truth), and the detector scores at least 0.97 with
+    a recall of at least 0.9 on the sliding samples."""
+    from tdrive_sim.offline import run_scene
+    from tdrive_sim.scene import load_scene
+    summary, record = run_scene(load_scene('breakaway'))
+    assert summary['mode'] == 'open-loop'
+    sliding = record.true_regime == Regime.SLIDING.index
+    assert sliding.sum() * 1e-3 > 0.5  # over half a second of true sliding
+    assert summary['regime_accuracy'] >= 0.97
+    assert np.mean(record.detected_regime[sliding] == Regime.SLIDING.index) >= 0.9
+    assert summary['status'] == 'deployed'  # the wheel grips again and rolls off
