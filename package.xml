@@ -17,6 +17,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <!-- tdrive sweep: rosdep has a key for pandas only; dask, distributed and pyarrow come from pip (README) -->
   <exec_depend>python3-pandas</exec_depend>
 
