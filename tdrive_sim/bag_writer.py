@@ -35,7 +35,22 @@ class _Spool(io.BytesIO):
         pass
 
 
-class _McapCheckpoints:
+class _Checkpoints:
+    """What both storages' checkpointing writers pass straight to the rosbags writer they wrap."""
+
+    real: object
+
+    def add_msgtype(self, connection) -> None:
+        self.real.add_msgtype(connection)
+
+    def add_connection(self, connection, offered_qos_profiles: str) -> None:
+        self.real.add_connection(connection, offered_qos_profiles)
+
+    def write(self, connection, timestamp: int, data) -> None:
+        self.real.write(connection, timestamp, data)
+
+
+class _McapCheckpoints(_Checkpoints):
     """Wraps rosbags' McapWriter: `commit` makes the file a complete, indexed MCAP file as it stands."""
 
     def __init__(self, real) -> None:
@@ -53,15 +68,6 @@ class _McapCheckpoints:
         self.data_end = real.bio.tell()   # where the data ends and the trailer of the last commit starts
         real.close_chunk = self._chunk_full  # rosbags closes a chunk itself when it exceeds 1 MiB
         self.commits = 0
-
-    def add_msgtype(self, connection) -> None:
-        self.real.add_msgtype(connection)
-
-    def add_connection(self, connection, offered_qos_profiles: str) -> None:
-        self.real.add_connection(connection, offered_qos_profiles)
-
-    def write(self, connection, timestamp: int, data) -> None:
-        self.real.write(connection, timestamp, data)
 
     def _chunk_full(self) -> None:
         self.commit(self.version, self.metadata)
@@ -99,7 +105,7 @@ class _McapCheckpoints:
         self.real.abort()
 
 
-class _Sqlite3Checkpoints:
+class _Sqlite3Checkpoints(_Checkpoints):
     """Wraps rosbags' Sqlite3Writer: `commit` commits the open transaction."""
 
     def __init__(self, real) -> None:
@@ -109,15 +115,6 @@ class _Sqlite3Checkpoints:
         self.real = real
         self.path = real.path
         self.commits = 0
-
-    def add_msgtype(self, connection) -> None:
-        self.real.add_msgtype(connection)
-
-    def add_connection(self, connection, offered_qos_profiles: str) -> None:
-        self.real.add_connection(connection, offered_qos_profiles)
-
-    def write(self, connection, timestamp: int, data) -> None:
-        self.real.write(connection, timestamp, data)
 
     def commit(self, version: int, metadata: str) -> None:  # noqa: ARG002 - the metadata row is written at close
         self.real.conn.commit()
