@@ -561,7 +561,7 @@ def local_cluster(workers: int):
     Parameters
     ----------
     workers : int
-        Worker processes, of one thread each (`WORKER_ENVIRONMENT` set), without a dashboard; each
+        Worker processes, of one thread each (`WORKER_ENVIRONMENT` set); each
         holds one case at a time, so that a worker's death touches no queued case; they ignore
         SIGINT, which this process acts on.
 
@@ -576,7 +576,8 @@ def local_cluster(workers: int):
     environment = {**dask.config.get('distributed.nanny.pre-spawn-environ', {}), **WORKER_ENVIRONMENT}
     settings = {'distributed.nanny.pre-spawn-environ': environment, 'distributed.scheduler.worker-saturation': 1.0}
     with dask.config.set(settings), _sigint_ignored():
-        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        # the scheduler's HTTP server (health, metrics; no dashboard without bokeh) on a free port, not 8787
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=':0')
 
 
 @contextlib.contextmanager
