@@ -21,6 +21,8 @@
   <!-- tdrive sweep: rosdep has a key for pandas only; dask, distributed and pyarrow come from pip (README) -->
   <exec_depend>python3-pandas</exec_depend>
 
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

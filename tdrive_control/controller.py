@@ -12,7 +12,7 @@ equilibrium or an arm outside the model holds the last thrust: never a NaN comma
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import Enum
 
 from scipy.optimize import brentq
@@ -70,8 +70,8 @@ class ControllerParams:
     step_transit: float = param(0.021, 'm', 1e-4, 1.0, 'axial travel from the start to the end of a transition')
     slip_boost: float = param(1.15, '1', 1.0, 10.0, 'preload factor added after each slip (grip learned back)')
     slip_boost_max: float = param(1.8, '1', 1.0, 10.0, 'largest accumulated slip factor')
-    slip_boost_time: float = param(0.2, 's', 1e-3, 100.0, 'while a slip lasts, the factor grows by slip_boost '
-                                                         'every this long')
+    slip_boost_time: float = param(0.2, 's', 1e-3, 100.0,
+                                   'while a slip lasts, the factor grows by slip_boost every this long')
     slip_boost_decay: float = param(20.0, 's', 0.1, 1e4, 'time constant of the slip factor back to 1')
     backslide_speed: float = param(2e-3, 'm/s', 1e-5, 1.0,
                                    'the carriage running back faster than this is a slip too (the wheel may roll '

@@ -15,7 +15,8 @@ import sys
 COMMANDS = {
     'demo': ('tdrive_sim.commands.demo', 'fit the contact law to Table 1 and show what the model computes'),
     'sim': ('tdrive_sim.commands.sim', 'run a scene in one process, without ROS'),
-    'run': ('tdrive_sim.commands.run', 'run a scene through the whole stack over ROS 2 topics, with a bag and a report'),
+    'run': ('tdrive_sim.commands.run',
+            'run a scene through the whole stack over ROS 2 topics, with a bag and a report'),
     'bench': ('tdrive_sim.commands.bench', 'run a benchmark and write its report'),
     'report': ('tdrive_sim.commands.report', 'tables, plots and a summary from a rosbag2 bag'),
     'sweep': ('tdrive_sim.commands.sweep', 'many cases of the offline loop on local cores or a dask cluster; '

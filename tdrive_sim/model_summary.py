@@ -91,12 +91,13 @@ def equilibrium_summary() -> dict:
 
 def format_model_summary(summary: dict) -> str:
     lines = ['Contact law fitted to Table 1 (preload against embedment, stages 2, 3, 4, 6; log-space least squares)',
-             f"{'law':<6} {'n':>6} {'E* (MPa)':>9} {'rms':>7}   residual per stage (F_fit/F_paper - 1)   stage 5 (outlier)"]
+             f"{'law':<6} {'n':>6} {'E* (MPa)':>9} {'rms':>7}   "
+             'residual per stage (F_fit/F_paper - 1)   stage 5 (outlier)']
     for law, fit in summary['fits'].items():
         residuals = '  '.join(f'{s}:{r:+.3%}' for s, r in fit['residuals'].items())
         outliers = '  '.join(f'{s}:{r:+.1%}' for s, r in fit['outlier_residuals'].items())
-        lines.append(f"{law:<6} {fit['exponent']:6.3f} {fit['e_star_Pa'] * 1e-6:9.4f} {fit['rms_relative_residual']:7.3%}"
-                     f"   {residuals}   {outliers}")
+        lines.append(f"{law:<6} {fit['exponent']:6.3f} {fit['e_star_Pa'] * 1e-6:9.4f} "
+                     f"{fit['rms_relative_residual']:7.3%}   {residuals}   {outliers}")
     lines += ['', 'Friction coefficients at each Table 1 operating point (point law, default rubber)',
               f"{'stage':<6}{'regime':<22}{'F_y (N)':>8}{'d (mm)':>8}{'p (kPa)':>9}"
               f"{'static':>8}{'sliding':>8}{'steady':>8}{'transit':>8}{'F_f (N)':>9}"]

@@ -248,8 +248,8 @@ def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -
         raise ParameterError(f'scene {path}: expected a map of node names to ros__parameters')
     sections: dict[str, dict[str, Any]] = {}
     for node, body in document.items():
-        if not isinstance(body, dict) or set(body) != {'ros__parameters'} or not isinstance(body['ros__parameters'],
-                                                                                           dict):
+        if (not isinstance(body, dict) or set(body) != {'ros__parameters'}
+                or not isinstance(body['ros__parameters'], dict)):
             raise ParameterError(f'scene {path}: section {node!r} must hold exactly one ros__parameters map')
         sections[node] = _flatten('', body['ros__parameters'])
     shared = sections.pop(EVERY_NODE, {})

@@ -24,7 +24,7 @@ def _cdr(k: int) -> bytes:
     types = TYPESTORE.types
     ns = 1_000_000_000 + k * 1_000_000
     header = types['std_msgs/msg/Header'](stamp=types['builtin_interfaces/msg/Time'](sec=ns // 1_000_000_000,
-                                                                                      nanosec=ns % 1_000_000_000),
+                                                                                     nanosec=ns % 1_000_000_000),
                                           frame_id='')
     msg = types[JOINT_STATE](header=header, name=list(JOINT_NAMES),
                              position=np.array([k * 1e-4, k * 0.01, 0.5 + k * 1e-3, k * 1e-5, NAN]),

@@ -33,7 +33,7 @@ def test_bench_loop_runs_the_stack_and_the_anchor_and_writes_its_report(tmp_path
     assert run['bag_counts']['tdrive/sensors'] > 0
     # CPU is read from /proc in clock ticks (10 ms): a node idle over a 1 s run may show 0
     assert set(run['cpu_percent']) == set(loop.NODES) and all(v is not None and v >= 0
-                                                                for v in run['cpu_percent'].values())
+                                                              for v in run['cpu_percent'].values())
     assert sum(run['cpu_percent'].values()) > 0
     assert all(v > 0 for v in run['rss_mb'].values())
     assert len(run['load_start']) == 3 and len(run['load_end']) == 3

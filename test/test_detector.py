@@ -14,7 +14,7 @@ import pytest
 
 from tdrive_control.detector import (MODEL_DAMPING_TIME, DetectorParams, Reading, StageDetector, ThresholdClassifier)
 from tdrive_control.model.contact import HertzContact
-from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel, friction_coefficient
+from tdrive_control.model.friction import TABLE1_E_STAR
 from tdrive_control.model.regimes import Regime
 from tdrive_control.parameters import ParameterError, build
 

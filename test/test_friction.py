@@ -125,8 +125,8 @@ REGIME_ORDER = (Regime.STATIC, Regime.SLIDING, Regime.STEADY_ROLLING, Regime.TRA
 @settings(max_examples=300, deadline=None)
 @given(pressure_share=st.one_of(st.floats(0.0, 1e-3), st.floats(1e-3, 1e2)), speed=st.floats(-0.1, 0.1),
        slip=st.floats(-1.0, 1.0), e_star=st.floats(1e5, 1e8), tau=st.floats(1e-5, 1.0),
-       ratio=st.floats(1.0, 50.0), exponent=st.floats(0.0, 1.0), weights=st.tuples(st.floats(0.0, 3.0),
-                                                                                     st.floats(0.0, 3.0)))
+       ratio=st.floats(1.0, 50.0), exponent=st.floats(0.0, 1.0),
+       weights=st.tuples(st.floats(0.0, 3.0), st.floats(0.0, 3.0)))
 def test_the_scalar_law_equals_the_vectorized_reference(pressure_share, speed, slip, e_star, tau, ratio, exponent,
                                                         weights):
     """`FrictionLaw` (the plant's and the detector's) is eq. 44-47 as the vectorized functions give

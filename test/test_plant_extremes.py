@@ -62,7 +62,7 @@ def best_traction(plant, normal_force):
                      .mean_pressure_at_force(normal_force))
     speeds = np.concatenate(([0.0], np.logspace(-6, 1, 50)))
     mu = max(float(np.max(friction_coefficient(regime, pressure=pressure, speed=2 * plant.drive_speed,
-                                                slip_speed=speeds, rubber=rubber, radius=plant.wheel_radius)))
+                                               slip_speed=speeds, rubber=rubber, radius=plant.wheel_radius)))
              for regime in (Regime.STATIC, Regime.SLIDING, Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING))
     return plant.friction_scale * mu * normal_force
 

@@ -20,7 +20,7 @@ from scipy.integrate import quad, solve_ivp
 from scipy.linalg import expm
 
 from tdrive_control.model.contact import HertzContact
-from tdrive_control.model.friction import TABLE1_E_STAR, RubberModel, friction_coefficient
+from tdrive_control.model.friction import TABLE1_E_STAR
 from tdrive_control.model.regimes import Regime
 from tdrive_sim.physics import sensors as sensors_module
 from tdrive_sim.physics.contact import FlatWallContact, SteppedWallContact

@@ -232,8 +232,8 @@ def test_a_late_recorder_gets_what_transient_local_writers_sent_before_it_matche
         graph.spin_until(lambda: rec.topics['/tdrive/thrust_cmd'].received >= len(early),
                          'the history of the transient-local writer')
         graph.spin_until(lambda: sensors_pub.get_subscription_count() >= 1, 'the sensors reader')
-        readers = {topic: rec._subscriptions_by_topic[topic].qos_profile for topic in ('/tdrive/thrust_cmd',
-                                                                                   '/tdrive/sensors')}
+        readers = {topic: rec._subscriptions_by_topic[topic].qos_profile
+                   for topic in ('/tdrive/thrust_cmd', '/tdrive/sensors')}
     finally:
         rec.close()
     assert readers['/tdrive/thrust_cmd'].durability == DurabilityPolicy.TRANSIENT_LOCAL
@@ -365,7 +365,7 @@ def test_executable_closes_the_bag_on_sigint_and_sigterm(ros_graphs, ros_domain_
         probe.wait_until_matched()
         probe.publish(300)
         probe.spin_until(lambda: probe.received() >= 300, lambda: 'the recorder to report every sample '
-                   f'(last report: {probe.reports[-1] if probe.reports else None})')
+                         f'(last report: {probe.reports[-1] if probe.reports else None})')
         code, out, err = proc.stop(sig)
     finally:
         proc.reap()
@@ -388,7 +388,7 @@ def test_executable_sigkill_leaves_a_readable_bag(ros_graphs, ros_domain_id, tmp
         # a checkpoint that holds all of them: they are in the bag whatever happens next (it may have come
         # before the report that counted them, and no other comes while nothing new arrives)
         probe.spin_until(lambda: int(probe.reports[-1]['checkpointed']) >= int(first['messages']),
-                   'a checkpoint with the first 200')
+                         'a checkpoint with the first 200')
         probe.publish(burst, rate)
         last_report = probe.received()  # at most diagnostics_period (0.1 s) old
         proc.process.kill()

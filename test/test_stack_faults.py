@@ -159,7 +159,9 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
 
         # running: the controller's commands drive the plant and the wheel rolls at the drive speed; the
         # probe hears the commands too (its reader may match the controller after the plant's did)
-        probe.spin_until(lambda: rolling() and len(thrusts) >= 5, lambda: f'the carriage to move (sim {stamp_ns(sensors[-1].header.stamp) * 1e-9 if sensors else 0:.3f} s)',
+        probe.spin_until(lambda: rolling() and len(thrusts) >= 5,
+                         lambda: 'the carriage to move '
+                                 f'(sim {stamp_ns(sensors[-1].header.stamp) * 1e-9 if sensors else 0:.3f} s)',
                          START_S, alive)
         before = probe.statuses(COMMAND_STATUS)
         assert before and level(before[-1][1]) == OK and values_of(before[-1][1])['stale'] == 'false', before[-1:]
@@ -170,7 +172,8 @@ def test_controller_killed_plant_holds_stops_reports_and_resumes(probe, tmp_path
         assert kill(first) == -signal.SIGKILL
         kill_wall = time.monotonic()
         index, error = probe.spin_until(
-            lambda: next(((i, s) for i, s in probe.statuses(COMMAND_STATUS, reports_at_kill) if level(s) == ERROR), None),
+            lambda: next(((i, s) for i, s in probe.statuses(COMMAND_STATUS, reports_at_kill) if level(s) == ERROR),
+                         None),
             'the plant to report the stale command as ERROR', WAIT_S, alive)
         report_wall = time.monotonic()
         sent_before_kill = len(thrusts)
@@ -341,7 +344,8 @@ def test_sensor_dropout_controller_holds_and_reports_stale(probe):
     for name in ('preload_controller: sensors', 'stage_detector: sensors'):
         probe.spin_until(lambda: any(level(s) == OK and values_of(s)['stale'] == 'false'
                                      for _i, s in probe.statuses(name, reports)), f'{name} back to OK')
-    command = probe.spin_until(lambda: next((s for _i, s in probe.statuses('preload_controller: thrust command', reports)
+    command = probe.spin_until(lambda: next((s for _i, s in probe.statuses('preload_controller: thrust command',
+                                                                           reports)
                                              if 'held' not in values_of(s)['status']), None), 'commands not held')
     assert level(command) < ERROR
     assert all(math.isfinite(t.wrench.force.x) for t in thrusts)
@@ -406,7 +410,7 @@ def test_bad_thrust_commands_rejected_or_clamped_nothing_non_finite(probe):
     for msg in truth:
         values = values_of(msg.status[0])
         assert all(math.isfinite(float(values[key])) for key in ('position', 'velocity', 'preload', 'thrust',
-                                                                  'normal_force', 'traction', 'mu', 'embedment'))
+                                                                 'normal_force', 'traction', 'mu', 'embedment'))
         assert 0.0 <= float(values['thrust']) <= thrust_max
     # reported: WARN naming what was rejected and what clamped; the counts in the values
     statuses = [s for _i, s in probe.statuses(COMMAND_STATUS)]
@@ -431,6 +435,7 @@ def test_out_of_range_parameters_rejected_with_reason_old_value_kept(probe, ros_
     # running: the executor spins on a thread, as the executables do; the clients are another graph
     probe.start()
     clients = ros_graphs(domain_id=probe.domain_id, wait_s=WAIT_S)
+
     def wait(future, what):
         clients.spin_until(lambda: probe.spin_error or future.done(), f'the answer to {what}')
         assert probe.spin_error is None, probe.spin_error
@@ -444,7 +449,8 @@ def test_out_of_range_parameters_rejected_with_reason_old_value_kept(probe, ros_
     def value(c, name):
         msg = wait(c.get_parameters([name]), f'get {name}').values[0]
         return {ParameterType.PARAMETER_DOUBLE: msg.double_value, ParameterType.PARAMETER_INTEGER: msg.integer_value,
-                ParameterType.PARAMETER_BOOL: msg.bool_value, ParameterType.PARAMETER_STRING: msg.string_value}[msg.type]
+                ParameterType.PARAMETER_BOOL: msg.bool_value,
+                ParameterType.PARAMETER_STRING: msg.string_value}[msg.type]
 
     def rejected(c, node, name, new):
         old = value(c, name)
@@ -546,7 +552,8 @@ def test_recorder_sigkill_leaves_a_readable_prefix(probe, tmp_path):
     for got in by_topic['/tdrive/sim/truth']:
         msg = truths.get(stamp_ns(got.header.stamp))
         if msg is not None:
-            assert [(kv.key, kv.value) for kv in got.status[0].values] == [(kv.key, kv.value) for kv in msg.status[0].values]
+            assert ([(kv.key, kv.value) for kv in got.status[0].values]
+                    == [(kv.key, kv.value) for kv in msg.status[0].values])
     # it lost at most flush_every (plus slack) before the kill: every sample the probe had received by
     # then (so the plant had published it) is in the bag
     due = max((stamp_ns(s.header.stamp) for s, t in zip(sensors, arrival) if t <= killed_at - flush_every - slack),

@@ -247,7 +247,8 @@ def test_prototype_closed_loop_follows_the_model_through_a_step(stack):
         used = s.regime_used[k]
         # the node's pairing rule: the detector's regime of this very sample, else of the one before
         allowed = {detected[i]} | ({detected[i - 1]} if i else {Regime.UNLOADED})
-        assert used in allowed, f'sample {k} ns paired with {used.value}, detector said {sorted(a.value for a in allowed)}'
+        assert used in allowed, (f'sample {k} ns paired with {used.value}, '
+                                 f'detector said {sorted(a.value for a in allowed)}')
         msg = sensors[k]
         command = model.update(ControlInput(k * 1e-9, used, joint(msg, 'axial', 'position'),
                                             joint(msg, 'axial', 'velocity'), joint(msg, 'arm', 'position'),

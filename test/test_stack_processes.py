@@ -267,10 +267,14 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, ros_graphs, tmp_
 
         def arrived(topic):
             return any(stamp_ns(m.header.stamp) == last for m in got[topic][-50:])
-        probe.spin_until(lambda: all(arrived(t) for t in ('/tdrive/sensors', '/tdrive/sim/truth', '/tdrive/thrust_cmd')),
+
+        def sensors_not_arrived():
+            return set(range(n)) - {stamp_ns(m.header.stamp) // PERIOD_NS for m in got['/tdrive/sensors']}
+        probe.spin_until(lambda: all(arrived(t)
+                                     for t in ('/tdrive/sensors', '/tdrive/sim/truth', '/tdrive/thrust_cmd')),
                          lambda: f'the last sample and its answer (sensors {len(got["/tdrive/sensors"])}, '
                                  f'thrust {len(got["/tdrive/thrust_cmd"])}; missing sensors '
-                                 f'{ranges(set(range(n)) - {stamp_ns(m.header.stamp) // PERIOD_NS for m in got["/tdrive/sensors"]})})',
+                                 f'{ranges(sensors_not_arrived())})',
                          30.0, alive)
         for name, key, topic in (('stage_detector', 'classified', '/tdrive/regime'),
                                  ('preload_controller', 'commands', '/tdrive/thrust_cmd')):
@@ -285,7 +289,7 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, ros_graphs, tmp_
     pids = {c.name: c.process.pid for c in stack.children.values()}
     # every process ended on the first SIGINT, with status 0; none is left
     assert codes == {name: 0 for name in EXECUTABLES}, {c.name: (c.returncode, c.stop_signals, c.log_tail())
-                                                         for c in stack.children.values()}
+                                                        for c in stack.children.values()}
     assert all(stack.children[name].stop_signals == ['SIGINT'] for name in EXECUTABLES)
     assert all(pid_gone(pid) for pid in pids.values()), pids
 
@@ -300,8 +304,8 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, ros_graphs, tmp_
     assert int(reports['preload_controller']['commands']) == n   # the controller is in the loop: every sample
     classified = int(reports['stage_detector']['classified'])   # the detector is not (see the module doc)
     assert classified >= 0.5 * n, f'the detector classified only {classified} of {n} samples'
-    published = {'/tdrive/sensors': n, '/tdrive/sim/truth': n, '/clock': loop['clocks_published'], '/tdrive/thrust_cmd': n,
-                 '/tdrive/regime': classified}
+    published = {'/tdrive/sensors': n, '/tdrive/sim/truth': n, '/clock': loop['clocks_published'],
+                 '/tdrive/thrust_cmd': n, '/tdrive/regime': classified}
 
     # --- the bag, read by rosbags alone, against the probe: the same messages, field for field -----
     received = {topic: by_stamp(topic, messages) for topic, messages in probe.got.items() if topic != '/diagnostics'}
@@ -329,7 +333,8 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, ros_graphs, tmp_
     # /diagnostics: every report the probe received from the first sensor sample on (earlier ones may
     # predate the recorder's subscription) is in the bag, field for field, the plant's last one among them
     early_reports = probe.reports_before_first_sample
-    diag_bag = Counter((stamp_ns(m.header.stamp), s) for m in messages['/diagnostics'] for s in decode('/diagnostics', m))
+    diag_bag = Counter((stamp_ns(m.header.stamp), s) for m in messages['/diagnostics']
+                       for s in decode('/diagnostics', m))
     diag_probe = Counter((stamp_ns(m.header.stamp), s) for m in probe.got['/diagnostics'][early_reports:]
                          for s in decode('/diagnostics', m))
     assert sum(diag_probe.values()) >= 5, diag_probe
@@ -345,7 +350,8 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, ros_graphs, tmp_
     assert bag.counts == counts
 
     def rows(topic):
-        return [messages[topic][i] for i in np.argsort([stamp_ns(m.header.stamp) for m in messages[topic]], kind='stable')]
+        return [messages[topic][i]
+                for i in np.argsort([stamp_ns(m.header.stamp) for m in messages[topic]], kind='stable')]
 
     def kv(msg, key):
         return {item.key: item.value for item in msg.status[0].values}[key]
@@ -359,7 +365,8 @@ def test_stack_topics_and_bag_agree_message_for_message(domain, ros_graphs, tmp_
                                           [getattr(m, quantity)[list(m.name).index(name)] for m in sensors],
                                           err_msg=f'{name} {quantity}')
     truth = rows('/tdrive/sim/truth')
-    np.testing.assert_array_equal(np.rint(bag.truth.stamp * 1e9).astype(np.int64), [stamp_ns(m.header.stamp) for m in truth])
+    np.testing.assert_array_equal(np.rint(bag.truth.stamp * 1e9).astype(np.int64),
+                                  [stamp_ns(m.header.stamp) for m in truth])
     assert [REGIMES[i].value for i in bag.truth.regime] == [m.status[0].message for m in truth]
     assert list(bag.truth.stage) == [int(kv(m, 'stage')) for m in truth]
     for field in TRUTH_FLOAT_FIELDS:

@@ -716,7 +716,7 @@ def evaluate_targets(results: dict) -> dict:
                                                      target_real_time(results['prototype'], 'cpu'))
     for name, result in results.items():
         targets[f'2_speedup_vs_lsoda_every_tick_{name}'] = _with_cpu(target_speedup(result),
-                                                                    target_speedup(result, 'cpu'))
+                                                                     target_speedup(result, 'cpu'))
     if 'stiff' in results:
         targets['3_stiff_stable_and_rk45_cost'] = target_stiff(results['stiff'])
     return targets
@@ -754,7 +754,6 @@ def stiffness(problem: Problem, reference: dict, samples: int = 20) -> dict:
     top = max(points, key=lambda point: point['max_abs_lambda'])
     return {'samples': points, 'max_abs_lambda': top['max_abs_lambda'], 'at_t_s': top['t_s'], 'mode': top['mode'],
             'rk45_step_bound_s': 3.3 / top['max_abs_lambda']}
-
 
 
 def convergence(result) -> list:

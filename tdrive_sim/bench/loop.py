@@ -118,7 +118,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--rates', type=float, nargs='+', metavar='HZ', default=None,
                         help='sensor rates to run (default 250 500 1000; --quick: 1000)')
     parser.add_argument('--duration', type=float, default=None, metavar='S',
-                        help=f'sim time of each real-time run (default {DEFAULT_DURATION:g}; --quick {QUICK_DURATION:g})')
+                        help=f'sim time of each real-time run (default {DEFAULT_DURATION:g}; '
+                             f'--quick {QUICK_DURATION:g})')
     parser.add_argument('--lockstep-duration', type=float, default=None, metavar='S',
                         help='sim time of each lockstep run (default: --duration; --quick '
                              f'{QUICK_LOCKSTEP_DURATION:g}); 0 skips the lockstep runs')
@@ -863,7 +864,8 @@ def judge(runs: list[dict], lockstep: dict | None) -> dict:
     at_1k = next((r for r in runs if r.get('rate_hz') == TARGET_RATE_HZ and 'rates_hz' in r), None)
     if at_1k is None:
         failed = next((r for r in runs if r.get('rate_hz') == TARGET_RATE_HZ), None)
-        why = 'no 1 kHz run' if failed is None else f"the 1 kHz run failed: {failed.get('error') or failed.get('bag_error')}"
+        why = ('no 1 kHz run' if failed is None
+               else f"the 1 kHz run failed: {failed.get('error') or failed.get('bag_error')}")
         for name in ('rate_held_1khz', 'zero_dropped_1khz', 'p99_latency_1khz'):
             targets[name] = {'pass': False, 'measured': why}
     else:
@@ -959,7 +961,8 @@ def markdown(summary: dict) -> str:
         text = (f"{d['total']} dropped, {d['samples_unanswered']} samples unanswered" if isinstance(d, dict) else d)
         lines.append(f'| zero messages dropped at 1 kHz | {text} | {verdict("zero_dropped_1khz")} |')
         p99 = t['p99_latency_1khz']['measured']
-        lines.append(f'| end-to-end p99 <= {TARGET_P99_MS:g} ms at 1 kHz | {_f(p99, ".2f") if not isinstance(p99, str) else p99} ms '
+        p99_text = _f(p99, '.2f') if not isinstance(p99, str) else p99
+        lines.append(f'| end-to-end p99 <= {TARGET_P99_MS:g} ms at 1 kHz | {p99_text} ms '
                      f'| {verdict("p99_latency_1khz")} |')
     if 'lockstep_speed_1khz' in t:
         lines.append(f"| lockstep >= {TARGET_LOCKSTEP_SPEED:g}x real time at 1 kHz | "
@@ -1082,7 +1085,8 @@ def markdown(summary: dict) -> str:
             lines += ['', 'The pure code per sample (as `tdrive sim` runs it):', '',
                       '| call | median µs | mean µs | p99 µs |', '|---|---|---|---|']
             for name, s in prof['pure'].items():
-                lines.append(f"| `{name}` | {_f(s['median'], '.0f')} | {_f(s['mean'], '.0f')} | {_f(s['p99'], '.0f')} |")
+                lines.append(f"| `{name}` | {_f(s['median'], '.0f')} | {_f(s['mean'], '.0f')} "
+                             f"| {_f(s['p99'], '.0f')} |")
         if 'serialization_us' in prof:
             lines += ['', 'Message (de)serialization, µs per message (`rclpy.serialization`):', '',
                       '| message | bytes | serialize | deserialize |', '|---|---|---|---|']
@@ -1092,7 +1096,7 @@ def markdown(summary: dict) -> str:
             lines += ['', 'cProfile, top own-time entries per node (share of that node\'s profiled time):', '']
             for name, rows in prof['cprofile_top_tottime'].items():
                 lines.append(f"- {name}: " + '; '.join(f"`{row['function']}` {100 * row['tottime_share']:.0f} %"
-                                                        for row in rows[:6]))
+                                                       for row in rows[:6]))
     b = summary.get('budget')
     if b:
         lines += ['', f"Where each node's CPU per sample goes at {b['rate_hz']:g} Hz: measured in the stack against "
@@ -1141,8 +1145,8 @@ def budget(summary: dict) -> dict | None:
     parts = {
         'plant': {'callbacks': cb['plant']['median'], 'deserialize inputs': de['thrust_cmd (WrenchStamped)'],
                   '/clock in': 0.0},
-        'stage_detector': {'callbacks': cb['stage_detector']['median'], 'deserialize inputs': de['sensors (JointState)'],
-                           '/clock in': clock_in},
+        'stage_detector': {'callbacks': cb['stage_detector']['median'],
+                           'deserialize inputs': de['sensors (JointState)'], '/clock in': clock_in},
         'preload_controller': {'callbacks': cb['preload_controller']['median'],
                                'deserialize inputs': de['sensors (JointState)'] + de['regime (DiagnosticArray)'],
                                '/clock in': clock_in},
@@ -1177,8 +1181,8 @@ def findings(summary: dict) -> list[str]:
         rtt = ((r.get('anchor') or {}).get('ping') or {}).get('rtt_ms', {})
         if rtt.get('p99') is not None and rtt['p99'] > TARGET_P99_MS:
             out.append(f"{r['rate_hz']:g} Hz: even the bare anchor pair had a round trip p99 of {rtt['p99']:.2f} ms "
-                       f"(> {TARGET_P99_MS:g} ms) right after the stack, alone but for whatever else ran on the machine: "
-                       'rclpy on this machine at this moment cannot meet the latency target.')
+                       f"(> {TARGET_P99_MS:g} ms) right after the stack, alone but for whatever else ran on the "
+                       'machine: rclpy on this machine at this moment cannot meet the latency target.')
     for r in summary['runs'] + (summary.get('lockstep') or {}).get('runs', []):
         d = r.get('dropped') or {}
         label = r['label'] if r.get('lockstep') else f"{r['rate_hz']:g} Hz"
@@ -1301,7 +1305,8 @@ def run(args: argparse.Namespace) -> int:
             for r in lock_runs:
                 r.pop('thrust_sequence', None)
             summary['lockstep'] = {'runs': lock_runs, 'determinism': determinism, 'sensors_identical': sensors_same}
-            progress(NAME, f"  determinism: {'identical' if determinism.get('identical') else _determinism_text(determinism)}")
+            determinism_text = 'identical' if determinism.get('identical') else _determinism_text(determinism)
+            progress(NAME, f'  determinism: {determinism_text}')
         if samples > 0:
             progress(NAME, f'profile: {samples} samples in-process')
             summary['profile'] = profile(samples, work)

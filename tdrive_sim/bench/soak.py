@@ -129,8 +129,8 @@ def markdown(summary: dict) -> str:
     dr = r.get('dropped') or {}
     if dr:
         lines += ['', '## Drops', '', '```', json.dumps({k: dr[k] for k in ('recorder', 'transport',
-                                                                          'recorder_late_start_s',
-                                                                          'samples_unanswered', 'total')},
+                                                                            'recorder_late_start_s',
+                                                                            'samples_unanswered', 'total')},
                                                         indent=2), '```']
     lines += ['', f"Loop latency (sample -> command, plant's steady clock): p50 "
               f"{loop._f((pm.get('latency_ms') or {}).get('p50'), '.2f')} ms, p99 "
@@ -169,7 +169,8 @@ def run(args: argparse.Namespace) -> int:
     dropped = result.get('dropped') or {}
     unanswered = dropped.get('samples_unanswered')
     unanswered_beyond_last = None if unanswered is None else max(unanswered - 1, 0)
-    no_drops = bool(dropped) and dropped.get('total') == 0 and unanswered_beyond_last == 0 and not dropped.get('unknown')
+    no_drops = (bool(dropped) and dropped.get('total') == 0 and unanswered_beyond_last == 0
+                and not dropped.get('unknown'))
     growth = {name: g.get('growth') for name, g in rss.items()}
     rss_ok = all(g is not None and g < RSS_GROWTH_LIMIT for g in growth.values())
     summary = {

@@ -54,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def format_summary(summary: dict) -> str:
-    lines = [f"scene {summary['scene']} ({summary.get('mode', '')}): {summary['status']} after {summary['sim_time_s']:.2f} s of sim time "
+    lines = [f"scene {summary['scene']} ({summary.get('mode', '')}): {summary['status']} "
+             f"after {summary['sim_time_s']:.2f} s of sim time "
              f"in {summary['wall_time_s']:.2f} s ({summary['sim_time_s'] / max(summary['wall_time_s'], 1e-9):.0f}x "
              f"real time); progress {summary['progress']:.0%}",
              f"slip events {summary['slip_events']}, jam events {summary['jam_events']}, thrust mean "
@@ -65,13 +66,15 @@ def format_summary(summary: dict) -> str:
         lines.append(f"failure: {summary['failure']}")
     for k, tr in enumerate(summary['transitions'], 1):
         lines.append(f"transition {k}: from {tr['t_s']:.2f} s to {tr['end_s']:.2f} s, preload peak "
-                     f"{tr['preload_peak_N']:.1f} N, speed {tr['speed_min_mm_s']:.2f} to {tr['speed_max_mm_s']:.2f} mm/s")
+                     f"{tr['preload_peak_N']:.1f} N, speed {tr['speed_min_mm_s']:.2f} "
+                     f"to {tr['speed_max_mm_s']:.2f} mm/s")
     lines.append('Table 1 (extreme per stage): ours / paper')
     for stage, row in summary['table1'].items():
         if row is None:
             lines.append(f'  stage {stage}: not reached')
             continue
-        cells = ', '.join(f"{key.split('_')[0]} {cell['value']:.3f} / {cell['paper']:.3f} ({cell['relative_error']:+.0%})"
+        cells = ', '.join(f"{key.split('_')[0]} {cell['value']:.3f} / {cell['paper']:.3f} "
+                          f"({cell['relative_error']:+.0%})"
                           for key, cell in row.items())
         lines.append(f'  stage {stage}: {cells}')
     return '\n'.join(lines)
