@@ -137,6 +137,7 @@ class DeviceEstimator:
             The model's combined coefficient at this preload, on the device's contact.
         model_demand : float
             The traction the model expects the wheel to carry (N).
+
         """
         s = self.settings
         dt = 0.0 if self._last_stamp is None else max(stamp - self._last_stamp, 0.0)

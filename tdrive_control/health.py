@@ -33,6 +33,7 @@ def input_health(*, stale: bool, age: float, stale_timeout: float, rate: float, 
     -------
     tuple
         (level, message).
+
     """
     if stale:
         level, message = ERROR, (f'stale: no sensor sample for {age:.3f} s '

@@ -28,6 +28,7 @@ class RegimeBuffer:
         Regimes kept; the oldest goes first.
     default
         The regime of a sample when none has arrived.
+
     """
 
     def __init__(self, size: int = REGIME_BUFFER, default: Regime = DEFAULT_REGIME) -> None:

@@ -97,7 +97,7 @@ class _McapCheckpoints(_Checkpoints):
         self.commits += 1
 
     def close(self, version: int, metadata: str) -> None:
-        """rosbags' Writer.close calls this last: the final commit, and the file is closed."""
+        """Called last by rosbags' `Writer.close`: the final commit, and the file is closed."""
         self.commit(version, metadata)
         self.real.bio.close()
 
@@ -143,6 +143,7 @@ def checkpoint_metadata(writer) -> dict:
     -------
     dict
         The metadata, under ``rosbag2_bagfile_information``.
+
     """
     from rosbags.interfaces import ConnectionExtRosbag2
     from rosbags.rosbag2.metadata import dump_qos_v8, dump_qos_v9
@@ -193,6 +194,7 @@ class BagSink:
         The bag directory; it must not exist yet (RecorderError otherwise).
     storage
         ``mcap`` or ``sqlite3``.
+
     """
 
     def __init__(self, path: str | Path, storage: str = 'mcap') -> None:
@@ -279,7 +281,7 @@ class BagSink:
         return self._wrapper.commits if self._wrapper is not None else 0
 
     def close(self) -> None:
-        """Close the bag: rosbags' own Writer.close (final trailer or commit, metadata.yaml)."""
+        """Close the bag: rosbags' own `Writer.close` (final trailer or commit, metadata.yaml)."""
         if self.closed:
             return
         self.closed = True

@@ -50,6 +50,7 @@ def build_params(values: dict[str, Any]) -> tuple[PlantParams, RunParams, Sensor
     -------
     tuple
         (PlantParams, RunParams, SensorParams); ParameterError, naming the parameter, if not valid.
+
     """
     plant_fields, run_fields = set(declarations(PlantParams)), set(declarations(RunParams))
     plant = build(PlantParams, {k: v for k, v in values.items() if k in plant_fields})
@@ -85,6 +86,7 @@ class StepScheduler:
         Steps per second of sim time.
     real_time_factor
         Sim seconds per wall second; 0 runs free.
+
     """
 
     def __init__(self, rate: float, real_time_factor: float) -> None:
@@ -161,6 +163,7 @@ class CommandSupervisor:
         Sim seconds without a good command after which the commands are stale.
     has_profile
         Whether an open-loop profile gives the thrust until the first command.
+
     """
 
     def __init__(self, thrust_max: float, command_timeout: float, has_profile: bool) -> None:
@@ -361,6 +364,7 @@ class PlantReport:
         The `PlantSimulator`.
     commands, scheduler, figures
         The node's `CommandSupervisor`, `StepScheduler` and `LoopFigures`.
+
     """
 
     def __init__(self, sim, commands: CommandSupervisor, scheduler: StepScheduler, figures: LoopFigures) -> None:
@@ -437,6 +441,7 @@ def simulation_health(*, state: str, failure: str | None, run, lockstep_timeouts
         Whether the travel is complete.
     incompatible_qos
         Peers whose QoS cannot match.
+
     """
     target = run.rate * run.real_time_factor
     level, message = OK, 'running'

@@ -74,6 +74,7 @@ def recorder_declarations(default_bag: str) -> dict[str, Declaration]:
     -------
     dict
         Parameter name -> declaration; ``topics`` a `NamesDeclaration`.
+
     """
     decls = declarations(RecorderParams)
     decls['bag'] = dataclasses.replace(decls['bag'], default=default_bag)
@@ -90,7 +91,7 @@ def build_recorder_params(values: dict[str, Any]) -> RecorderParams:
 
 
 def parse_topics(entries) -> dict[str, str]:
-    """topic -> type from the `topics` parameter (known names, or NAME=pkg/msg/Type).
+    """The topic -> type map from the `topics` parameter (known names, or NAME=pkg/msg/Type).
 
     Parameters
     ----------
@@ -101,6 +102,7 @@ def parse_topics(entries) -> dict[str, str]:
     -------
     dict
         Topic name (as given) -> message type; RecorderError for an unknown or empty name.
+
     """
     topics: dict[str, str] = {}
     for entry in entries:

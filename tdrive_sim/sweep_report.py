@@ -126,6 +126,7 @@ def write_report(results: Path, out: Path) -> dict[str, Any]:
     -------
     dict
         `cases`, `errors`, `swept` (the parameters) and `tables` (`parameter_table` of each).
+
     """
     import pandas as pd
 

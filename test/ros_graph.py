@@ -48,6 +48,7 @@ class RosGraph:
         The probe's namespace (and the nodes' under test, where a test puts them there).
     wait_s
         The bound of a wait that names none.
+
     """
 
     def __init__(self, domain_id: int, namespace: str = '', wait_s: float = WAIT_S) -> None:

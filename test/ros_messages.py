@@ -22,7 +22,7 @@ def joint(msg: JointState, name: str, field: str) -> float:
 
 
 def overrides(**values) -> list[Parameter]:
-    """Parameter overrides (``sensors__noise`` for ``sensors.noise``); an empty list is typed
+    """Parameter overrides, ``sensors__noise`` for ``sensors.noise``; an empty list is typed
     double[] (rclpy would guess byte[])."""
     out = []
     for name, value in values.items():

@@ -41,7 +41,7 @@ def _literal(node: ast.AST, assignments: dict[str, ast.AST]):
 
 
 def declared_console_scripts(setup_py: Path = REPO_ROOT / 'setup.py') -> dict[str, str]:
-    """name -> 'module:function' from setup.py's entry_points['console_scripts'], read with ast
+    """The name -> 'module:function' map from setup.py's entry_points['console_scripts'], read with ast
     (neither setup.py nor the package is run or imported)."""
     tree = ast.parse(setup_py.read_text(), filename=str(setup_py))
     assignments = {
@@ -82,7 +82,7 @@ def is_within(path: str | Path, directory: Path) -> bool:
 # --- the build -------------------------------------------------------------------------------------
 
 def test_colcon_builds_package_as_ros_ament_python(colcon_workspace):
-    """colcon must see a ROS package: as a plain Python package it installs no ament index hook and
+    """`colcon` must see a ROS package: as a plain Python package it installs no ament index hook and
     `ros2 run` cannot find it (a package.xml without a valid maintainer e-mail causes that)."""
     log = (colcon_workspace.log / 'latest_build' / 'logger_all.log').read_text()
     assert f"with type 'ros.ament_python' and name '{PACKAGE}'" in log, (

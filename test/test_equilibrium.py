@@ -374,7 +374,7 @@ def test_fixed_point_iteration_converges_below_mu_1():
 
 
 def pressure_law(mu0=0.41, reference=40.0):
-    """mu = mu0 (F / F_ref)^(-1/3): eq. 3 with the Hertz pressure p ~ F^(1/3) folded into F."""
+    """The law mu = mu0 (F / F_ref)^(-1/3): eq. 3 with the Hertz pressure p ~ F^(1/3) folded into F."""
     return lambda preload: mu0 * (preload / reference) ** (-1.0 / 3.0)
 
 

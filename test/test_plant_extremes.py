@@ -92,7 +92,7 @@ def test_stiff_rubber_cannot_carry_the_load_and_slips_in_place(name, overrides):
 
 
 def test_short_relaxation_time_still_deploys():
-    """tau 100 times shorter. The grip laws the wheel relies on - static, adhesion, hysteresis and
+    """A relaxation time tau 100 times shorter. The grip laws the wheel relies on - static, adhesion, hysteresis and
     elastic rolling (eq. 3, 34, 42, 43) - do not contain tau; it enters only the contact's damping, the
     rolling resistance (100 times smaller: less to overcome) and the Zener sliding term (a few
     thousandths). So the prototype's thrust must still take the wheel through its three steps."""

@@ -60,12 +60,12 @@ class HertzContact:
 
     @property
     def exponent(self) -> float:
-        """n in F = k d^n."""
+        """The exponent n in F = k d^n."""
         return 1.5 if self.law == 'point' else 1.0
 
     @property
     def coefficient(self) -> float:
-        """k in F = k d^n (N / m^n)."""
+        """The coefficient k in F = k d^n (N / m^n)."""
         if self.law == 'point':
             return 4.0 / 3.0 * self.e_star * math.sqrt(self.radius)
         return math.pi / 4.0 * self.e_star * self.width

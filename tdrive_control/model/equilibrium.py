@@ -162,7 +162,7 @@ def _bad_value(name: str, value) -> ValueError:
 
 
 def _in_range(name: str, value):
-    """value (a float or an array) within its range; NaN is never within."""
+    """`value` (a float or an array) within its range; NaN is never within."""
     low, high, _ = _RANGES[name]
     return (low <= value) & ((value < high) if name == 'alpha' else (value <= high))
 
@@ -175,7 +175,7 @@ def _checked_scalars(**values: float) -> None:
 
 
 def _checked_array(name: str, value) -> np.ndarray:
-    """value as a float64 array, checked against its range with two reductions (no temporaries)."""
+    """`value` as a float64 array, checked against its range with two reductions (no temporaries)."""
     array = np.asarray(value, dtype=np.float64)
     if array.size:
         # min and max propagate NaN, which then fails the range test like any value outside.
@@ -338,7 +338,7 @@ def _lift_off_branch(p, k, c, shape):
 
 
 def _masked(values, infeasible) -> np.ma.MaskedArray:
-    """values as a MaskedArray masked where infeasible, with 0.0 under the mask (one shape for both)."""
+    """`values` as a MaskedArray masked where infeasible, with 0.0 under the mask (one shape for both)."""
     shape = np.broadcast_shapes(np.shape(values), np.shape(infeasible))
     values = np.broadcast_to(values, shape).copy() if np.shape(values) != shape else np.asarray(values)
     infeasible = np.broadcast_to(infeasible, shape).copy() if np.shape(infeasible) != shape \

@@ -180,6 +180,7 @@ class FrictionLaw:
         The rubber and surface constants.
     radius : float
         Wheel radius R (m), for eq. 40's rolling term.
+
     """
 
     def __init__(self, rubber: RubberModel, radius: float = 0.025):

@@ -44,6 +44,7 @@ def read_joints(msg: JointState, needs: Sequence[tuple[str, str]]) -> tuple[list
     tuple
         The values (NaN where one is missing) and None, or a one-line description of every problem:
         a joint missing or named twice, a field array too short, a non-finite value.
+
     """
     index: dict[str, int] = {}
     twice: set[str] = set()
@@ -202,5 +203,6 @@ def run_node(node_class: Callable[[], Node], parser: argparse.ArgumentParser, ar
     -------
     int
         The exit status.
+
     """
     return node_main(parser, args, lambda stop: node_class())

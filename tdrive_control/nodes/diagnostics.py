@@ -55,6 +55,7 @@ class Diagnostics:
         Wall seconds between periodic reports; None for no timer (the node calls `publish`).
     qos_warning
         The log line of an incompatible-QoS event, with ``{policy}`` for the policy kind.
+
     """
 
     def __init__(self, node: Node, statuses: Callable[[], list[DiagnosticStatus]], *,

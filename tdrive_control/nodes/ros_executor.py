@@ -34,7 +34,7 @@ a call adds up at 1 kHz. The steady-clock timers stay rclpy's."""
 
 
 def make_executor(context=None):
-    """EventsExecutor (far cheaper here); SingleThreadedExecutor if it cannot be made."""
+    """`EventsExecutor` (far cheaper here); `SingleThreadedExecutor` if it cannot be made."""
     try:
         from rclpy.experimental import EventsExecutor
         return EventsExecutor(context=context)

@@ -1244,7 +1244,7 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def _clean(value):
-    """NaN and infinity to None, recursively (the report's JSON is strict)."""
+    """Infinity and NaN to None, recursively (the report's JSON is strict)."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
