@@ -104,6 +104,7 @@ def load_sweep(name_or_path: str) -> SweepSpec:
     -------
     SweepSpec
         The sweep, every parameter name and value checked against the scene's declarations.
+
     """
     import yaml
 
@@ -131,6 +132,7 @@ def parse_sweep(document: Any, *, name: str = 'sweep', base_dir: Path | None = N
     -------
     SweepSpec
         The validated sweep.
+
     """
     if not isinstance(document, dict):
         raise ParameterError(f'sweep: expected a map with the fields {", ".join(SWEEP_FIELDS)}')
@@ -291,6 +293,7 @@ def sweep_cases(spec: SweepSpec) -> list[dict[str, Any]]:
     list of dict
         Flat case dicts: `key`, `scene`, `replicate`, then the overrides (fixed, grid, draws, and
         `sensors.seed` = the scene's seed + replicate); the same keys on every expansion.
+
     """
     names = list(spec.grid)
     cases = []
@@ -316,6 +319,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
     -------
     dict
         The case, then the summary's key figures (`FIGURES`).
+
     """
     from tdrive_sim.offline import run_scene
     from tdrive_sim.scene import load_scene
@@ -481,6 +485,7 @@ def run_cases(function: Callable[[dict], dict], cases: Iterable[dict[str, Any]],
     -------
     list of dict
         The row of each case, in the order of `cases` (rows from before included).
+
     """
     cases = list(cases)
     _check_importable(function)
@@ -569,6 +574,7 @@ def local_cluster(workers: int):
     -------
     distributed.LocalCluster
         The running cluster; its `scheduler_address` serves `run_cases(..., scheduler=...)`.
+
     """
     import dask
     from distributed import LocalCluster

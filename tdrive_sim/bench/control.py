@@ -89,8 +89,8 @@ def envelope_case(case: dict) -> dict:
     overrides = tuple(case['overrides'].split('\n'))
     row = {'scene': case['scene'], 'overrides': case['overrides']}
     model = _run((case['scene'], overrides, None))
-    row.update({f'model_{k}': model[k] for k in ('status', 'slip_events', 'jam_events', 'thrust_mean_N',
-                                                   'regime_accuracy', 'progress')})
+    figures = ('status', 'slip_events', 'jam_events', 'thrust_mean_N', 'regime_accuracy', 'progress')
+    row.update({f'model_{k}': model[k] for k in figures})
     row['feasible_at_N'] = None
     reasons = []
     for preload in FEASIBILITY_PRELOADS:
@@ -176,10 +176,12 @@ def curves(out_dir: Path) -> dict:
     path = out_dir / 'friction_curves.png'
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    at = {regime.value: {f'{f:g} N': float(friction_coefficient_at_preload(regime, preload=f, contact=contact,
-                                                                          rubber=rubber, speed=speed,
-                                                                          slip_speed=speed))
-                         for f in (20.0, 40.0, 60.0)} for regime in REGIMES if regime is not Regime.UNLOADED}
+
+    def model_mu(regime, preload: float) -> float:
+        return float(friction_coefficient_at_preload(regime, preload=preload, contact=contact, rubber=rubber,
+                                                     speed=speed, slip_speed=speed))
+    at = {regime.value: {f'{f:g} N': model_mu(regime, f) for f in (20.0, 40.0, 60.0)}
+          for regime in REGIMES if regime is not Regime.UNLOADED}
     return {'plot': path.name, 'model_mu': at}
 
 
@@ -217,15 +219,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def report_lines(args, rows: list[dict], envelope_rows: list[dict], counts: dict, split: str, figure: dict) -> list[str]:
+def report_lines(args, rows: list[dict], envelope_rows: list[dict], counts: dict, split: str,
+                 figure: dict) -> list[str]:
     lines = ['# The model controller against constant-preload baselines, and over the envelope', '',
              f"Made by `tdrive bench control --cases {args.cases}{' --tuning' if args.tuning else ''}`.", '',
              '## Baselines (every closed-loop shipped scene, detector in the loop)', '',
              '| scene | controller | status | slips | jams | thrust mean (N) | thrust max (N) | preload mean (N) | '
              'accuracy |', '|---|---|---|---|---|---|---|---|---|']
     for row in rows:
+        mean_label = f"constant {row['constant_mean']['constant_preload']:g} N (model's mean)"
         for label, key in (('model', 'model'), ('constant 60 N (paper max)', 'constant_max'),
-                           (f"constant {row['constant_mean']['constant_preload']:g} N (model's mean)", 'constant_mean')):
+                           (mean_label, 'constant_mean')):
             r = row[key]
             lines.append(f"| {row['scene']} | {label} | {r['status']} | {r['slip_events']} | {r['jam_events']} | "
                          f"{r['thrust_mean_N']:.1f} | {r['thrust_max_N']:.1f} | {r['preload_mean_N']:.1f} | "
@@ -241,8 +245,8 @@ def report_lines(args, rows: list[dict], envelope_rows: list[dict], counts: dict
               f'accuracy >= {ACCURACY_TARGET}: {c["accuracy_met"]}',
               f'- less mean thrust than a constant 60 N, on the {c["feasible_at_60"]} cases it deploys: '
               f'{c["less_thrust_than_60"]} ({c["less_thrust_share"]:.0%}; target {SAVING_SHARE_TARGET:.0%})', '',
-              '| case | scene | feasible at | controller | slips | jams | accuracy | thrust (N) | constant 60 N thrust | '
-              'drawn |', '|---|---|---|---|---|---|---|---|---|---|']
+              '| case | scene | feasible at | controller | slips | jams | accuracy | thrust (N) | '
+              'constant 60 N thrust | drawn |', '|---|---|---|---|---|---|---|---|---|---|']
     for r in envelope_rows:
         drawn = ', '.join(f"{k[6:]}={v:.3g}" for k, v in r.items() if k.startswith('drawn_') and isinstance(v, float))
         feasible = f"{r['feasible_at_N']:g} N" if r.get('feasible_at_N') else f"no ({r.get('infeasible_reason')})"
