@@ -118,3 +118,19 @@ def test_bench_rejects_bad_input_in_one_line(capsys):
     assert cli.main(['bench', 'detector', '--jobs', '0']) == 2
     err = capsys.readouterr().err.strip()
     assert '\n' not in err and '--jobs must be at least 1' in err
+
+
+def test_feasibility_is_read_from_the_control_bench_results(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    table = tmp_path / 'control.parquet'
+    pq.write_table(pa.table({'key': ['a', 'b', 'c'], 'status': ['ok', 'ok', 'error'],
+                             'feasible_at_N': [80.0, None, None],
+                             'infeasible_reason': ['', '60 N: slipped at 40%; 80 N: jammed at 70%', '']}), table)
+    assert bench.known_feasibility(str(table), 'a') == {'feasible': True,
+                                                          'reason': 'a constant 80 N deploys it (tdrive bench control)'}
+    infeasible = bench.known_feasibility(str(table), 'b')
+    assert infeasible['feasible'] is False and '80 N: jammed' in infeasible['reason']
+    assert bench.known_feasibility(str(table), 'c') is None  # an error row: run the baselines here
+    assert bench.known_feasibility(str(table), 'missing') is None
+    assert bench.known_feasibility(str(tmp_path / 'none.parquet'), 'a') is None

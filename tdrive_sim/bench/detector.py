@@ -57,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f'a handful of runs of {QUICK_DURATION:g} s of sim time, feasibility not checked')
     parser.add_argument('--jobs', type=int, default=None,
                         help='worker processes of the runs (default: the usable cores, at most 2)')
+    parser.add_argument('--feasibility', type=Path, default=None, metavar='TABLE',
+                        help="`tdrive bench control`'s envelope results (out/bench/control_envelope_held-out.parquet):"
+                             ' the feasibility of the cases it has, instead of constant-preload runs here')
     parser.add_argument('--out', type=Path, default=None,
                         help='directory of detector.md and detector.json (default docs/bench at the repo root)')
     parser.add_argument('--json', type=Path, default=None, metavar='FILE',
@@ -305,6 +308,21 @@ def learned_result(model, t, rows, true, share, wheel_radius: float) -> dict:
             'us_per_sample_batch': batch * 1e6}
 
 
+def known_feasibility(table: str, key: str) -> dict | None:
+    """The case's feasibility from `tdrive bench control`'s envelope results (its Parquet table), or
+    None when the table has no finished row for `key`."""
+    if not table or not Path(table).is_file():
+        return None
+    from tdrive_sim.sweep import read_results
+    row = next((r for r in read_results(table) if r.get('key') == key and r.get('status') == 'ok'), None)
+    if row is None:
+        return None
+    if row.get('feasible_at_N'):
+        return {'feasible': True, 'reason': f'a constant {row["feasible_at_N"]:g} N deploys it (tdrive bench control)'}
+    return {'feasible': False, 'reason': f'no constant preload deploys it: {row["infeasible_reason"]} '
+                                         '(tdrive bench control)'}
+
+
 def feasibility(scene_name: str, overrides: list[str]) -> dict:
     """Whether a constant preload of `FEASIBILITY_PRELOADS` deploys the case, and why (not)."""
     from tdrive_sim.envelope import FEASIBILITY_PRELOADS
@@ -329,9 +347,11 @@ def _model(path: str):
     return _MODEL[1]
 
 
-def evaluate(spec: dict, check_feasibility: bool = False, keep_arrays: bool = False, model_path: str = '') -> dict:
+def evaluate(spec: dict, check_feasibility: bool = False, keep_arrays: bool = False, model_path: str = '',
+             feasibility_table: str = '') -> dict:
     """One run: the loop and the detectors scored on its readings (the learned one when `model_path`
-    names the fitted peer's pickle); with `keep_arrays`, its readings, truth and step shares too."""
+    names the fitted peer's pickle); with `keep_arrays`, its readings, truth and step shares too. The
+    feasibility comes from `feasibility_table` when it has the case, else from constant-preload runs."""
     from tdrive_control.detector import ThresholdClassifier
     from tdrive_sim.offline import detector_params
     from tdrive_sim.scene import load_scene
@@ -358,7 +378,7 @@ def evaluate(spec: dict, check_feasibility: bool = False, keep_arrays: bool = Fa
     if check_feasibility and scene.run.control == 'open-loop':
         out.update({'feasible': None, 'reason': "open loop: the scene's thrust profile, no preload to choose"})
     elif check_feasibility:
-        out.update(feasibility(spec['scene'], spec['overrides']))
+        out.update(known_feasibility(feasibility_table, spec['key']) or feasibility(spec['scene'], spec['overrides']))
     else:
         out.update({'feasible': None, 'reason': 'not checked (--quick)' if spec['group'] == 'held_out'
                     else 'training run'})
@@ -368,7 +388,7 @@ def evaluate(spec: dict, check_feasibility: bool = False, keep_arrays: bool = Fa
 
 def evaluate_case(case: dict) -> dict:
     """`evaluate` of a sweep case: the run's spec with `evaluate`'s options as fields."""
-    options = ('check_feasibility', 'keep_arrays', 'model_path')
+    options = ('check_feasibility', 'keep_arrays', 'model_path', 'feasibility_table')
     return evaluate({k: v for k, v in case.items() if k not in options}, **{k: case[k] for k in options})
 
 
@@ -412,6 +432,8 @@ def command_line(args: argparse.Namespace) -> str:
         parts.append('--quick')
     if args.jobs is not None:
         parts.append(f'--jobs {args.jobs}')
+    if args.feasibility is not None:
+        parts.append(f'--feasibility {args.feasibility}')
     parts += output_options(args)
     return ' '.join(parts)
 
@@ -524,7 +546,8 @@ def _method(summary: dict) -> list[str]:
         'of the prototype, 11 of every other scene. Both lists, with scene, overrides and key, are in '
         'detector.json (`split`); no key is in both, and the learned peer was fitted on the training keys only.',
         '- **Feasible.** A held-out case counts for the targets when a constant preload of 60, 80 or 100 N '
-        '(`run_scene(..., constant_preload=P)`, tried in that order) deploys it (an open-loop scene, whose '
+        '(`run_scene(..., constant_preload=P)`, tried in that order; taken from `tdrive bench control`\'s '
+        'envelope results with `--feasibility` where they have the case) deploys it (an open-loop scene, whose '
         'thrust is its own profile, counts as it is); the others are listed with the reason and scored, but '
         'out of the targets ("held out, all" includes them).',
         '- **Change-time error.** For each true regime change: the time of the detector\'s switch to the new '
@@ -701,7 +724,7 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     progress(NAME, f'{len(training_plan)} training runs, {len(held_plan)} held out, {jobs} at a time')
     training, failed = _scored(run_all(training_plan, jobs, 'training', check_feasibility=False, keep_arrays=True,
-                                       model_path=''))
+                                       model_path='', feasibility_table=''))
     fitted = fit_learned(training)
     fitted_on_held_out = sorted(set(fitted.groups) & {c['key'] for c in held_plan})
     if fitted_on_held_out:
@@ -717,7 +740,8 @@ def run(args: argparse.Namespace) -> int:
         with open(model_path, 'wb') as file:
             pickle.dump(fitted.model, file)
         held, failed_held = _scored(run_all(held_plan, jobs, 'held out', check_feasibility=not args.quick,
-                                            keep_arrays=False, model_path=model_path))
+                                            keep_arrays=False, model_path=model_path,
+                                            feasibility_table=str(args.feasibility or '')))
     failed += failed_held
     summary = {
         'bench': NAME, 'command': command_line(args), 'quick': bool(args.quick), 'jobs': jobs, 'machine': machine,
