@@ -114,7 +114,8 @@ def envelope(cases: list, workers: int | None, scheduler: str | None, results: P
     rows = run_cases(envelope_case, flat, results=results, workers=workers, scheduler=scheduler,
                      progress=lambda p: print(f'\renvelope: {p}', end='', file=sys.stderr, flush=True))
     print(file=sys.stderr)
-    return rows
+    drawn = {case['key']: case for case in flat}
+    return [{**drawn[row['key']], **row} for row in rows]  # each row with what its case drew
 
 
 def targets(rows: list[dict]) -> dict:
