@@ -127,8 +127,8 @@ def test_feasibility_is_read_from_the_control_bench_results(tmp_path):
     pq.write_table(pa.table({'key': ['a', 'b', 'c'], 'status': ['ok', 'ok', 'error'],
                              'feasible_at_N': [80.0, None, None],
                              'infeasible_reason': ['', '60 N: slipped at 40%; 80 N: jammed at 70%', '']}), table)
-    assert bench.known_feasibility(str(table), 'a') == {'feasible': True,
-                                                          'reason': 'a constant 80 N deploys it (tdrive bench control)'}
+    expected = {'feasible': True, 'reason': 'a constant 80 N deploys it (tdrive bench control)'}
+    assert bench.known_feasibility(str(table), 'a') == expected
     infeasible = bench.known_feasibility(str(table), 'b')
     assert infeasible['feasible'] is False and '80 N: jammed' in infeasible['reason']
     assert bench.known_feasibility(str(table), 'c') is None  # an error row: run the baselines here

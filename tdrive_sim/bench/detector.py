@@ -85,12 +85,16 @@ def change_errors(true: np.ndarray, detected: np.ndarray, t: np.ndarray) -> list
 
     Parameters
     ----------
-    true, detected : regime indices per sample.
-    t : sample stamps (s).
+    true, detected : numpy.ndarray
+        Regime indices per sample.
+    t : numpy.ndarray
+        Sample stamps (s).
 
     Returns
     -------
-    list of dicts: t_s, from, to, error_s (None if missed), stretch_s (length of the new true stretch).
+    list of dict
+        t_s, from, to, error_s (None if missed), stretch_s (length of the new true stretch).
+
     """
     true, detected, t = np.asarray(true), np.asarray(detected), np.asarray(t, dtype=float)
     starts = np.flatnonzero(np.diff(true)) + 1
@@ -134,13 +138,18 @@ def score(true, detected, t, step_fraction=None) -> dict:
 
     Parameters
     ----------
-    true, detected : regime indices per sample.
-    t : sample stamps (s).
-    step_fraction : the truth's step share per sample; with it, the accuracy at every `STEP_SHARES`.
+    true, detected : numpy.ndarray
+        Regime indices per sample.
+    t : numpy.ndarray
+        Sample stamps (s).
+    step_fraction : numpy.ndarray, optional
+        The truth's step share per sample; with it, the accuracy at every `STEP_SHARES`.
 
     Returns
     -------
-    dict (see the module docstring); `errors_ms` and `confusion` are for pooling over runs.
+    dict
+        See the module docstring; `errors_ms` and `confusion` are for pooling over runs.
+
     """
     from tdrive_control.model.regimes import REGIMES
     true, detected = np.asarray(true, dtype=int), np.asarray(detected, dtype=int)
@@ -303,8 +312,8 @@ def learned_result(model, t, rows, true, share, wheel_radius: float) -> dict:
     started = time.perf_counter()
     detected = predict(model, batch_features(t, rows, wheel_radius))
     batch = (time.perf_counter() - started) / max(len(t), 1)
-    return {**score(true, detected, t, share), 'us_per_sample': streaming_cost(model, rows[:STREAM_SAMPLES],
-                                                                                wheel_radius) * 1e6,
+    cost = streaming_cost(model, rows[:STREAM_SAMPLES], wheel_radius)
+    return {**score(true, detected, t, share), 'us_per_sample': cost * 1e6,
             'us_per_sample_batch': batch * 1e6}
 
 
@@ -458,8 +467,8 @@ SIDE_BY_SIDE = (
     ('change-time error, p90 of abs (ms)', lambda a: _f(a['error_abs_p90_ms'], '.0f')),
     ('early / late share of changes', lambda a: f'{_pct(a["early_share"])} / {_pct(a["late_share"])}'),
     ('changes missed / true', lambda a: f'{a["missed_changes"]} / {a["true_changes"]}'),
-    ('chatter: published / true changes', lambda a: f'{a["published_changes"]} / {a["true_changes"]} '
-                                                    f'({_f(a["chatter"], ".2f")})'),
+    ('chatter: published / true changes',
+     lambda a: f'{a["published_changes"]} / {a["true_changes"]} ({_f(a["chatter"], ".2f")})'),
     ('cost per sample (us, streaming)', lambda a: _f(a['us_per_sample'], '.1f')),
 )
 
@@ -467,8 +476,11 @@ SIDE_BY_SIDE = (
 def _side_by_side(agg: dict, groups: tuple[str, ...]) -> list[str]:
     head = ['| | ' + ' | '.join(f'{GROUP_TITLES[g]}: {TITLES[d]}' for g in groups for d in DETECTORS) + ' |',
             '|---|' + '---|' * (len(groups) * len(DETECTORS))]
-    return head + [f'| {name} | ' + ' | '.join(cell(agg[g][d]) if agg[g].get(d) else '-' for g in groups
-                                                for d in DETECTORS) + ' |' for name, cell in SIDE_BY_SIDE]
+
+    def row(name: str, cell) -> str:
+        cells = (cell(agg[g][d]) if agg[g].get(d) else '-' for g in groups for d in DETECTORS)
+        return f'| {name} | ' + ' | '.join(cells) + ' |'
+    return head + [row(name, cell) for name, cell in SIDE_BY_SIDE]
 
 
 GROUP_TITLES = {'training': 'training', 'held_out': 'held out, all', 'held_out_feasible': 'held out'}

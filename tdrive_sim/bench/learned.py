@@ -35,8 +35,8 @@ _STAMP_TOLERANCE = 1e-9
 
 
 def channels(readings: np.ndarray, wheel_radius: float) -> np.ndarray:
-    """The six channels (`CHANNELS`) of readings given as rows of (stamp, axial velocity, wheel
-    velocity, arm angle, embedment, preload); shape (n, 6)."""
+    """Give the readings' six channels, as `CHANNELS` names them, from rows of (stamp, axial velocity,
+    wheel velocity, arm angle, embedment, preload); shape (n, 6)."""
     readings = np.atleast_2d(np.asarray(readings, dtype=float))
     surface = readings[:, 2] * wheel_radius
     return np.column_stack((readings[:, 1], surface, readings[:, 3], readings[:, 4], readings[:, 5],
@@ -48,7 +48,8 @@ def _smoothing(dt: float, tau: float) -> float:
 
 
 def _lagged(t: np.ndarray, values: np.ndarray, lag: float) -> np.ndarray:
-    """values at t - lag, linear between the samples around it (the first sample before the run has that much)."""
+    """Give the values at t - lag, linear between the samples around it (the first sample before the
+    run has that much)."""
     at = t - lag
     index = np.clip(np.searchsorted(t, at + _STAMP_TOLERANCE, side='right') - 1, 0, max(t.size - 2, 0))
     after = np.minimum(index + 1, t.size - 1)
@@ -62,13 +63,18 @@ def batch_features(t: np.ndarray, readings: np.ndarray, wheel_radius: float) -> 
 
     Parameters
     ----------
-    t : sample stamps (s), increasing at a constant period.
-    readings : rows of (stamp, axial velocity, wheel velocity, arm angle, embedment, preload).
-    wheel_radius : m, for the wheel's surface speed.
+    t : numpy.ndarray
+        Sample stamps (s), increasing at a constant period.
+    readings : numpy.ndarray
+        Rows of (stamp, axial velocity, wheel velocity, arm angle, embedment, preload).
+    wheel_radius : float
+        m, for the wheel's surface speed.
 
     Returns
     -------
-    float array of shape (n, len(FEATURE_NAMES)).
+    numpy.ndarray
+        Floats of shape (n, len(FEATURE_NAMES)).
+
     """
     t = np.asarray(t, dtype=float)
     raw = channels(readings, wheel_radius)
@@ -138,13 +144,18 @@ def fit(features: np.ndarray, labels: np.ndarray, groups: np.ndarray) -> Fitted:
 
     Parameters
     ----------
-    features : (n, len(FEATURE_NAMES)) training rows.
-    labels : the truth's regime index of each row.
-    groups : the training run (its key) of each row; no run is split across folds.
+    features : numpy.ndarray
+        (n, len(FEATURE_NAMES)) training rows.
+    labels : numpy.ndarray
+        The truth's regime index of each row.
+    groups : numpy.ndarray
+        The training run (its key) of each row; no run is split across folds.
 
     Returns
     -------
     Fitted
+        The refitted classifier and its cross-validation.
+
     """
     import time
 
