@@ -28,7 +28,7 @@ EVERY_NODE = '/**'
 OTHER_NODES = ('stage_detector', 'preload_controller', 'recorder')
 """Nodes whose parameters a scene (or --set NODE.NAME=VALUE) may carry besides the plant's."""
 SENSOR_PREFIX = 'sensors.'
-REPO_SCENES = Path(__file__).resolve().parents[1] / 'config' / 'scenes'
+REPO_CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 @dataclass(frozen=True)
@@ -174,16 +174,17 @@ def _check_shared(shared: dict[str, Any], plant_names) -> None:
 
 
 def available_scenes() -> list[str]:
-    return sorted({path.stem for directory in _scene_dirs() for path in directory.glob('*.yaml')})
+    return sorted({path.stem for directory in config_dirs('scenes') for path in directory.glob('*.yaml')})
 
 
-def _scene_dirs() -> list[Path]:
-    """Where shipped scenes live: the source tree, and the installed share directory of a sourced
-    ROS workspace (found through the ament index, as `ros2 run` finds the package)."""
-    dirs = [REPO_SCENES]
+def config_dirs(kind: str) -> list[Path]:
+    """Where shipped config files of a kind (`scenes`, `sweeps`) live: the source tree, and the
+    installed share directory of a sourced ROS workspace (found through the ament index, as `ros2 run`
+    finds the package)."""
+    dirs = [REPO_CONFIG / kind]
     try:
         from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory('tdrive')) / 'config' / 'scenes')
+        dirs.append(Path(get_package_share_directory('tdrive')) / 'config' / kind)
     except (ImportError, LookupError, OSError):  # no ament index, or the package is not in it
         pass
     return [d for d in dirs if d.is_dir()]
@@ -194,7 +195,7 @@ def resolve_scene(name_or_path: str) -> Path:
     path = Path(name_or_path)
     if path.is_file():
         return path
-    for directory in _scene_dirs():
+    for directory in config_dirs('scenes'):
         candidate = directory / f'{name_or_path}.yaml'
         if candidate.is_file():
             return candidate

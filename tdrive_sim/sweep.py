@@ -45,7 +45,6 @@ ROW_FIELDS = ('worker',)
 SWEEP_FIELDS = ('scene', 'fixed', 'grid', 'random', 'replicates')
 RANDOM_FIELDS = ('draws', 'seed', 'ranges')
 SEED = 'sensors.seed'
-REPO_SWEEPS = Path(__file__).resolve().parents[1] / 'config' / 'sweeps'
 WORKER_ENVIRONMENT = {'OMP_NUM_THREADS': '1', 'OPENBLAS_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
 """Set in every worker process before it starts, so that numpy does not run threads a core each."""
 
@@ -71,25 +70,17 @@ class SweepSpec:
 
 def resolve_sweep(name_or_path: str) -> Path:
     """A sweep file from a path, or from a bare name among the shipped sweeps (`config/sweeps`)."""
+    from tdrive_sim.scene import config_dirs
+
     path = Path(name_or_path)
     if path.is_file():
         return path
-    for directory in _sweep_dirs():
+    for directory in config_dirs('sweeps'):
         if (directory / f'{name_or_path}.yaml').is_file():
             return directory / f'{name_or_path}.yaml'
-    shipped = sorted({p.stem for d in _sweep_dirs() for p in d.glob('*.yaml')})
+    shipped = sorted({p.stem for d in config_dirs('sweeps') for p in d.glob('*.yaml')})
     raise ParameterError(f'sweep: no file {name_or_path!r} and no shipped sweep of that name '
                          f'(shipped: {", ".join(shipped) or "none"})')
-
-
-def _sweep_dirs() -> list[Path]:
-    dirs = [REPO_SWEEPS]
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        dirs.append(Path(get_package_share_directory('tdrive')) / 'config' / 'sweeps')
-    except (ImportError, LookupError, OSError):  # no ament index, or the package is not in it
-        pass
-    return [d for d in dirs if d.is_dir()]
 
 
 def load_sweep(name_or_path: str) -> SweepSpec:
