@@ -208,8 +208,9 @@ class Command:
 
 class PreloadController:
     def __init__(self, params: ControllerParams | None = None):
+        self.params = params or ControllerParams()
         self.reset()
-        self.set_params(params or ControllerParams())
+        self.set_params(self.params)
 
     def set_params(self, params: ControllerParams) -> None:
         """New parameters at run time (gains, margins, the device model), keeping the loop's state."""
@@ -242,13 +243,11 @@ class PreloadController:
         self._last_target = 0.0
         self.actuator = 0.0
         """The thrust the actuator gives (N): the commands through its first-order lag."""
-        self.estimator = DeviceEstimator(getattr(getattr(self, 'params', None), 'estimator_settings',
-                                                 EstimatorSettings)())
+        self.estimator = DeviceEstimator(self.params.estimator_settings())
         self.estimate: Estimate = self.estimator.estimate(0.0)
         self._learned = False
-        self._steady_time = 0.0
-        self._dt = 0.0
         """The estimate has read the device once: the engagement preload may go."""
+        self._steady_time = 0.0
         self._friction_ratio = self.estimate.friction_ratio
         self._demand_ratio = 1.0
 
@@ -374,7 +373,7 @@ class PreloadController:
         a2 = self.contact.radius * self.depth(preload)
         return 32.0 * rubber.shear_modulus * a2 / (4.0 - 3.0 * rubber.poisson)
 
-    def _learn(self, sample: ControlInput) -> None:
+    def _learn(self, sample: ControlInput, dt: float) -> None:
         """Contact stiffness from the detector's identification, and the friction and traction ratios
         from the estimator: each bounded, each falling back to the model when refused or stale."""
         p = self.params
@@ -395,7 +394,7 @@ class PreloadController:
                                   self.traction_demand())
         self.estimate = self.estimator.estimate(sample.stamp)
         if sample.regime is Regime.STEADY_ROLLING:
-            self._steady_time += self._dt
+            self._steady_time += dt
         self._learned |= self.estimate.friction_source is EstimateSource.ESTIMATED or \
             self._steady_time >= p.engage_hold_time
         if p.adapt:
@@ -457,9 +456,8 @@ class PreloadController:
         self.last_stamp = sample.stamp
         # the actuator's response to the command held since the last sample (first-order lag, exact)
         self.actuator = self.thrust + (self.actuator - self.thrust) * math.exp(-dt / p.thrust_time_constant)
-        self._dt = dt
         beta, gamma = self._track(sample, dt)
-        self._learn(sample)
+        self._learn(sample, dt)
         speed = sample.axial_velocity
         target, status = self.preload_target(sample.regime, speed, beta,
                                              self._last_target - p.preload_release_rate_max * dt)

@@ -181,8 +181,7 @@ class DeviceEstimator:
             self.refused += 1
             return
         gain = 1.0 - math.exp(-dt / s.update_time)
-        if self._accepted_at is None or stamp - self._accepted_at > s.lifetime:
-            self._friction, self._demand = s.friction_prior, 1.0  # out of date: learn again from the prior
+        self._refresh(stamp)
         self._demand += (carried / demand - self._demand) * gain
         self._traction = carried
         self._accepted_at = stamp
@@ -204,15 +203,23 @@ class DeviceEstimator:
         is below traction / normal_force; the belief drops to that at once (never raised by a slip)."""
         if not all(math.isfinite(v) and v > 0.0 for v in (traction, normal_force, model_mu)):
             return
-        if self._accepted_at is None or stamp - self._accepted_at > self.settings.lifetime:
-            self._friction, self._demand = self.settings.friction_prior, 1.0
+        self._refresh(stamp)
         self._friction = min(self._friction, traction / normal_force / model_mu)
         self._accepted_at = stamp
 
+    def _live(self, stamp: float) -> bool:
+        """A sample was accepted within the lifetime."""
+        return self._accepted_at is not None and stamp - self._accepted_at <= self.settings.lifetime
+
+    def _refresh(self, stamp: float) -> None:
+        """Before learning: an estimate out of date is learned again from the prior."""
+        if not self._live(stamp):
+            self._friction, self._demand = self.settings.friction_prior, 1.0
+
     def estimate(self, stamp: float) -> Estimate:
-        """The ratios to use at `stamp`: the estimate, or the model's 1 when it is out of date."""
+        """The ratios to use at `stamp`: the estimate, or the model's (the prior) when it is out of date."""
         age = math.inf if self._accepted_at is None else stamp - self._accepted_at
-        live = age <= self.settings.lifetime
+        live = self._live(stamp)
         source = EstimateSource.ESTIMATED if live else EstimateSource.MODEL
         s = self.settings
         friction = min(max(self._friction if live else s.friction_prior, s.friction_ratio_min), s.friction_ratio_max)
