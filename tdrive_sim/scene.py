@@ -112,16 +112,15 @@ class Scene:
     def node_values(self, node: str) -> dict[str, Any]:
         """A node's parameters from the scene: the shared facts it declares, then its own section,
         less those every ROS node has (use_sim_time)."""
-        declared = set(declarations(_node_parameter_classes()[node])) if node in _node_parameter_classes() else set()
+        classes = _node_parameter_classes()
+        declared = declarations(classes[node]) if node in classes else {}
         values = {k: v for k, v in self.shared.items() if k in declared}
         values.update(self.node_parameters.get(node, {}))
         return {k: v for k, v in values.items() if k not in ROS_NODE_PARAMETERS}
 
     def params_document(self) -> dict[str, dict[str, Any]]:
         """The scene as a params file (``/**:`` first), overrides included, for `--params-file`."""
-        kinds = {name: d.kind for name, d in plant_declarations().items()}
-        for cls in _node_parameter_classes().values():
-            kinds.update({name: d.kind for name, d in declarations(cls).items()})
+        kinds = {name: d.kind for name, d in _every_declaration().items()}
 
         def section(values: dict[str, Any]) -> dict[str, Any]:
             # ROS takes no integer for a double, and YAML no tuple
@@ -162,11 +161,17 @@ def plant_declarations():
     return out
 
 
-def _check_shared(shared: dict[str, Any], plant_names) -> None:
-    """Every name of the ``/**:`` section must be some node's parameter (a typo would reach none)."""
-    names = set(plant_names) | set(ROS_NODE_PARAMETERS)
+def _every_declaration() -> dict:
+    """Every node's parameter declarations by name: the plant's and the control nodes'."""
+    out = plant_declarations()
     for cls in _node_parameter_classes().values():
-        names |= set(declarations(cls))
+        out.update(declarations(cls))
+    return out
+
+
+def _check_shared(shared: dict[str, Any]) -> None:
+    """Every name of the ``/**:`` section must be some node's parameter (a typo would reach none)."""
+    names = set(_every_declaration()) | set(ROS_NODE_PARAMETERS)
     for name in shared:
         if name not in names:
             raise ParameterError(f'{EVERY_NODE}.{name}: no node has this parameter (plant: `tdrive sim '
@@ -266,7 +271,7 @@ def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -
             plant_section[name] = value  # an unknown name is reported below
         else:
             sections.setdefault(node, {})[short] = value
-    _check_shared(shared, known)
+    _check_shared(shared)
     for name in plant_section:
         if name not in known:
             raise ParameterError(f'{name}: unknown parameter (plant parameters: `tdrive sim --list-parameters`; '
