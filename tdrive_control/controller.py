@@ -205,6 +205,11 @@ class Command:
     contact_modulus: float = math.nan
     """E* of the contact the command was computed with (Pa)."""
 
+    @property
+    def text(self) -> str:
+        """The status as one line: its value, and the detail if any."""
+        return f'{self.status.value} ({self.detail})' if self.detail else self.status.value
+
 
 class PreloadController:
     def __init__(self, params: ControllerParams | None = None):

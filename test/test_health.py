@@ -34,3 +34,28 @@ def test_incompatible_qos_peers_make_at_least_a_warning():
     assert health(incompatible_qos=2) == (WARN, '1000 samples/s; incompatible QoS with 2 peer(s)')
     assert with_qos(ERROR, 'failed', 1) == (ERROR, 'failed; incompatible QoS with 1 peer(s)')
     assert with_qos(OK, 'ok', 0) == (OK, 'ok')
+
+
+def test_command_health_counts_the_window_and_levels_it():
+    """The controller's command health: the first of a kind in a window is notable, holds and limits
+    WARN with the last one named, a stale hold is ERROR, a new window starts clean."""
+    from tdrive_control.controller import Command, ControlStatus
+    from tdrive_control.health import ERROR, OK, WARN, CommandHealth
+
+    def command(status, detail=''):
+        return Command(1.0, 40.0, 30.0, 1.0, 0.0, 0.0, 15.0, status, detail)
+    health = CommandHealth()
+    kwargs = dict(thrust_max=120.0, regimes_received=5, default_regime='unloaded', clock_mismatch=False)
+    assert health.level(None, **kwargs)[0] == WARN
+    assert not health.count(command(ControlStatus.OK), None, saturated=False, old_regime=False)
+    assert health.level(command(ControlStatus.OK), **kwargs) == (OK, 'ok: 40.000 N')
+    assert health.count(command(ControlStatus.LIMITED_JAM), None, saturated=False, old_regime=False)
+    assert not health.count(command(ControlStatus.LIMITED_JAM), None, saturated=False, old_regime=False)
+    level, message = health.level(command(ControlStatus.OK), **kwargs)
+    assert level == WARN and '2 command(s) at a model limit (last: limited: drive torque (jam) at the step)' in message
+    stale = command(ControlStatus.HELD_STALE, '0.2 s old')
+    assert health.count(stale, None, saturated=False, old_regime=False)  # entering an ERROR hold
+    assert health.level(stale, **kwargs)[0] == ERROR and health.last_held == 'held: stale reading (0.2 s old)'
+    assert health.count(command(ControlStatus.OK), None, saturated=False, old_regime=False)  # and leaving it
+    health.reset_window()
+    assert health.level(command(ControlStatus.OK), **kwargs)[0] == OK and health.held == 1

@@ -24,7 +24,7 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
 from tdrive_control.controller import Command, ControlInput, ControllerParams, ControlStatus, PreloadController
-from tdrive_control.health import ERROR, OK, WARN
+from tdrive_control.health import WARN, CommandHealth
 from tdrive_control.interfaces import (ESTIMATE_KEYS, ESTIMATE_STATUS, ESTIMATE_TOPIC, HARDWARE_ID, REGIME_STATUS,
                                        REGIME_TOPIC, SENSORS_TOPIC, THRUST_FRAME_ID, THRUST_TOPIC, command_status)
 from tdrive_control.model.regimes import Regime
@@ -67,15 +67,9 @@ class PreloadControllerNode(ControlNode):
         self.commands = 0
         self.last_command: Command | None = None
         self._last_thrust = 0.0
-        self.bad_samples = 0
-        self.held = 0
+        self.health = CommandHealth()
         self.errors = 0
         self.nonfinite = 0
-        self._last_problem = ''
-        self._last_held = ''
-        self._window = {'bad': 0, 'held': 0, 'limits': 0, 'saturated': 0, 'errors': 0, 'old_regime': 0}
-        self._last_limit = ''
-        self._severe = False
 
         self._thrust_msg = WrenchStamped()
         self._thrust_msg.header.frame_id = THRUST_FRAME_ID
@@ -159,13 +153,13 @@ class PreloadControllerNode(ControlNode):
         except Exception as error:  # noqa: BLE001 - the pure code raised: hold, never crash the loop
             command = controller.hold(t, ControlStatus.HELD_ERROR, f'{type(error).__name__}: {error}')
             self.errors += 1
-            self._window['errors'] += 1
+            self.health.window['errors'] += 1
             self.throttled_log.error('controller error',
                                      f'controller failed on the sample at {t:.6f} s: {error}; thrust held')
         thrust = command.thrust
         if not math.isfinite(thrust):  # never, by the controller's contract; never sent either
             self.nonfinite += 1
-            self._window['errors'] += 1
+            self.health.window['errors'] += 1
             thrust = self._last_thrust
         self._thrust_msg.header.stamp = stamp
         self._thrust_msg.wrench.force.x = float(thrust)
@@ -196,83 +190,31 @@ class PreloadControllerNode(ControlNode):
         self._estimate_pub.publish(self._estimate_msg)
 
     def _account(self, command: Command, problem: str | None) -> None:
-        """Counts for /diagnostics; publishes at once when this sample may change a status level
-        (the first of a kind in the reporting window, entering or leaving an ERROR hold)."""
-        window = self._window
-        notable = False
+        """Counts for /diagnostics; publishes at once when this sample may change a status level."""
         if problem is not None:
-            self.bad_samples += 1
-            window['bad'] += 1
-            notable |= window['bad'] == 1
-            self._last_problem = problem
             self.throttled_log.warning('bad sample', f'bad sensor sample: {problem}; thrust held')
-        status = command.status
-        described = _describe(command)
-        if status.held:
-            self.held += 1
-            window['held'] += 1
-            notable |= window['held'] == 1
-            self._last_held = f'{described} ({problem})' if problem else described
-            if not problem:
-                self.throttled_log.warning('held', f'thrust {described}')
-        elif status.model_limit:
-            window['limits'] += 1
-            notable |= window['limits'] == 1
-            self._last_limit = described
-        if command.thrust >= self.controller.params.thrust_max:
-            window['saturated'] += 1
-            notable |= window['saturated'] == 1
-        if self.regimes.age > self.stale_timeout:
-            window['old_regime'] += 1
-            notable |= window['old_regime'] == 1
-        severe = status.severe
-        if severe != self._severe:
-            self._severe = severe
-            notable = True
-        if notable or window['errors'] == 1:
+        elif command.status.held:
+            self.throttled_log.warning('held', f'thrust {command.text}')
+        if self.health.count(command, problem, saturated=command.thrust >= self.controller.params.thrust_max,
+                             old_regime=self.regimes.age > self.stale_timeout):
             self.diagnostics.publish_if_levels_changed()
 
     # --- diagnostics ------------------------------------------------------------------------------
 
+    @property
+    def bad_samples(self) -> int:
+        return self.health.bad_samples
+
     def _reset_window(self) -> None:
-        for key in self._window:
-            self._window[key] = 0
+        self.health.reset_window()
 
     def _command_level(self) -> tuple[int, str]:
-        """The thrust-command status level and message: ERROR while holding on a stale reading or a
-        controller error, WARN for holds, model limits, saturation or regime trouble in the window."""
-        window, command = self._window, self.last_command
-        if command is None:
-            return WARN, 'no sensor sample answered yet'
-        level, notes = OK, []
-        status = command.status
-        if status.severe:
-            level = ERROR
-            notes.append(_describe(command))
-            if status is ControlStatus.HELD_STALE and self._clock_mismatch(command.stamp):
-                notes.append('sample stamps and the node clock differ by years: is use_sim_time set?')
-        if window['errors']:
-            level = ERROR
-            notes.append(f'{window["errors"]} controller error(s) in the window')
-        if window['held']:
-            level = max(level, WARN)
-            notes.append(f'{window["held"]} command(s) held (last: {self._last_held})')
-        if window['limits']:
-            level = max(level, WARN)
-            notes.append(f'{window["limits"]} command(s) at a model limit (last: {self._last_limit})')
-        if window['saturated']:
-            level = max(level, WARN)
-            notes.append(f'{window["saturated"]} command(s) saturated at thrust_max '
-                         f'{self.controller.params.thrust_max:g} N')
-        if self.regimes.received == 0:
-            level = max(level, WARN)
-            notes.append(f'no regime received yet: controlling as {DEFAULT_REGIME.value}')
-        elif window['old_regime']:
-            level = max(level, WARN)
-            notes.append(f'{window["old_regime"]} sample(s) served with a regime older than stale_timeout '
-                         f'(detector silent or behind?)')
-        message = '; '.join(notes) if notes else f'{status.value}: {command.thrust:.3f} N'
-        return level, message
+        command = self.last_command
+        mismatch = command is not None and command.status is ControlStatus.HELD_STALE and \
+            self._clock_mismatch(command.stamp)
+        return self.health.level(command, thrust_max=self.controller.params.thrust_max,
+                                 regimes_received=self.regimes.received, default_regime=DEFAULT_REGIME.value,
+                                 clock_mismatch=mismatch)
 
     def _clock_mismatch(self, stamp: float) -> bool:
         now = self.get_clock().now().nanoseconds * 1e-9
@@ -280,12 +222,13 @@ class PreloadControllerNode(ControlNode):
 
     def _statuses(self) -> list[DiagnosticStatus]:
         problem = None
-        if self._window['bad']:
-            problem = (WARN, f'{self._window["bad"]} bad sample(s) (last: {self._last_problem})')
+        health = self.health
+        if health.window['bad']:
+            problem = (WARN, f'{health.window["bad"]} bad sample(s) (last: {health.last_problem})')
         regimes = self.regimes
         inputs = self._input_status([
             ('bad_samples', str(self.bad_samples)),
-            ('last_problem', self._last_problem),
+            ('last_problem', health.last_problem),
             ('regimes_received', str(regimes.received)),
             ('bad_regimes', str(self.bad_regimes)),
         ], problem)
@@ -298,7 +241,7 @@ class PreloadControllerNode(ControlNode):
 
         ros_time = self.get_clock().now().nanoseconds * 1e-9
         commands = diagnostic_status(level, command_status(self.get_name()), message, HARDWARE_ID, [
-            ('status', _describe(command) if command else ''),
+            ('status', command.text if command else ''),
             ('thrust_N', fmt(float(self._last_thrust))),
             ('preload_target_N', value('preload_target')),
             ('mu', value('mu')),
@@ -308,11 +251,11 @@ class PreloadControllerNode(ControlNode):
             ('last_stamp_s', f'{command.stamp:.9f}' if command else ''),
             ('node_time_s', f'{ros_time:.9f}'),
             ('commands', str(self.commands)),
-            ('held', str(self.held)),
-            ('last_held', self._last_held),
+            ('held', str(health.held)),
+            ('last_held', health.last_held),
             ('errors', str(self.errors + self.nonfinite)),
-            ('saturated_window', str(self._window['saturated'])),
-            ('model_limited_window', str(self._window['limits'])),
+            ('saturated_window', str(health.window['saturated'])),
+            ('model_limited_window', str(health.window['limits'])),
             ('regime', self._regime_used.value),
             ('regime_matched', str(regimes.matched)),
             ('regime_latest', str(regimes.latest)),
@@ -322,11 +265,6 @@ class PreloadControllerNode(ControlNode):
             ('integral_N', fmt(float(self.controller.integral))),
         ])
         return [inputs, commands]
-
-
-def _describe(command: Command) -> str:
-    """A command's status as one line: the status, and its detail if any."""
-    return f'{command.status.value} ({command.detail})' if command.detail else command.status.value
 
 
 def _value(status: DiagnosticStatus, key: str) -> float:
