@@ -9,6 +9,9 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -18,6 +21,9 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- the bag library: rosdep's key installs it from pip unpinned; the recorder needs the version
+       pinned in requirements.txt (README, "On a ROS 2 Jazzy install") -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- tdrive sweep: rosdep has a key for pandas only; dask, distributed and pyarrow come from pip (README) -->
   <exec_depend>python3-pandas</exec_depend>
 
