@@ -44,8 +44,8 @@ def normal(name: str) -> str:
 
 def pins(text: str) -> dict[str, str]:
     """name -> version of every `name==version` (extras dropped) in `text`."""
-    return {normal(m.group(1)): m.group(2) for m in re.finditer(r'([A-Za-z0-9][A-Za-z0-9._-]*)(?:\[[^\]]*\])?==([0-9][A-Za-z0-9.+!]*[A-Za-z0-9])',
-                                                                  text)}
+    pattern = r'([A-Za-z0-9][A-Za-z0-9._-]*)(?:\[[^\]]*\])?==([0-9][A-Za-z0-9.+!]*[A-Za-z0-9])'
+    return {normal(m.group(1)): m.group(2) for m in re.finditer(pattern, text)}
 
 
 def closure(names: set[str]) -> set[str]:
