@@ -468,3 +468,28 @@ def test_coupled_with_constant_mu_matches_over_the_domain(thrust, inputs):
     closed = radial_preload(thrust=thrust, mu=mu, **inputs)
     coupled = radial_preload_coupled(thrust=thrust, mu_of_preload=lambda preload: mu, **inputs)
     assert coupled == pytest.approx(closed, rel=1e-9, abs=1e-9 * thrust)
+
+
+def test_the_residual_is_at_rounding_level_over_the_extreme_domain():
+    """docs/model.md, "Numerics": over 200,000 random inputs (thrusts from 1e-300 to 1e6 N, loads
+    scaled with the thrust so that about 29 % are feasible) the largest relative residual of the
+    array path is 3.6e-15; held here below 1e-14 (the property tests' target is 1e-9)."""
+    rng = np.random.default_rng(1)
+    n = 200_000
+    thrust = 10.0 ** rng.uniform(-300, 6, n)
+    alpha, mu = rng.uniform(0, 89.9 * DEG, n), 10.0 ** rng.uniform(-3, 1, n)
+    scale = thrust / 1e3
+    f_t, f_z2 = rng.uniform(-3e3, 3e3, n) * scale, rng.uniform(-3e3, 3e3, n) * scale
+    f_gz = rng.uniform(-2e3, 2e3, n) * scale
+    beta, gamma = rng.uniform(0, 90 * DEG, n), rng.uniform(0, 90 * DEG, n)
+    result = radial_preload(thrust=thrust, alpha=alpha, mu=mu, f_t=f_t, f_z2=f_z2, f_gz=f_gz, beta=beta,
+                            gamma=gamma)
+    feasible = ~np.ma.getmaskarray(result)
+    assert 0.2 < feasible.mean() < 0.4
+    k = mu * np.cos(beta)
+    c = f_gz - k * (f_t * np.cos(gamma) + f_z2)
+    p = np.cos(alpha) * thrust
+    unit = np.maximum(p, sys.float_info.min)
+    preload = result.data
+    residual = np.abs((preload / unit) ** 2 + ((k * preload + c) / unit) ** 2 - (p / unit) ** 2)
+    assert residual[feasible].max() <= 1e-14

@@ -147,3 +147,14 @@ def test_a_steeper_static_law_changes_the_form_not_the_reference_point():
     assert fr.mu_static(RUBBER.reference_pressure, steep) == pytest.approx(RUBBER.mu0)
     high = 4.0 * RUBBER.reference_pressure
     assert fr.mu_static(high, steep) < 0.9 * fr.mu_static(high, RUBBER)
+
+
+def test_the_operating_point_is_far_above_the_reference_pressure():
+    """docs/model.md, "The constants": Table 1's stage 2 preload (38.6 N) presses at 139 kPa, 25 p_ref,
+    where the static term has fallen from mu0 = 0.41 to 0.14 and hysteresis carries eq. 44 to 0.99."""
+    pressure = float(CONTACT.mean_pressure_at_force(38.6421))
+    assert pressure == pytest.approx(138.6e3, rel=1e-3)
+    assert pressure / RUBBER.reference_pressure == pytest.approx(25.2, rel=1e-2)
+    assert float(fr.mu_static(pressure, RUBBER)) == pytest.approx(0.140, abs=1e-3)
+    assert float(fr.friction_coefficient(Regime.STATIC, pressure=pressure, rubber=RUBBER)) == pytest.approx(
+        0.991, abs=1e-3)

@@ -1,5 +1,5 @@
 """The paper's model, pure Python (numpy/scipy, no rclpy): Hertz contact, the friction law of each
-regime, and the radial-preload equilibrium with its inverse (MODEL.md sections 3-5)."""
+regime, and the radial-preload equilibrium with its inverse (docs/model.md)."""
 from tdrive_control.model.equilibrium import (
     InfeasibleEquilibrium,
     minimum_thrust,

@@ -1,25 +1,12 @@
 """Hertz contact of the rubber wheel on the tube wall (paper eq. 1, 4-9, 12), and its fit to Table 1.
 
-Two laws, both elastic and frictionless in the normal direction:
+`HertzContact` gives force, size and pressure as functions of the embedment depth d for two laws:
+``point`` (the paper's sphere on a plane, F = 4/3 E* R^(1/2) d^(3/2)) and ``line`` (a cylinder of
+width L, linearised: F = pi/4 E* L d). `fit_table1` fits E* (or the exponent too) to Table 1's wall
+stages 2, 3, 4 and 6 by least squares in log space and reports stage 5, which bears on the step's
+edge, as the outlier. E* is an effective stiffness of the wheel, about 0.87 MPa for the point law.
 
-- ``point`` (the paper's choice, eq. 6-9): a sphere of radius R on a plane,
-  ``F = 4/3 E* R^(1/2) d^(3/2)``, contact radius ``a = sqrt(R d)``, peak pressure
-  ``p0 = (2/pi) E* sqrt(d/R)``, mean pressure ``F / (pi a^2) = 2/3 p0``.
-- ``line``: a cylinder of width L on a plane, in the usual linearised form
-  ``F = pi/4 E* L d`` (half-width ``b = sqrt(R d)``, ``p0 = 2F / (pi b L) = E*/2 sqrt(d/R)``,
-  mean pressure ``F / (2 b L) = pi/4 p0``). The exact line law has a logarithmic correction that
-  the 28 mm wide wheel's crowning makes moot; what matters is that the law is fitted (below).
-
-``d`` is the embedment (indentation) depth. ``E* = E / (1 - nu^2)`` (eq. 12) is the effective contact
-modulus; fitted to the prototype's embedment it is about 0.87 MPa, far below a nitrile block's
-modulus because the measured embedment includes the compliance of the wheel's rubber layer on its hub.
-So E* here is an effective stiffness parameter of the wheel, not a handbook value.
-
-Table 1 fit: stages 2, 3, 4 and 6 (preload against embedment) fix E* in a log-space least-squares fit,
-for the point law, the line law and a free exponent. Stage 5 (transitional rolling over the step) is
-not on the curve: there the wheel bears on the step's edge and the displacement sensor measures the
-arm's travel over it, so its embedment is larger than the wall contact alone explains. It is reported as
-the outlier it is (about +21 % for the point law), never fitted.
+The laws, the fit and its figures: docs/model.md, "Hertz contact".
 """
 from __future__ import annotations
 
@@ -128,7 +115,26 @@ def fit_table1(law: str = 'point', radius: float = 0.025, width: float = 0.028) 
     """Fit the contact law to Table 1 (stages 2, 3, 4, 6) by least squares in log space.
 
     Log space weighs every stage by its relative error, which is how the table's values compare.
-    ``law='free'`` fits the exponent as well (a check on the point law's 3/2).
+
+    Parameters
+    ----------
+    law : str
+        'point', 'line', or 'free' (the exponent fitted as well: a check on the point law's 3/2).
+    radius : float
+        Wheel radius R (m).
+    width : float
+        Wheel width L (m), used by the line law.
+
+    Returns
+    -------
+    ContactFit
+        The fitted law, its E*, the residual of each fitted stage and of stage 5.
+
+    Raises
+    ------
+    ValueError
+        `law` is none of the three.
+
     """
     depth = np.array([TABLE1[s].embedment_mm * 1e-3 for s in TABLE1_FIT_STAGES])
     force = np.array([TABLE1[s].preload_N for s in TABLE1_FIT_STAGES])

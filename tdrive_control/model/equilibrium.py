@@ -1,105 +1,15 @@
-"""Radial-preload equilibrium of the drive wheel and its inverse (paper eq. 48-55, MODEL.md section 5).
+"""Radial-preload equilibrium of the drive wheel and its inverse (paper eq. 48-55).
 
-The equations
--------------
-Steady state (same surface), eq. 48-50::
+Eq. 50 (one surface) and eq. 54 (over a step) are one quadratic in the preload F_y, solved in closed
+form on its physical ('+') root; eq. 55 (friction that depends on the preload) is solved with a
+bracketed method. Derivation, root choice, numerics and tolerances: docs/model.md, "The preload
+equilibrium".
 
-    F_y = sqrt((cos(alpha) F_p)^2 - (mu (F_y - F_t - F_z2) + F_gz)^2)                       (50)
-
-Transitional state (over a step), eq. 51-54; eq. 52 restates eq. 49 and is superseded by eq. 53,
-so the reading taken is eq. 54::
-
-    F_y = sqrt((cos(alpha) F_p)^2 - ((F_y - F_t cos(gamma) - F_z2) mu cos(beta) + F_gz)^2)    (54)
-
-F_p is the preload motor's thrust, alpha the angle between the thrust and the arm's horizontal
-component, F_y the radial preload at the wheel, F_t and F_z2 the force components of the wheel's
-equilibrium, F_gz gravity (zero in orbit), beta the inclination at the contact point on the step and
-gamma the clamping angle of the elastic force. With beta = gamma = 0, eq. 54 is eq. 50 exactly
-(cos 0 = 1 exactly in floating point), so one function serves both.
-
-With P = cos(alpha) F_p, k = mu cos(beta), c = F_gz - k (F_t cos(gamma) + F_z2) and the tangential
-force T(F_y) = k F_y + c, both read F_y = sqrt(P^2 - T^2) with F_y >= 0, that is the quadratic::
-
-    (1 + k^2) F_y^2 + 2 k c F_y + c^2 - P^2 = 0,
-    F_y = (-k c +- sqrt((1 + k^2) P^2 - c^2)) / (1 + k^2).
-
-Written as F_y = g(F_y), plain fixed-point iteration has |g'| = k |T| / F_y at the root, k^2 without
-load (T = k F_y): it diverges for mu above 1, where the closed form still finds the root (tested; a
-load that shrinks |T| can keep |g'| below 1 a little above mu = 1, so "about mu^2" is only a guide).
-
-Which root
-----------
-The physical root is the '+' root. It continues the load-free answer P / sqrt(1 + k^2) at c = 0
-(where the '-' root is negative), and it is the only root on which the preload rises with the thrust:
-differentiating the quadratic gives dF_y/dP = P / (+-sqrt(discriminant)), positive on the '+' root
-and negative on the '-' root. The two roots meet at the vertex F_0 = -k c / (1 + k^2).
-
-Feasibility, and how it is reported
------------------------------------
-An equilibrium exists exactly when the thrust reaches `minimum_thrust`:
-
-- k c <= 0 (the vertex is at F_0 >= 0): the discriminant must be >= 0, i.e. P >= |c| / sqrt(1 + k^2);
-  at that thrust the two roots touch (tangency) at F_y = F_0. Less thrust cannot hold the wheel.
-- k c > 0 (the vertex is at a negative preload): the '+' root must be >= 0, i.e. P >= c; at that
-  thrust the preload is zero (lift-off). Less thrust would need a negative preload.
-
-Both limits are compared with a relative margin of 1e-12: a thrust that falls short by less than that
-(rounding of the inputs) is answered with the limit's root, whose residual is below 2e-12.
-
-- Scalar calls (every argument a real number) return a float, or raise `InfeasibleEquilibrium` with a
-  one-line message that names the cause and the thrust needed.
-- Array calls (any argument an array or a list; all broadcast together) never raise for infeasible
-  elements and never return NaN: they return a `numpy.ma.MaskedArray` whose mask is True where no
-  equilibrium exists, with 0.0 as the data under the mask. Test it with
-  `numpy.ma.getmaskarray(result)`; `result.filled(x)` gives a plain array.
-
-Invalid input raises a plain `ValueError` (scalar and array calls alike) whose one-line message names
-the parameter and its allowed range. alpha outside [0, 90 deg) is invalid input, not an infeasible
-equilibrium: it is a property of the arm's geometry alone, and at 90 deg the thrust has no component
-along the arm (cos alpha = 0), so the inverse is singular there. The ranges: forces (thrust, preload,
-F_t, F_z2, F_gz) of magnitude at most 1e15 N (thrust and preload >= 0), mu in [0, 1e6], alpha in
-[0, pi/2), beta and gamma in [0, pi/2] (radians). The bounds are far beyond any device; they keep every
-intermediate finite.
-
-Numerics
---------
-The '+' root is evaluated in the form that adds terms of equal sign, scaled by P so that neither tiny
-nor huge thrusts underflow or overflow:
-
-- k c <= 0: with u = |c| / (sqrt(1 + k^2) P), F_y = (P sqrt(1 - u^2) - k c / sqrt(1 + k^2)) / sqrt(1 + k^2);
-  both terms are >= 0.
-- k c > 0: the textbook form would subtract k c from the square root and cancel; the product of the
-  roots gives instead, with r = c / P, F_y = P (1 - r^2) / (k r + sqrt(1 - r^2 + k^2)).
-
-This keeps the relative residual |F_y^2 + T^2 - P^2| / P^2 at rounding level (at most 2e-15 over 2e6
-random inputs spanning the extreme domain, thrust down to 1e-300 N; target 1e-9). The scalar path
-uses the math module on Python floats; the array path runs the same operations in the same order
-with numpy, in place, so the two agree to the last bit where the library functions (cos) agree.
-
-The inverse
------------
-`required_thrust` is explicit: F_p = hypot(F_y, k F_y + c) / cos(alpha) (singular as alpha -> 90 deg).
-A wanted preload below the vertex F_0 lies on the unphysical '-' branch: the thrust formula returns a
-thrust, but at that thrust the physical equilibrium is a different, larger preload. Such preloads are
-infeasible (raised for scalars, masked for arrays; a preload short of the vertex by less than the
-relative margin 1e-12, as rounding leaves the tangency root, is answered), so that
-``radial_preload(thrust=required_thrust(preload=F, ...), ...) == F`` wherever `required_thrust` answers.
-The round trip is exact to rounding; its relative error is the rounding of the thrust (1e-16) times
-the condition number P^2 / (F_y sqrt(discriminant)), which grows without bound at the vertex: near
-it no floating-point algorithm can recover F_y from a rounded thrust to 1e-9.
-
-Eq. 55: friction that depends on the preload
---------------------------------------------
-Once mu depends on F_y through the contact pressure (eq. 3, 55), the equilibrium is one scalar
-nonlinear equation. `radial_preload_coupled` writes it as rho(F_y) = P with
-rho(F_y) = hypot(F_y, T(F_y)), the thrust component that holds preload F_y. Every root lies in
-[0, P] (F_y <= rho(F_y)). The physical root generalizes the '+' root: rho rises through P there. The
-solver minimizes rho over [0, P] (bounded Brent); if the minimum exceeds P (by more than the margin
-HOLD_RTOL, inside which the minimizer is the answer), no equilibrium exists.
-Otherwise rho - P changes sign on [argmin, P] and `scipy.optimize.brentq` finds the root to
-|F_y - F_y*| <= xtol + rtol |F_y*|. This assumes rho has one minimum on [0, P]: true for constant mu
-(rho^2 is a convex quadratic); for the falling power law of eq. 3 the tests check that the root found
-is the largest one, and that the preload rises with the thrust.
+Contract: scalar calls (every argument a real number) return a float or raise
+`InfeasibleEquilibrium` with a one-line cause; array calls broadcast their arguments and return a
+`numpy.ma.MaskedArray`, masked (data 0.0) where no equilibrium exists, never NaN. Invalid input
+raises `ValueError` naming the parameter and its range: forces within 1e15 N (thrust and preload
+>= 0), mu in [0, 1e6], alpha in [0, pi/2), beta and gamma in [0, pi/2] (radians).
 """
 from __future__ import annotations
 
@@ -131,7 +41,7 @@ _sqrt = math.sqrt
 
 
 class InfeasibleEquilibrium(ValueError):
-    """No equilibrium exists for these inputs (scalar calls). The message is one line with the cause."""
+    """No equilibrium exists for these inputs (scalar calls); the message is one line with the cause."""
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -232,13 +142,38 @@ def _no_hold_message(thrust: float, k: float, c: float, needed: float) -> str:
 
 
 def radial_preload(*, thrust, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0):
-    """The radial preload F_y (N) in equilibrium with the thrust F_p (N): eq. 50, or eq. 54 where beta
-    or gamma is nonzero (angles in radians). The physical ('+') root of the quadratic.
+    """The radial preload F_y in equilibrium with the thrust F_p: eq. 50, or eq. 54 where beta or gamma
+    is nonzero; the physical ('+') root of the quadratic (docs/model.md, "Which root").
 
-    Scalar call (every argument a real number): a float, or `InfeasibleEquilibrium` when the thrust is
-    below `minimum_thrust`. Array call: a `numpy.ma.MaskedArray` of the broadcast shape, masked (data
-    0.0) where no equilibrium exists; it never raises for those elements and never holds NaN.
-    Invalid input raises ValueError naming the parameter and its range (module docstring).
+    Parameters
+    ----------
+    thrust : float or array_like
+        Thrust F_p of the preload motor (N), in [0, 1e15].
+    alpha : float or array_like
+        Angle between the thrust and the arm's horizontal component (rad), in [0, pi/2).
+    mu : float or array_like
+        Friction coefficient at the contact, in [0, 1e6].
+    f_t, f_z2 : float or array_like
+        Force components of the wheel's equilibrium (N).
+    f_gz : float or array_like
+        Gravity along the tube (N); zero in orbit.
+    beta : float or array_like
+        Inclination at the contact point on the step (rad), in [0, pi/2]; 0 on one surface.
+    gamma : float or array_like
+        Clamping angle of the elastic force (rad), in [0, pi/2]; 0 on one surface.
+
+    Returns
+    -------
+    float or numpy.ma.MaskedArray
+        F_y (N). For arrays, of the broadcast shape and masked (data 0.0) where no equilibrium exists.
+
+    Raises
+    ------
+    InfeasibleEquilibrium
+        Scalar call with a thrust below `minimum_thrust`.
+    ValueError
+        An argument outside its range (scalar and array calls).
+
     """
     # The fast path takes Python floats only; it is timed against brentq, with a target of 10x
     # faster, so the checks and the coefficients are inline here (the same operations, in the same
@@ -353,9 +288,31 @@ def _masked(values, infeasible) -> np.ma.MaskedArray:
 
 
 def minimum_thrust(*, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0):
-    """The smallest thrust F_p (N) for which eq. 50/54 has an equilibrium: c / cos(alpha) where k c > 0
-    (below it the preload would be negative), |c| / (sqrt(1 + k^2) cos(alpha)) otherwise (below it the
-    discriminant is negative). A float for scalar arguments, a plain array for arrays (always finite).
+    """The smallest thrust F_p for which eq. 50/54 has an equilibrium (docs/model.md, "Feasibility").
+
+    c / cos(alpha) where k c > 0 (less would need a negative preload), |c| / (sqrt(1 + k^2) cos(alpha))
+    otherwise (less makes the discriminant negative).
+
+    Parameters
+    ----------
+    alpha : float or array_like
+        Angle between the thrust and the arm's horizontal component (rad), in [0, pi/2).
+    mu : float or array_like
+        Friction coefficient at the contact, in [0, 1e6].
+    f_t, f_z2 : float or array_like
+        Force components of the wheel's equilibrium (N).
+    f_gz : float or array_like
+        Gravity along the tube (N); zero in orbit.
+    beta : float or array_like
+        Inclination at the contact point on the step (rad), in [0, pi/2]; 0 on one surface.
+    gamma : float or array_like
+        Clamping angle of the elastic force (rad), in [0, pi/2]; 0 on one surface.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        The thrust (N): a float for scalar arguments, a plain (always finite) array for arrays.
+
     """
     scalar = _is_scalar_call(alpha, mu, f_t, f_z2, f_gz, beta, gamma)
     cos_alpha, k, c, s = _coefficients(scalar, alpha, mu, f_t, f_z2, f_gz, beta, gamma)
@@ -367,14 +324,41 @@ def minimum_thrust(*, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.
 
 
 def required_thrust(*, preload, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0):
-    """The thrust F_p (N) that holds the radial preload F_y (N) in equilibrium (eq. 50/54 solved for
-    F_p): hypot(F_y, k F_y + c) / cos(alpha).
+    """The thrust F_p that holds the radial preload F_y in equilibrium: eq. 50/54 solved for F_p,
+    hypot(F_y, k F_y + c) / cos(alpha) (docs/model.md, "The inverse").
 
-    A preload below the vertex -k c / (1 + k^2) (by more than the relative margin HOLD_RTOL) is
-    infeasible: it lies on the unphysical root, and at the thrust the formula gives the physical
-    equilibrium is a larger preload. Scalar call: a float, or `InfeasibleEquilibrium`. Array call: a
-    `numpy.ma.MaskedArray`, masked (data 0.0) there. Invalid input raises ValueError naming the
-    parameter and its range.
+    A preload below the vertex -k c / (1 + k^2), by more than `HOLD_RTOL`, lies on the unphysical
+    root and is infeasible: at the thrust the formula gives, the equilibrium is a larger preload.
+
+    Parameters
+    ----------
+    preload : float or array_like
+        The wanted radial preload F_y (N), in [0, 1e15].
+    alpha : float or array_like
+        Angle between the thrust and the arm's horizontal component (rad), in [0, pi/2).
+    mu : float or array_like
+        Friction coefficient at the contact, in [0, 1e6].
+    f_t, f_z2 : float or array_like
+        Force components of the wheel's equilibrium (N).
+    f_gz : float or array_like
+        Gravity along the tube (N); zero in orbit.
+    beta : float or array_like
+        Inclination at the contact point on the step (rad), in [0, pi/2]; 0 on one surface.
+    gamma : float or array_like
+        Clamping angle of the elastic force (rad), in [0, pi/2]; 0 on one surface.
+
+    Returns
+    -------
+    float or numpy.ma.MaskedArray
+        F_p (N). For arrays, of the broadcast shape and masked (data 0.0) below the vertex.
+
+    Raises
+    ------
+    InfeasibleEquilibrium
+        Scalar call with a preload below the vertex.
+    ValueError
+        An argument outside its range.
+
     """
     if _is_scalar_call(preload, alpha, mu, f_t, f_z2, f_gz, beta, gamma):
         preload = float(preload)
@@ -405,14 +389,45 @@ def required_thrust(*, preload, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0
 def radial_preload_coupled(*, thrust, alpha, mu_of_preload: Callable[[float], float], f_t=0.0,
                            f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.0, xtol: float = 1e-12,
                            rtol: float = 1e-12) -> float:
-    """The radial preload F_y (N) of eq. 50/54 when mu = mu_of_preload(F_y) (eq. 55): one scalar
-    nonlinear equation, solved with a bracketed, safeguarded method (bounded Brent minimization of
-    rho(F) = hypot(F, T(F)) on [0, P], then `scipy.optimize.brentq` on [argmin, P]; module docstring).
+    """The radial preload F_y of eq. 50/54 when mu = mu_of_preload(F_y) (eq. 55), scalars only.
 
-    Returns F_y with |F_y - F_y*| <= xtol + rtol |F_y*| (N) for the physical root F_y*. Scalar thrust
-    and angles only. mu_of_preload is called with floats in (0, P], P = cos(alpha) thrust, and must
-    return a finite coefficient >= 0 (it may grow without bound as F_y -> 0, as eq. 3 does). Raises
-    InfeasibleEquilibrium when no root lies in [0, P], and ValueError on invalid input.
+    One nonlinear equation, rho(F_y) = hypot(F_y, T(F_y)) = P: bounded Brent minimisation of rho on
+    [0, P], then `scipy.optimize.brentq` on [argmin, P] (docs/model.md, "Eq. 55").
+
+    Parameters
+    ----------
+    thrust : float
+        Thrust F_p of the preload motor (N), in [0, 1e15].
+    alpha : float
+        Angle between the thrust and the arm's horizontal component (rad), in [0, pi/2).
+    mu_of_preload : callable
+        F_y -> mu. Called with floats in (0, P], P = cos(alpha) thrust; must return a finite
+        coefficient >= 0 (it may grow without bound as F_y -> 0, as eq. 3 does).
+    f_t, f_z2 : float
+        Force components of the wheel's equilibrium (N).
+    f_gz : float
+        Gravity along the tube (N); zero in orbit.
+    beta, gamma : float
+        Inclination at the step's contact point and clamping angle of the elastic force (rad), in
+        [0, pi/2].
+    xtol : float
+        Absolute tolerance on F_y (N), > 0.
+    rtol : float
+        Relative tolerance on F_y, in [4 eps, 1).
+
+    Returns
+    -------
+    float
+        F_y (N), with |F_y - F_y*| <= xtol + rtol |F_y*| for the physical root F_y*.
+
+    Raises
+    ------
+    InfeasibleEquilibrium
+        No root lies in [0, P].
+    ValueError
+        An argument outside its range, or mu_of_preload returning a value that is not a finite
+        coefficient >= 0.
+
     """
     values = dict(alpha=alpha, f_t=f_t, f_z2=f_z2, f_gz=f_gz, beta=beta, gamma=gamma, thrust=thrust)
     for name, value in values.items():

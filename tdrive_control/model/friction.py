@@ -1,35 +1,14 @@
 """The friction laws of each regime (paper eq. 3, 10-15, 31-34, 40, 42-47), read dimensionally.
 
-Readings taken (MODEL.md section 4); every coefficient below is dimensionless and every pressure is
-compared with an explicit pressure scale:
+Each term is a function of numpy arrays (`mu_static` ... `mu_elastic_rolling`), combined per regime by
+`friction_coefficient` (eq. 44-47); `FrictionLaw` is the same law on Python floats, the one the plant
+and the detector evaluate every sample (a test holds the two equal). The traction-creep law of steady
+rolling (eq. 31-33) is `traction_from_creep` with its inverse `creep_from_traction`.
 
-- Static, eq. 3: ``mu_s = mu0 (p / p_ref)^(-1/3)``; p is the mean contact pressure, p_ref the
-  pressure at which the rubber's reference coefficient mu0 holds.
-- Adhesion, eq. 42 (printed ``K_a E'' / p^r``): ``mu_a = K_a (E''/E*) (p_ref / p)^r``, r = 0.2.
-- Hysteresis, eq. 43 (printed ``K_h E'' p / E*^2``, already dimensionless once p is a pressure):
-  ``mu_h = K_h (E''/E*) (p / E*)``.
-  E'' is the rubber's loss modulus at the drive's working frequency, a material constant: evaluated
-  at the wheel's own speed it would vanish at rest and with it the adhesion of a wheel standing still.
-- Sliding, eq. 10-15 (eq. 15 as printed is not dimensionless): the elastomer-friction estimate
-  ``mu_v = (grad_z / kappa) G''(w) / |G(w)|`` at the micro-contacts' frequency ``w = v_slip / r``,
-  with a standard-linear-solid (Zener) shear modulus
-  ``G(w) = G_inf + (G_0 - G_inf) i w tau / (1 + i w tau)``.
-- Rolling resistance, eq. 35-40: ``mu_roll = 3/4 v tau / R``.
-- Elastic rolling, eq. 34: with the paper's sliding speed at critical traction,
-  ``v_sliding = mu a / (2R) v`` (text after eq. 27), and ``c -> 0``, eq. 34 reduces to
-  ``mu_e = 6 (1 - nu) / (4 - 3 nu) mu`` with mu the local (static) coefficient: 1.2 mu_s at nu = 0.5.
-- Combined, eq. 44-47 (eq. 46's inner "= ..." read as the sum of its terms):
-  static ``mu_a + mu_h + mu_s``; sliding ``mu_a + mu_h + mu_v``; steady rolling
-  ``mu_a + mu_h + mu_e``; transitional rolling ``mu_a + mu_h + mu_roll``.
-
-The traction-creep law of steady rolling (eq. 31-33) is below as `traction_from_creep` and its
-inverse `creep_from_traction`.
-
-Default constants are plausible for nitrile rubber, with E* fitted to Table 1 (`contact.fit_table1`)
-and p_ref set to the mean pressure of the Table 1 operating point, so the coefficients are near their
-reference values there; they make the combined coefficients grow with the preload (hysteresis wins
-over the falling static and adhesion terms) and order them as the paper's experiment does at equal
-preload: steady rolling above transitional rolling above sliding.
+Contract: every coefficient is dimensionless, every pressure (Pa) is the mean Hertz contact pressure
+and is compared with `RubberModel.reference_pressure`; the power laws are held below
+`PRESSURE_FLOOR` p_ref, so they stay finite at zero pressure. The readings of the paper's equations
+and the constants' origin: docs/model.md, "Friction laws".
 """
 from __future__ import annotations
 
@@ -49,7 +28,11 @@ PRESSURE_FLOOR = 1e-3
 
 @dataclass(frozen=True)
 class RubberModel:
-    """Constants of the wheel's rubber and surface (MODEL.md section 7: plausible, documented)."""
+    """Constants of the wheel's rubber and surface; the defaults and their origin: docs/model.md, "The constants".
+
+    Every constant must be finite and >= 0, `poisson` in [0, 0.5], `modulus_ratio` >= 1 and `e_star`,
+    `reference_pressure`, `kappa`, `micro_contact_size` > 0; otherwise ValueError names it.
+    """
 
     e_star: float = TABLE1_E_STAR
     """Effective contact modulus E* (Pa), eq. 12; fitted to Table 1."""
@@ -108,37 +91,125 @@ class RubberModel:
 
 
 def mu_static(pressure, rubber: RubberModel):
-    """Eq. 3: mu0 (p / p_ref)^(-n), n = 1/3 in the paper; capped as the pressure goes to zero."""
+    """Eq. 3, the static coefficient mu0 (p / p_ref)^(-n); n = 1/3 in the paper, held below the pressure floor.
+
+    Parameters
+    ----------
+    pressure : float or array_like
+        Mean contact pressure p (Pa).
+    rubber : RubberModel
+        The rubber and surface constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        The coefficient (dimensionless), of the input's shape.
+
+    """
     ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, PRESSURE_FLOOR)
     return rubber.mu0 * ratio ** (-rubber.static_exponent)
 
 
 def mu_adhesion(pressure, rubber: RubberModel):
-    """Eq. 42: K_a (E''/E*) (p_ref / p)^r (capped as the pressure goes to zero, like mu_static)."""
+    """Eq. 42 as read, the adhesion coefficient K_a (E''/E*) (p_ref / p)^r; held below the pressure floor.
+
+    Parameters
+    ----------
+    pressure : float or array_like
+        Mean contact pressure p (Pa).
+    rubber : RubberModel
+        The rubber and surface constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        The coefficient (dimensionless), of the input's shape.
+
+    """
     ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, PRESSURE_FLOOR)
     return rubber.k_adhesion * rubber.loss_modulus / rubber.e_star * ratio ** (-rubber.adhesion_exponent)
 
 
 def mu_hysteresis(pressure, rubber: RubberModel):
-    """Eq. 43: K_h (E''/E*) (p / E*)."""
+    """Eq. 43 as read, the hysteresis coefficient K_h (E''/E*) (p / E*); zero at negative pressures.
+
+    Parameters
+    ----------
+    pressure : float or array_like
+        Mean contact pressure p (Pa).
+    rubber : RubberModel
+        The rubber and surface constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        The coefficient (dimensionless), of the input's shape.
+
+    """
     p = np.maximum(np.asarray(pressure, dtype=float), 0.0)
     return rubber.k_hysteresis * rubber.loss_modulus / rubber.e_star * p / rubber.e_star
 
 
 def mu_sliding_viscous(slip_speed, rubber: RubberModel):
-    """Eq. 10-15 reading: (grad_z / kappa) G''(w) / |G(w)| at w = |v_slip| / r."""
+    """Eq. 10-15 as read, the sliding coefficient (grad_z / kappa) G''(w) / |G(w)| at w = |v_slip| / r.
+
+    Parameters
+    ----------
+    slip_speed : float or array_like
+        Sliding speed in the contact (m/s); its sign does not matter.
+    rubber : RubberModel
+        The rubber and surface constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        The coefficient (dimensionless), of the input's shape.
+
+    """
     omega = np.abs(np.asarray(slip_speed, dtype=float)) / rubber.micro_contact_size
     storage, loss = rubber.complex_shear_modulus(omega)
     return rubber.surface_slope / rubber.kappa * loss / np.hypot(storage, loss)
 
 
 def mu_rolling_resistance(speed, rubber: RubberModel, radius: float):
-    """Eq. 40: 3/4 v tau / R."""
+    """Eq. 40, the rolling-resistance coefficient 3/4 |v| tau / R.
+
+    Parameters
+    ----------
+    speed : float or array_like
+        Rolling speed v (m/s).
+    rubber : RubberModel
+        The rubber and surface constants.
+    radius : float
+        Wheel radius R (m).
+
+    Returns
+    -------
+    numpy.ndarray
+        The coefficient (dimensionless), of the input's shape.
+
+    """
     return 0.75 * np.abs(np.asarray(speed, dtype=float)) * rubber.relaxation_time / radius
 
 
 def mu_elastic_rolling(pressure, rubber: RubberModel):
-    """Eq. 34 at critical traction (see module docstring): 6 (1 - nu) / (4 - 3 nu) mu_s."""
+    """Eq. 34 at critical traction, the elastic-rolling coefficient 6 (1 - nu) / (4 - 3 nu) mu_s.
+
+    The reduction of eq. 34: docs/model.md, "Each term".
+
+    Parameters
+    ----------
+    pressure : float or array_like
+        Mean contact pressure p (Pa).
+    rubber : RubberModel
+        The rubber and surface constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        The coefficient (dimensionless), of the input's shape.
+
+    """
     nu = rubber.poisson
     return 6.0 * (1.0 - nu) / (4.0 - 3.0 * nu) * mu_static(pressure, rubber)
 
@@ -147,8 +218,26 @@ def friction_coefficient(regime: Regime | str, *, pressure, speed=0.0, slip_spee
                          rubber: RubberModel, radius: float = 0.025):
     """The combined coefficient of a regime, eq. 44-47 (zero when unloaded).
 
-    pressure: mean contact pressure (Pa); speed: rolling speed (m/s); slip_speed: sliding speed
-    in the contact (m/s, sliding regime only); radius: wheel radius (m).
+    Parameters
+    ----------
+    regime : Regime or str
+        The regime, or its name.
+    pressure : float or array_like
+        Mean contact pressure p (Pa).
+    speed : float or array_like
+        Rolling speed (m/s); used by transitional rolling.
+    slip_speed : float or array_like
+        Sliding speed in the contact (m/s); used by sliding.
+    rubber : RubberModel
+        The rubber and surface constants.
+    radius : float
+        Wheel radius (m).
+
+    Returns
+    -------
+    numpy.ndarray
+        The coefficient (dimensionless), broadcast over the inputs.
+
     """
     regime = Regime(regime)
     if regime is Regime.UNLOADED:
@@ -165,7 +254,29 @@ def friction_coefficient(regime: Regime | str, *, pressure, speed=0.0, slip_spee
 
 def friction_coefficient_at_preload(regime: Regime | str, *, preload, contact: HertzContact,
                                     rubber: RubberModel, speed=0.0, slip_speed=0.0):
-    """`friction_coefficient` with the pressure of the Hertz contact under a radial preload (N)."""
+    """`friction_coefficient` at the mean pressure of the Hertz contact under a radial preload.
+
+    Parameters
+    ----------
+    regime : Regime or str
+        The regime, or its name.
+    preload : float or array_like
+        Radial preload, the contact's normal force (N).
+    contact : HertzContact
+        The contact law; its radius is the wheel's.
+    rubber : RubberModel
+        The rubber and surface constants.
+    speed : float or array_like
+        Rolling speed (m/s).
+    slip_speed : float or array_like
+        Sliding speed in the contact (m/s).
+
+    Returns
+    -------
+    numpy.ndarray
+        The coefficient (dimensionless).
+
+    """
     return friction_coefficient(regime, pressure=contact.mean_pressure_at_force(preload), speed=speed,
                                 slip_speed=slip_speed, rubber=rubber, radius=contact.radius)
 
@@ -203,8 +314,23 @@ class FrictionLaw:
         self.g_delta = self.g_inf * (rubber.modulus_ratio - 1.0)
 
     def coefficients(self, pressure: float, speed: float, slip_speed: float) -> tuple[float, float, float, float]:
-        """(static, sliding, steady rolling, transitional rolling) at a mean contact pressure (Pa),
-        a rolling speed and a slip speed (m/s)."""
+        """The four combined coefficients of eq. 44-47 at one operating point.
+
+        Parameters
+        ----------
+        pressure : float
+            Mean contact pressure (Pa).
+        speed : float
+            Rolling speed (m/s).
+        slip_speed : float
+            Sliding speed in the contact (m/s).
+
+        Returns
+        -------
+        tuple of float
+            (static, sliding, steady rolling, transitional rolling).
+
+        """
         p = pressure if pressure > self.p_floor else self.p_floor
         viscoelastic = self.adhesion * p ** (-self.adhesion_exponent) + self.hysteresis * max(pressure, 0.0)
         mu_s = self.static * p ** (-self.static_exponent)
@@ -218,10 +344,25 @@ class FrictionLaw:
 
 
 def creep_saturation(mu, normal_force, half_width, rubber: RubberModel):
-    """|s| at which the adhesion zone vanishes and the contact slides whole (eq. 32 at F_x = mu F_N).
+    """The creep |s| at which the adhesion zone vanishes and the contact slides whole (eq. 32 at F_x = mu F_N).
 
-    s_sat = 3 (4 - 3 nu) mu F_N / (32 G a^2); returned as +inf where there is no contact force, so
-    that the traction is zero there rather than undefined.
+    Parameters
+    ----------
+    mu : float or array_like
+        Friction coefficient of the contact.
+    normal_force : float or array_like
+        Normal force F_N (N).
+    half_width : float or array_like
+        Contact radius or half-width a (m).
+    rubber : RubberModel
+        The rubber and surface constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        s_sat = 3 (4 - 3 nu) mu F_N / (32 G a^2); +inf where there is no contact force, so that the
+        traction is zero there rather than undefined.
+
     """
     nu, g = rubber.poisson, rubber.shear_modulus
     a2 = np.square(np.asarray(half_width, dtype=float))
@@ -232,11 +373,27 @@ def creep_saturation(mu, normal_force, half_width, rubber: RubberModel):
 
 
 def traction_from_creep(creep, *, mu, normal_force, half_width, rubber: RubberModel):
-    """Eq. 31-32 inverted: traction F_x (N) from the creep s = 1 - Omega R / v.
+    """Eq. 31-32 inverted: the traction F_x from the creep s = 1 - Omega R / v.
 
-    ``F_x = -sign(s) mu F_N [1 - (1 - min(|s| / s_sat, 1))^3]``: a driving wheel (Omega R > v, s < 0)
-    pushes forward. The law is smooth through zero creep with the slope of eq. 33,
-    ``dF_x/ds = -32 G a^2 / (4 - 3 nu)``, and saturates with zero slope at mu F_N (full sliding).
+    Parameters
+    ----------
+    creep : float or array_like
+        The creep s; a driving wheel (Omega R > v) has s < 0.
+    mu : float or array_like
+        Friction coefficient of the contact.
+    normal_force : float or array_like
+        Normal force F_N (N).
+    half_width : float or array_like
+        Contact radius or half-width a (m).
+    rubber : RubberModel
+        The rubber and surface constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        F_x (N) = -sign(s) mu F_N [1 - (1 - min(|s| / s_sat, 1))^3]: smooth through zero creep with
+        eq. 33's slope, saturating at mu F_N (docs/model.md, "Traction and creep").
+
     """
     creep = np.asarray(creep, dtype=float)
     ratio = np.minimum(np.abs(creep) / creep_saturation(mu, normal_force, half_width, rubber), 1.0)
@@ -245,7 +402,32 @@ def traction_from_creep(creep, *, mu, normal_force, half_width, rubber: RubberMo
 
 
 def creep_from_traction(traction, *, mu, normal_force, half_width, rubber: RubberModel):
-    """Eq. 32: the creep s that carries the traction F_x; |F_x| must not exceed mu F_N."""
+    """Eq. 32, the creep s that carries the traction F_x.
+
+    Parameters
+    ----------
+    traction : float or array_like
+        Traction F_x (N), |F_x| <= mu F_N.
+    mu : float or array_like
+        Friction coefficient of the contact.
+    normal_force : float or array_like
+        Normal force F_N (N).
+    half_width : float or array_like
+        Contact radius or half-width a (m).
+    rubber : RubberModel
+        The rubber and surface constants.
+
+    Returns
+    -------
+    numpy.ndarray
+        The creep s (0 where there is no contact force).
+
+    Raises
+    ------
+    ValueError
+        |F_x| exceeds mu F_N: the contact slides whole and no creep carries it.
+
+    """
     traction = np.asarray(traction, dtype=float)
     limit = np.asarray(mu, dtype=float) * np.asarray(normal_force, dtype=float)
     if np.any(np.abs(traction) > limit * (1.0 + 1e-12)):

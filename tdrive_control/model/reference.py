@@ -1,4 +1,4 @@
-"""The paper's reference data (MODEL.md section 6), for comparison and fitting only.
+"""The paper's reference data (docs/model.md, "Reference data"), for comparison and fitting only.
 
 Nothing computes an output from these numbers: the contact law is fitted to Table 1 here
 (`contact.fit_table1`), and the closed-loop runs are scored against it.
@@ -9,6 +9,8 @@ from typing import NamedTuple
 
 
 class Table1Row(NamedTuple):
+    """One stage of Table 1: speed (mm/s), radial preload (N), embedment (mm)."""
+
     speed_mm_s: float
     preload_N: float
     embedment_mm: float

@@ -1,4 +1,4 @@
-"""The friction regimes of the drive wheel and the paper's stage numbers (MODEL.md section 2).
+"""The friction regimes of the drive wheel and the paper's stage numbers (docs/model.md, "Regimes and stages").
 
 The paper numbers six stages of one inter-stage transition; stages 4 and 6 are the same regime
 (steady rolling on a continuous surface) on tubes of different diameter.
@@ -19,6 +19,7 @@ class Regime(str, enum.Enum):
 
     @property
     def paper_stages(self) -> tuple[int, ...]:
+        """The paper's stage numbers of this regime."""
         return PAPER_STAGES[self]
 
     @property
@@ -39,7 +40,24 @@ PAPER_STAGES: dict[Regime, tuple[int, ...]] = {
 
 
 def regime_of_stage(stage: int) -> Regime:
-    """The regime of a paper stage number (1-6)."""
+    """The regime of a paper stage number.
+
+    Parameters
+    ----------
+    stage : int
+        The paper's stage, 1 to 6.
+
+    Returns
+    -------
+    Regime
+        Its regime (stages 4 and 6 are both steady rolling).
+
+    Raises
+    ------
+    ValueError
+        `stage` is not one of 1-6.
+
+    """
     for regime, stages in PAPER_STAGES.items():
         if stage in stages:
             return regime
