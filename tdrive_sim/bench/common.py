@@ -1,7 +1,8 @@
 """Helpers shared by every benchmark: the machine a run was made on, timing, and the report files.
 
-A benchmark compares figures as ratios within one run (DESIGN.md): absolute times depend on the
-machine and on what else runs on it, so every report records the machine and its load next to them.
+A benchmark compares figures as ratios within one run (README.md, "Measured figures"): absolute times
+depend on the machine and on what else runs on it, so every report records the machine and its load
+next to them.
 """
 from __future__ import annotations
 
