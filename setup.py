@@ -26,6 +26,7 @@ CONSOLE_SCRIPTS = [
     'plant = tdrive_sim.nodes.plant:main',
     'stage_detector = tdrive_control.nodes.stage_detector:main',
     'preload_controller = tdrive_control.nodes.preload_controller:main',
+    'tdrive_control_stack = tdrive_control.nodes.control_stack:main',
 ]
 
 setup(

@@ -28,7 +28,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 PACKAGE = 'tdrive'
-EXECUTABLES = ('plant', 'stage_detector', 'preload_controller', 'recorder')
+COMPOSED = 'tdrive_control_stack'
+"""The executable running the stage detector and the preload controller as two nodes of one process."""
+EXECUTABLES = ('plant', 'stage_detector', 'preload_controller', 'recorder', COMPOSED)
+STOP_ORDER = ('plant', 'preload_controller', COMPOSED, 'stage_detector', 'recorder')
+"""The plant first (no new samples), the recorder last (it keeps what the others said at the end)."""
 DOMAIN_IDS = range(1, 102)
 """Domain ids whose DDS ports stay clear of ephemeral ports on Linux (ROS 2 docs: 0-101)."""
 _PR_SET_PDEATHSIG = 1
@@ -144,8 +148,7 @@ class Stack:
                 child.process.wait(timeout=wait)
         return child.process.poll()
 
-    def stop_all(self, order: tuple[str, ...] = ('plant', 'preload_controller', 'stage_detector', 'recorder'),
-                 grace: float = 5.0) -> dict[str, int | None]:
+    def stop_all(self, order: tuple[str, ...] = STOP_ORDER, grace: float = 5.0) -> dict[str, int | None]:
         codes = {}
         for name in list(order) + [n for n in self.children if n not in order]:
             if name in self.children:
@@ -167,6 +170,16 @@ def wait_for(predicate, timeout: float, poll: float = 0.05) -> bool:
             return True
         time.sleep(poll)
     return bool(predicate())
+
+
+def start_order(scene, composed: bool = False) -> tuple[str, ...]:
+    """The executables of a run of `scene`, in the order they start: the recorder first, the plant last
+    (it waits for the others). Composed: detector and controller in one process (`COMPOSED`); an
+    open-loop scene has no controller, so there the detector runs alone either way."""
+    if scene.run.control != 'closed-loop':
+        return 'recorder', 'stage_detector', 'plant'
+    return ('recorder', COMPOSED, 'plant') if composed else ('recorder', 'stage_detector', 'preload_controller',
+                                                             'plant')
 
 
 def write_stack_params(scene, bag: Path, metrics: Path, path: Path) -> Path:

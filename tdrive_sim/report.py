@@ -32,7 +32,8 @@ in its /diagnostics, the report adds it as ``latency_plant_ms``.
 Outputs in the output directory: ``timeseries.png`` (speed, preload, embedment and thrust against
 sim time, two bands along the top of each panel: the detected and the true regime), ``friction.png``
 (traction and friction coefficient from the truth against the preload, by true stage),
-``latency.png`` (histogram), ``report.md``; and the summary (DESIGN.md keys) as a dict, which
+``paper.png`` (the paper's Fig. 22/23 over the deployment: `tdrive_sim.paper`), ``latency.png``
+(histogram), ``report.md``; and the summary (DESIGN.md keys) as a dict, which
 `tdrive report --json FILE` writes.
 """
 from __future__ import annotations
@@ -47,7 +48,8 @@ from tdrive_control.interfaces import PLANT_COMMAND_STATUS, PLANT_SIMULATION_STA
 from tdrive_control.model.reference import TABLE1
 from tdrive_control.model.regimes import REGIMES
 from tdrive_sim.bag import Bag, match_stamps, published_counts, read_bag, sample_gaps
-from tdrive_sim.summary import RunRecord, confusion, summarize
+from tdrive_sim import paper
+from tdrive_sim.summary import RunRecord, confusion, deploying, summarize
 
 SAME_CLOCK_S = 1.0
 """Log times within this of the sensor stamps (median) are taken as the same clock."""
@@ -105,7 +107,7 @@ def record_from_bag(bag: Bag, scene=None, notes: list[str] | None = None) -> Run
                      embedment=fields['embedment'], thrust_command=thrust, true_regime=truth.regime[order].astype(int),
                      true_stage=truth.stage[order], torque_saturated=truth.torque_saturated[order],
                      detected_regime=None, drive_speed=drive_speed, drive_start=drive_start, travel=travel,
-                     failure=failure)
+                     failure=failure, columns={name: fields[name] for name in ('mu', 'normal_force') if name in fields})
 
 
 def detector(bag: Bag) -> dict | None:
@@ -202,9 +204,17 @@ def dropped(bag: Bag) -> dict:
     lost = {topic: max(n - counts.get(topic, 0), 0) for topic, n in published.items()}
     if lost:
         out['publisher_reported_lost'] = lost
+    # a reader's `received:<topic>` (the controller's of tdrive/regime) against its publisher's count
+    received = {key[len('received:'):]: int(value) for record in bag.diagnostics
+                if not record.name.startswith('recorder')
+                for key, value in record.values.items() if key.startswith('received:') and value.isdigit()}
+    in_transport = {topic: max(published[topic] - n, 0) for topic, n in received.items() if topic in published}
+    if in_transport:
+        out['reader_reported_lost'] = in_transport
     # the publisher's count of sensor samples covers the gaps in their stamps: count them once
     sensors = lost.get(SENSORS_TOPIC, out.get('sensors_missing', 0))
-    out['total'] = int(sensors + sum(n for topic, n in lost.items() if topic != SENSORS_TOPIC))
+    out['total'] = int(sensors + sum(n for topic, n in lost.items() if topic != SENSORS_TOPIC)
+                       + sum(in_transport.values()))
     return out
 
 
@@ -370,6 +380,16 @@ def plot_friction(bag: Bag, path: Path) -> bool:
     return True
 
 
+def plot_paper(bag: Bag, scene, path: Path) -> bool:
+    """The paper's Fig. 22/23 analogue over the deployment (`tdrive_sim.paper.plot_friction_trends`)."""
+    record = record_from_bag(bag, scene)
+    if record is None or not {'mu', 'normal_force'} <= set(record.columns):
+        return False
+    points = paper.stage_points(record.true_stage, record.preload, record.columns['mu'],
+                                record.columns['normal_force'], deploying(record), record.velocity)
+    return bool(points) and paper.plot_friction_trends(points, path)
+
+
 def plot_latency(values: np.ndarray, summary: dict | None, path: Path) -> bool:
     import matplotlib
     matplotlib.use('Agg')
@@ -419,25 +439,7 @@ def markdown(bag: Bag, report: Report) -> str:
         lines.append(f'- {topic}: {n} published but not in the bag')
     lines += ['', '## Table 1', '']
     if 'table1' in s:
-        lines += ['Extreme values per paper stage (as Table 1 reports them): ours, the paper\'s, relative error.', '',
-                  '| stage | speed (mm/s) | paper | err | preload (N) | paper | err | embedment (mm) | paper | err |',
-                  '|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
-        for stage in TABLE1:
-            row = s['table1'].get(str(stage))
-            if row is None:
-                lines.append(f'| {stage} | not reached |  |  |  |  |  |  |  |  |')
-                continue
-            cells = []
-            for key in ('speed_mm_s', 'preload_N', 'embedment_mm'):
-                cell = row[key]
-                cells += [f"{cell['value']:.3f}", f"{cell['paper']:.3f}", f"{cell['relative_error']:+.1%}"]
-            lines.append(f'| {stage} | ' + ' | '.join(cells) + ' |')
-        if s.get('transitions'):
-            lines += ['', 'Transitions (stage 5):', '']
-            for k, tr in enumerate(s['transitions'], 1):
-                lines.append(f"- {k}: {tr['t_s']:.3f} s to {tr['end_s']:.3f} s, "
-                             f"preload peak {tr['preload_peak_N']:.1f} N, "
-                             f"speed {tr['speed_min_mm_s']:.2f} to {tr['speed_max_mm_s']:.2f} mm/s")
+        lines += table1_markdown(s)
     else:
         lines.append('Not available: the bag has no ground truth (tdrive/sim/truth).')
     lines += ['', '## Detector accuracy and confusion matrix', '']
@@ -465,6 +467,7 @@ def markdown(bag: Bag, report: Report) -> str:
     lines += ['', '## Plots', '']
     for key, title in (('timeseries', 'Speed, preload, embedment and thrust; detected and true regimes'),
                        ('friction', 'Friction force and coefficient against preload, by stage'),
+                       ('paper', 'The paper\'s Fig. 22/23: friction against preload per stage, model and plant'),
                        ('latency', 'Loop latency')):
         if key in report.files:
             lines.append(f'![{title}]({report.files[key].name})')
@@ -473,6 +476,69 @@ def markdown(bag: Bag, report: Report) -> str:
     if report.notes:
         lines += ['', '## What this report cannot show', ''] + [f'- {note}' for note in report.notes]
     return '\n'.join(lines) + '\n'
+
+
+def table1_markdown(s: dict) -> list[str]:
+    """The paper comparison of a summary: Table 1 side by side, the parked device, the transition peaks
+    against ADAMS, the friction orders (README and docs/paper.md give the same tables)."""
+    comparison = s['paper']
+    lines = ['Extreme values per paper stage over the deployment (start until the travel is complete), as Table 1 '
+             'reports them: ours, the paper\'s, relative error (n/c: not comparable, see below).', '',
+             '| stage | speed (mm/s) | paper | err | preload (N) | paper | err | embedment (mm) | paper | err |',
+             '|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|']
+    cells = {(cell['stage'], cell['key']): cell for cell in comparison['table1']['cells']}
+    reasons = {}
+    for stage in TABLE1:
+        if s['table1'].get(str(stage)) is None and all(not cells[stage, key]['comparable'] for key in paper.TABLE1_KEYS):
+            row = [f"not reached | {cells[stage, key]['paper']:.3f} | n/c" for key in paper.TABLE1_KEYS]
+        elif s['table1'].get(str(stage)) is None:
+            row = [f"not reached | {cells[stage, key]['paper']:.3f} | " for key in paper.TABLE1_KEYS]
+        else:
+            row = []
+            for key in paper.TABLE1_KEYS:
+                cell = cells[stage, key]
+                error = 'n/c' if not cell['comparable'] else f"{cell['relative_error']:+.1%}"
+                row.append(f"{cell['ours']:.3f} | {cell['paper']:.3f} | {error}")
+        for key in paper.TABLE1_KEYS:
+            if not cells[stage, key]['comparable']:
+                reasons.setdefault(cells[stage, key]['not_comparable'], []).append(f'{stage} {key.split("_")[0]}')
+        lines.append(f'| {stage} | ' + ' | '.join(row) + ' |')
+    tally = comparison['table1']
+    lines += ['', f"{tally['within_tolerance']} of the {tally['comparable']} comparable cells within "
+                  f"{tally['tolerance']:.0%}" + (f"; not reached: {', '.join(tally['not_reached'])}"
+                                                 if tally['not_reached'] else '') + '.']
+    lines += [f"- not comparable ({', '.join(names)}): {reason}" for reason, names in reasons.items()]
+    if s.get('parked'):
+        park = s['parked']
+        lines += ['', f"Parked (after the travel is complete, from {park['from_s']:.3f} s for {park['duration_s']:.3f} s; "
+                      f"no paper stage, left out of the extremes): speed up to {park['speed_mm_s']:.3f} mm/s, preload "
+                      f"{park['preload_N']:.2f} N, embedment {park['embedment_mm']:.3f} mm."]
+    peaks = comparison['peaks']
+    if peaks['peaks_N']:
+        lines += ['', 'Transition preload peaks against ADAMS (per wheel, a third of its layer of three):', '',
+                  '| | peaks (N) | fall ratios |', '|---|---|---|',
+                  '| ours | ' + ', '.join(f'{p:.1f}' for p in peaks['peaks_N']) + ' | '
+                  + ', '.join(f'{r:.3f}' for r in peaks['fall_ratios']) + ' |',
+                  '| ADAMS | ' + ', '.join(f'{p:.1f}' for p in peaks['adams_peaks_per_wheel_N']) + ' | '
+                  + ', '.join(f'{r:.3f}' for r in peaks['adams_fall_ratios']) + ' |',
+                  '', 'Fall ratios less ADAMS\'s: ' + ', '.join(f'{d:+.3f}' for d in peaks['ratio_differences'])
+                  + f" (within +-{peaks['tolerance']:.2f}: {'yes' if peaks['within_tolerance'] else 'no'})."]
+    if s.get('transitions'):
+        lines += ['', 'Transitions (stage 5):', '']
+        for k, tr in enumerate(s['transitions'], 1):
+            lines.append(f"- {k}: {tr['t_s']:.3f} s to {tr['end_s']:.3f} s, preload peak {tr['preload_peak_N']:.1f} N, "
+                         f"speed {tr['speed_min_mm_s']:.2f} to {tr['speed_max_mm_s']:.2f} mm/s")
+    friction = comparison['friction']
+    model = friction['model']
+    lines += ['', f"Friction force at equal preload: the paper {friction['paper_order']}; the model at "
+                  f"{model['preload_N']:.1f} N {model['order']} ("
+                  + ', '.join(f'{k}: {v:.2f} N' for k, v in model['force_N'].items()) + ')']
+    plant = friction.get('plant')
+    if plant and plant.get('preload_N') is not None:
+        lines[-1] += (f"; the plant at {plant['preload_N']:.1f} N {plant['order']} ("
+                      + ', '.join(f'{k}: {v:.2f} N' for k, v in plant['force_N'].items()) + ')')
+    lines[-1] += '.'
+    return lines
 
 
 # --- all of it -----------------------------------------------------------------------------------------
@@ -486,6 +552,7 @@ def write_report(bag_path: str | Path, out_dir: str | Path, scene=None, scene_na
     lat, values = latency(bag)
     for key, draw in (('timeseries', lambda p: plot_timeseries(bag, p)),
                       ('friction', lambda p: plot_friction(bag, p)),
+                      ('paper', lambda p: plot_paper(bag, scene, p)),
                       ('latency', lambda p: plot_latency(values, lat, p))):
         target = out / f'{key}.png'
         if draw(target):

@@ -187,13 +187,14 @@ class ControlNode(Node):
         ])
 
 
-def run_node(node_class: Callable[[], Node], parser: argparse.ArgumentParser, args: list[str] | None) -> int:
+def run_node(node_class: Callable[[], Node | tuple[Node, ...]], parser: argparse.ArgumentParser,
+             args: list[str] | None) -> int:
     """The main() of a control node (`node_main`).
 
     Parameters
     ----------
     node_class
-        Makes the node.
+        Makes the node, or a tuple of nodes that share one executor (`tdrive_control_stack`).
     parser
         The node's command line (its non-ROS arguments).
     args

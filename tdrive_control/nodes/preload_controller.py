@@ -230,6 +230,7 @@ class PreloadControllerNode(ControlNode):
             ('bad_samples', str(self.bad_samples)),
             ('last_problem', health.last_problem),
             ('regimes_received', str(regimes.received)),
+            (f'received:{REGIME_TOPIC}', str(regimes.received + self.bad_regimes)),  # against the detector's count
             ('bad_regimes', str(self.bad_regimes)),
         ], problem)
         level, message = self._command_level()
@@ -251,6 +252,7 @@ class PreloadControllerNode(ControlNode):
             ('last_stamp_s', f'{command.stamp:.9f}' if command else ''),
             ('node_time_s', f'{ros_time:.9f}'),
             ('commands', str(self.commands)),
+            (f'published:{THRUST_TOPIC}', str(self.commands)),  # the recorder's and the report's loss count
             ('held', str(health.held)),
             ('last_held', health.last_held),
             ('errors', str(self.errors + self.nonfinite)),

@@ -61,7 +61,8 @@ def node_main(parser, args: list[str] | None, make_node: Callable[[Future], obje
               exit_code: Callable[[Future, object], int] | None = None) -> int:
     """The body of a node's main(). --help and bad arguments from `parser` (the non-ROS arguments);
     a start-up error (rcl refusing the ROS arguments, ROS not starting, one of `start_errors` from
-    `make_node(stop)`) is one line on stderr and exit status 2. Then the node spins until SIGINT or
+    `make_node(stop)`) is one line on stderr and exit status 2. `make_node` may make a tuple of nodes:
+    they then share the one executor (a composed process). Then the node spins until SIGINT or
     SIGTERM, or until something completes `stop` (the plant at its end). Not rclpy's signal handlers:
     they raise KeyboardInterrupt inside whichever callback runs (the plant's 1 kHz timer, a bag
     write), which the EventsExecutor reports as a FATAL callback exception; ours complete `stop` and
@@ -98,9 +99,11 @@ def node_main(parser, args: list[str] | None, make_node: Callable[[Future], obje
         except start_errors as error:
             print(f'{prog}: {one_line(error)}', file=sys.stderr)
             return 2
+        nodes = node if isinstance(node, tuple) else (node,)
         executor = make_executor()
-        executor.add_node(node)
-        spin_in_slices(executor, node.context, stop)
+        for one in nodes:
+            executor.add_node(one)
+        spin_in_slices(executor, nodes[0].context, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -112,7 +115,8 @@ def node_main(parser, args: list[str] | None, make_node: Callable[[Future], obje
         finally:
             if executor is not None:
                 executor.shutdown(timeout_sec=1.0)
-            if node is not None:
-                node.destroy_node()
+            for one in (node if isinstance(node, tuple) else (node,)):
+                if one is not None:
+                    one.destroy_node()
             rclpy.try_shutdown()
     return exit_code(stop, node) if exit_code is not None else 0

@@ -142,6 +142,7 @@ class StageDetectorNode(ControlNode):
         detection = self.last_detection
         values = [
             ('classified', str(self.classified)),
+            (f'published:{REGIME_TOPIC}', str(self.classified)),  # the recorder's and the report's loss count
             ('skipped', str(self.skipped)),
             ('skipped_window', str(self._window_skipped)),
             ('last_skip', self._last_skip),

@@ -1,6 +1,7 @@
-"""`tdrive run SCENE [--duration S] [--bag DIR] [--json FILE]`: the whole stack over real topics.
+"""`tdrive run SCENE [--duration S] [--bag DIR] [--composed] [--json FILE]`: the whole stack over real topics.
 
-Starts the installed executables as separate processes on a reserved ROS domain with the scene's
+Starts the installed executables as separate processes (with ``--composed`` the detector and the
+controller as one, `tdrive_control_stack`) on a reserved ROS domain with the scene's
 parameter file (plus what the run adds: the bag path, sim time for the nodes that follow /clock, the
 plant's wait for the graph and its exit at the end), waits until the plant has stepped the scene
 through, stops every process in order (SIGINT, then SIGTERM, then SIGKILL) and writes the report from
@@ -24,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="plant speed over wall-clock speed (default: the scene's, 1; 0 runs free)")
     parser.add_argument('--lockstep', action='store_true',
                         help='the plant steps only when the answer to its last sample has arrived (deterministic)')
+    parser.add_argument('--composed', action='store_true',
+                        help='the stage detector and the preload controller as two nodes of one process '
+                             '(tdrive_control_stack), as the device would run them')
     parser.add_argument('--domain-id', type=int, help='ROS domain id (default: a free one, reserved)')
     parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
 
@@ -33,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tdrive_control.parameters import ParameterError
     from tdrive_sim.cli import UsageError
-    from tdrive_sim.orchestrate import DOMAIN_IDS, Stack, reserved_domain_id, wait_for, write_stack_params
+    from tdrive_sim.orchestrate import DOMAIN_IDS, Stack, reserved_domain_id, start_order, wait_for, write_stack_params
     from tdrive_sim.scene import load_scene
 
     overrides = list(args.set)
@@ -65,8 +69,7 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     with reserved_domain_id(args.domain_id) as domain, Stack(domain, run_dir / 'logs') as stack:
         try:
-            controller = ('preload_controller',) if scene.run.control == 'closed-loop' else ()
-            for name in ('recorder', 'stage_detector', *controller, 'plant'):
+            for name in start_order(scene, args.composed):
                 stack.start(name, ['--params-file', str(params_file)])
             plant_child = stack.children['plant']
             if not args.quiet:
