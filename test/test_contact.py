@@ -71,8 +71,10 @@ def test_point_fit_reproduces_the_wall_stages_and_flags_stage_5():
     assert fit.e_star == pytest.approx(0.866e6, rel=2e-3)
     assert set(fit.residuals) == {2, 3, 4, 6}
     assert max(abs(r) for r in fit.residuals.values()) < 0.02
-    # Stage 5 bears on the step edge: the wall law over-predicts its preload by about a fifth.
-    assert 0.15 < fit.outlier_residual[5] < 0.3
+    # docs/model.md, "Hertz contact": rms 1.0 % over the wall stages; stage 5 bears on the step edge and
+    # the wall law over-predicts its preload by 21 %.
+    assert fit.rms == pytest.approx(0.0099, abs=5e-4)
+    assert fit.outlier_residual[5] == pytest.approx(0.214, abs=5e-3)
 
 
 def test_fit_residuals_are_consistent_with_the_law():
@@ -88,4 +90,7 @@ def test_free_exponent_is_near_the_point_law():
     # The data support the sphere law's 3/2 better than the line law's 1: a check on the paper's choice.
     free = fit_table1('free')
     assert abs(free.exponent - 1.5) < abs(free.exponent - 1.0)
-    assert fit_table1('point').rms < fit_table1('line').rms
+    assert free.exponent == pytest.approx(1.61, abs=5e-3)
+    # docs/model.md's table: the line law's rms is 3.4 %, three times the point law's.
+    assert fit_table1('line').rms == pytest.approx(0.0336, abs=5e-4)
+    assert fit_table1('line').rms > 3 * fit_table1('point').rms

@@ -69,7 +69,7 @@ def test_losses_count_what_publishers_report_and_the_gaps_in_the_stamps():
 
 def test_recorder_health_warns_on_losses_and_fails_on_a_write_error():
     assert recorder_health(10, 0, 0, None) == (OK, 'recording: 10 messages, 0 lost')
-    assert recorder_health(10, 2, 0, None)[0] == WARN
+    assert recorder_health(10, 2, 0, None) == (WARN, 'recording: 10 messages, 2 lost')
     assert recorder_health(10, 0, 1, None) == (WARN, 'recording: 10 messages, 0 lost; incompatible QoS with 1 '
                                                      'publisher(s)')
     assert recorder_health(10, 0, 0, 'OSError: disk full') == (ERROR, 'not recording: OSError: disk full')

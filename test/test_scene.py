@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -47,8 +48,46 @@ def scene_attribute(scene, name):
     return getattr(scene.plant, name)
 
 
-def test_the_four_scenes_are_shipped():
-    assert {'prototype', 'continuous', 'orbit', 'stiff'} <= set(SHIPPED)
+README = Path(__file__).resolve().parents[1] / 'README.md'
+
+
+def test_the_shipped_scenes_are_the_readmes_table():
+    rows = re.findall(r'^\| `(\w+)` \|', README.read_text().split('### Scenes', 1)[1].split('\n#', 1)[0], re.MULTILINE)
+    assert sorted(rows) == SHIPPED == ['breakaway', 'continuous', 'orbit', 'prototype', 'stiff']
+
+
+def test_the_prototype_is_the_defaults_one_component_on_the_ground():
+    plant, run = load_scene('prototype').plant, load_scene('prototype').run
+    assert (plant.gravity, plant.load, plant.load_share) == (9.81, 60.0, pytest.approx(1 / 6))
+    assert (plant.step_count, plant.step_height, plant.step_angle) == (3, 0.004, pytest.approx(math.radians(60)))
+    assert run.control == 'closed-loop'
+
+
+def test_orbit_has_no_gravity_and_100_n_for_every_node():
+    scene = load_scene('orbit')
+    assert (scene.plant.gravity, scene.plant.load) == (0.0, 100.0)
+    for node in ('stage_detector', 'preload_controller'):
+        values = scene.node_values(node)
+        assert values.get('gravity', 0.0) == 0.0 and values.get('load', 100.0) == 100.0
+    assert scene.node_values('preload_controller')['gravity'] == 0.0
+
+
+def test_continuous_is_one_tube_of_60_mm_in_14_s():
+    scene = load_scene('continuous')
+    assert (scene.plant.step_count, scene.plant.travel, scene.run.duration) == (0, 0.06, 14.0)
+
+
+def test_breakaway_holds_14_n_open_loop_until_4_s():
+    scene = load_scene('breakaway')
+    assert scene.run.control == 'open-loop' and scene.plant.step_count == 0
+    assert scene.run.open_loop_thrust(1.0) == scene.run.open_loop_thrust(3.9) == 14.0
+    assert scene.run.open_loop_thrust(5.0) == 60.0
+
+
+def test_stiff_is_100_times_stiffer_and_100_times_quicker_to_relax():
+    stiff, prototype = load_scene('stiff').plant, load_scene('prototype').plant
+    assert stiff.contact_modulus / prototype.contact_modulus == pytest.approx(100.0, rel=1e-4)
+    assert prototype.relaxation_time / stiff.relaxation_time == pytest.approx(100.0)
 
 
 @pytest.mark.parametrize('name', SHIPPED)
