@@ -1,28 +1,17 @@
 """Reading a rosbag2 bag of the stack into per-topic numpy arrays (pure: rosbags and numpy, no rclpy).
 
-Any rosbag2 bag: this recorder's or ``ros2 bag record``'s, MCAP or sqlite3, read with rosbags'
-`AnyReader` (message definitions from the bag, the Jazzy typestore where a bag has none)::
+Any rosbag2 bag, MCAP or sqlite3, this recorder's or ``ros2 bag record``'s, read with rosbags'
+`AnyReader` (definitions from the bag, the Jazzy typestore where a bag has none)::
 
-    from tdrive_sim.bag import read_bag
     bag = read_bag('runs/prototype-1')
-    bag.sensors.axial_velocity      # m/s, one entry per sample, bag.sensors.stamp its stamps (s)
+    bag.sensors.axial_velocity      # m/s, one entry per sample; bag.sensors.stamp its stamps (s)
     bag.truth.field('preload')      # N
-    bag.regime.regime               # indices into tdrive_control.model.regimes.REGIMES (-1: unknown name)
+    bag.regime.regime               # indices into REGIMES (-1: an unknown name)
     bag.missing                     # the stack's topics the bag does not hold
 
-Times: ``log_ns`` is the bag's log time of each message (int64 ns: the recorder's receive time);
-``stamp`` is the header stamp in seconds (float64).
-
-Topic names are matched without their leading slash (``/tdrive/sensors`` and ``tdrive/sensors`` are
-the same topic) and must have the expected type; a topic of another type is listed in
-``bag.skipped``.
-
-A bag that was not closed is recovered rather than refused: a bag directory without metadata.yaml
-(``ros2 bag record`` killed) is read from its storage file; an MCAP file without a valid footer or
-summary (a writer killed mid-write) is scanned record by record, and every complete record - top-
-level messages and complete chunks - is copied into a temporary bag that is then read normally; a
-sqlite3 file with a hot journal is rolled back in a temporary copy. ``bag.recovered`` says what
-was done. The source bag is never modified.
+``log_ns`` is each message's log time (int64 ns, the recorder's receive time), ``stamp`` its header
+stamp (float64 s). Topics match without their leading slash and must have the expected type (others
+are in ``bag.skipped``). A bag that was not closed is recovered, never modified (`read_bag`).
 """
 from __future__ import annotations
 
@@ -72,6 +61,8 @@ class BagError(ValueError):
 
 @dataclass
 class Joint:
+    """One joint of the sensor samples: position, velocity and effort per sample (NaN where not given)."""
+
     position: np.ndarray
     velocity: np.ndarray
     effort: np.ndarray
@@ -142,11 +133,14 @@ class Truth:
         return self.stamp.size
 
     def field(self, name: str) -> np.ndarray:
+        """The float values of the truth key `name` (one of TRUTH_FLOAT_FIELDS), per sample."""
         return self.fields[name]
 
 
 @dataclass
 class Clock:
+    """/clock: the sim time t (s) of each message."""
+
     log_ns: np.ndarray
     t: np.ndarray
 
@@ -156,6 +150,8 @@ class Clock:
 
 @dataclass
 class DiagnosticRecord:
+    """One status of a /diagnostics message, with its values as strings."""
+
     log_ns: int
     stamp: float
     name: str
@@ -166,6 +162,8 @@ class DiagnosticRecord:
 
 @dataclass
 class TopicInfo:
+    """A topic as the bag's metadata has it: type, message count, offered QoS and type hash."""
+
     name: str                 # as in the bag
     msgtype: str
     count: int
@@ -175,6 +173,9 @@ class TopicInfo:
 
 @dataclass
 class Bag:
+    """A bag as `read_bag` returns it: its topics, the stack's topics as arrays (None where absent),
+    the diagnostics, what was skipped and why, and what recovery did (None for a closed bag)."""
+
     path: Path
     storage: str                                   # 'mcap' or 'sqlite3'
     topics: dict[str, TopicInfo]                   # by name as in the bag
@@ -191,10 +192,12 @@ class Bag:
 
     @property
     def duration_s(self) -> float:
+        """From the first to the last message's log time (s); 0 for an empty bag."""
         return 0.0 if self.start_ns is None else (self.end_ns - self.start_ns) * 1e-9
 
     @property
     def counts(self) -> dict[str, int]:
+        """Messages per topic, by name as in the bag."""
         return {name: info.count for name, info in self.topics.items()}
 
     @property
@@ -205,6 +208,7 @@ class Bag:
         return [topic for topic in TOPIC_TYPES if topic not in present]
 
     def last_diagnostics(self, name: str) -> DiagnosticRecord | None:
+        """The last record of the status `name`, or None."""
         for record in reversed(self.diagnostics):
             if record.name == name:
                 return record
@@ -311,7 +315,22 @@ def _scan_records(buf: bytes, pos: int, end: int, out: dict) -> None:
 def recover_mcap(source: Path, destination: Path) -> dict:
     """Copy every complete record of a possibly truncated MCAP file into a new bag directory.
 
-    Returns counts: messages, channels, torn (the file ended inside a record), bad_chunks."""
+    Top-level messages and complete chunks are scanned record by record, so a writer killed mid-write
+    loses only the record it was writing.
+
+    Parameters
+    ----------
+    source : Path
+        The MCAP file, without a valid footer or summary.
+    destination : Path
+        A bag directory to create.
+
+    Returns
+    -------
+    dict
+        Counts: messages, channels, torn (1 if the file ended inside a record) and bad_chunks.
+
+    """
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.rosbag2.metadata import parse_qos
     from rosbags.typesys import Stores, get_typestore
@@ -416,7 +435,30 @@ def _one_line(error: BaseException) -> str:
 
 
 def read_bag(path: str | Path, topics: tuple[str, ...] | None = None) -> Bag:
-    """Read the stack's topics from a bag (all of TOPIC_TYPES unless `topics` names some)."""
+    """Read the stack's topics from a bag into arrays.
+
+    A bag that was not closed is recovered in a temporary copy: a directory without metadata.yaml is
+    read from its storage file, an MCAP file without a valid summary through `recover_mcap`, a sqlite3
+    file with a hot journal rolled back. The source is never modified.
+
+    Parameters
+    ----------
+    path : str or Path
+        A bag directory, or one .mcap or .db3 file.
+    topics : tuple of str, optional
+        The topics to read; all of TOPIC_TYPES by default.
+
+    Returns
+    -------
+    Bag
+        The arrays, with ``bag.recovered`` saying what recovery did (None for a closed bag).
+
+    Raises
+    ------
+    BagError
+        Not a rosbag2 bag, or one that cannot be read; the message is one line.
+
+    """
     path = Path(path)
     paths, storage = _locate(path)
     wanted = {_key(t) for t in (topics or TOPIC_TYPES)}
@@ -567,7 +609,21 @@ def _clock(rows) -> Clock:
 
 
 def sample_gaps(stamps_ns) -> dict:
-    """Gaps in a constant-rate stamp sequence: intervals over GAP_FACTOR periods, the samples missing."""
+    """Gaps in a constant-rate stamp sequence.
+
+    Parameters
+    ----------
+    stamps_ns : array_like of int
+        The stamps (ns), in arrival order.
+
+    Returns
+    -------
+    dict
+        ``gaps`` (intervals over GAP_FACTOR periods), ``missing`` (the samples they lack),
+        ``out_of_order`` (intervals <= 0) and ``period_s`` (the 10th percentile of the positive
+        intervals, s; None with fewer than three stamps).
+
+    """
     stamps = np.asarray(stamps_ns, dtype=np.int64)
     if stamps.size < 3:
         return {'gaps': 0, 'missing': 0, 'out_of_order': 0, 'period_s': None}
@@ -585,7 +641,7 @@ def sample_gaps(stamps_ns) -> dict:
 class StampGaps:
     """`sample_gaps` of a stream kept as it arrives, in bounded memory: the count of each interval
     between consecutive stamps (a constant-rate stream has a handful of distinct intervals), not the
-    stamps themselves, which at 1 kHz grew a recorder by 4.8 MB in 10 minutes."""
+    stamps themselves, which grow with the run."""
 
     def __init__(self) -> None:
         self.count = 0
@@ -593,6 +649,7 @@ class StampGaps:
         self._last: int | None = None
 
     def add(self, stamp_ns: int) -> None:
+        """Count the interval from the previous stamp to `stamp_ns` (ns)."""
         if self._last is not None:
             interval = stamp_ns - self._last
             self.intervals[interval] = self.intervals.get(interval, 0) + 1
@@ -627,8 +684,21 @@ PUBLISHED_ALIASES = {(PLANT_COMMAND_STATUS, SAMPLES_PUBLISHED_KEY): SENSORS}
 
 
 def published_counts(status_name: str, values: dict[str, str]) -> dict[str, int]:
-    """What a /diagnostics status says its node published, by topic (without a leading slash):
-    KeyValues ``published:<topic>`` = count, and the aliases of PUBLISHED_ALIASES."""
+    """What a /diagnostics status says its node published, by topic.
+
+    Parameters
+    ----------
+    status_name : str
+        The status's name.
+    values : dict of str to str
+        Its KeyValues: ``published:<topic>`` = count, and the aliases of PUBLISHED_ALIASES.
+
+    Returns
+    -------
+    dict of str to int
+        Count by topic (without a leading slash); values that are not integers are left out.
+
+    """
     out = {}
     for key, value in values.items():
         if key.startswith(PUBLISHED_PREFIX):
@@ -645,8 +715,23 @@ def published_counts(status_name: str, values: dict[str, str]) -> dict[str, int]
 
 
 def match_stamps(reference: np.ndarray, stamps: np.ndarray, tolerance: float = 1e-6) -> np.ndarray:
-    """For each reference stamp, the index of the entry of `stamps` with the same stamp (within
-    `tolerance` s), or -1. The last of duplicate stamps wins."""
+    """For each reference stamp, the index of the entry of `stamps` with the same stamp.
+
+    Parameters
+    ----------
+    reference : numpy.ndarray
+        The stamps to look up (s).
+    stamps : numpy.ndarray
+        The stamps to find them in (s), in any order.
+    tolerance : float
+        Largest difference (s) that counts as the same stamp.
+
+    Returns
+    -------
+    numpy.ndarray of int64
+        An index into `stamps` per reference stamp, or -1; the last of duplicate stamps wins.
+
+    """
     out = np.full(reference.size, -1, dtype=np.int64)
     if reference.size == 0 or stamps.size == 0:
         return out
