@@ -1,20 +1,15 @@
 """`tdrive bench soak [--minutes 10]`: the stack at 1 kHz for minutes, with the recorder; no drops and
 no memory growth.
 
-One run of the whole stack as processes, exactly as `tdrive bench loop` runs it (`loop.run_stack`:
-the prototype scene, ``rate`` 1000 Hz, real_time_factor 1, the recorder on; no anchor pair), for
-``--minutes`` of sim time (as many of wall time when the loop keeps up; the report gives both).
-Every process's VmRSS (/proc/<pid>/status) and CPU time are read every second. Asserted:
+The whole stack as processes, as `tdrive bench loop` runs it (`loop.run_stack`: the prototype scene,
+1000 Hz, real_time_factor 1, the recorder on, no anchor pair), for ``--minutes`` of sim time; every
+process's VmRSS and CPU time read each second from /proc. Asserted: no message dropped (the
+recorder lost nothing, nothing was lost in transport, no sample went unanswered but the last one,
+which the plant publishes just before it exits), and the resident memory of every process grew by
+less than 5 % from the first minute of stepping to the last (the mean VmRSS of each).
 
-- no messages dropped: the recorder lost nothing (each topic's published count against the bag's),
-  nothing was lost in transport (samples the detector or the controller never received, commands
-  the plant never received), and no sample went unanswered beyond the last one (the plant exits
-  right after publishing its final sample, so that one is never answered: reported, not counted);
-- resident memory of every process grew by less than 5 % from the first minute of the stepping
-  window to the last (the mean VmRSS of each minute).
-
-Run on demand (it is not part of the test suite); it writes docs/bench/soak.md and soak.json (or
---out) and exits 1 when an assertion fails.
+Run on demand, not in the test suite: it writes docs/bench/soak.md and soak.json (or --out) and
+exits 1 when an assertion fails.
 """
 from __future__ import annotations
 
@@ -39,6 +34,7 @@ WINDOW_S = 60.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `tdrive bench soak`."""
     parser.add_argument('--minutes', type=float, default=DEFAULT_MINUTES,
                         help=f'sim time to run, in minutes (default {DEFAULT_MINUTES:g}; at least 2)')
     parser.add_argument('--rate', type=float, default=RATE, help=f'sensor rate, Hz (default {RATE:g})')
@@ -50,7 +46,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def rss_growth(samples: list, t0: float, t1: float, window: float = WINDOW_S) -> dict:
-    """Mean VmRSS (MB) over the first and the last `window` s of [t0, t1], and the growth between them."""
+    """Mean VmRSS over the first and the last `window` s of [t0, t1], and the growth between them.
+
+    Parameters
+    ----------
+    samples : list of tuple
+        (monotonic time s, CPU clock ticks, VmRSS kB) of one process, one a second.
+    t0, t1 : float
+        The stepping window (s, the samples' clock).
+    window : float
+        The length of a window (s).
+
+    Returns
+    -------
+    dict
+        ``first_mb``, ``last_mb``, ``growth`` (relative) and ``max_mb``; None values where a window
+        has no sample.
+
+    """
     first = [s[2] for s in samples if t0 <= s[0] <= t0 + window]
     last = [s[2] for s in samples if t1 - window <= s[0] <= t1]
     if not first or not last:
@@ -61,7 +74,23 @@ def rss_growth(samples: list, t0: float, t1: float, window: float = WINDOW_S) ->
 
 
 def rss_per_minute(samples: list, t0: float, t1: float, window: float = WINDOW_S) -> list[float | None]:
-    """Mean VmRSS (MB) of each successive `window` s of [t0, t1] (the last one may be shorter)."""
+    """Mean VmRSS of each successive `window` s of [t0, t1] (the last one may be shorter).
+
+    Parameters
+    ----------
+    samples : list of tuple
+        (monotonic time s, CPU clock ticks, VmRSS kB) of one process, one a second.
+    t0, t1 : float
+        The stepping window (s, the samples' clock).
+    window : float
+        The length of a window (s).
+
+    Returns
+    -------
+    list of float or None
+        MB per window; None for a window without a sample.
+
+    """
     out = []
     start = t0
     while start < t1 - 1e-9:
@@ -73,6 +102,7 @@ def rss_per_minute(samples: list, t0: float, t1: float, window: float = WINDOW_S
 
 
 def command_line(args: argparse.Namespace) -> str:
+    """The command that repeats this run, for the report."""
     parts = [f'tdrive bench soak --minutes {args.minutes:g}']
     if args.rate != RATE:
         parts.append(f'--rate {args.rate:g}')
@@ -81,6 +111,7 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def markdown(summary: dict) -> str:
+    """docs/bench/soak.md from the summary `run` builds."""
     m, r = summary['machine'], summary['run']
     pm = r.get('plant_metrics') or {}
     lines = [
@@ -143,6 +174,7 @@ def markdown(summary: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the soak, write its report; 0 when both assertions hold, 1 otherwise."""
     if not args.minutes >= 2:
         raise UsageError(f'--minutes must be at least 2 (a first and a last minute); got {args.minutes:g}')
     if not 1.0 <= args.rate <= 20000.0:
