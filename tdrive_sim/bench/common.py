@@ -88,6 +88,7 @@ class Timing:
     repeats: int
 
     def as_dict(self) -> dict:
+        """The timing as a dict, for the report's JSON."""
         return dataclasses.asdict(self)
 
 
@@ -105,10 +106,33 @@ def _calls_lasting(function: Callable[[], object], min_time_s: float) -> int:
 
 def time_calls(functions: dict[str, Callable[[], object]], *, repeats: int = 7,
                min_time_s: float = 0.05, number: int | None = None) -> dict[str, Timing]:
-    """Time each function() with time.perf_counter, the repeats interleaved (one repeat of each in
-    turn), so that load from elsewhere on a shared machine falls on all of them alike and their
-    ratios hold. Each repeat makes `number` calls (by default enough to last min_time_s). The
-    minimum per call is the least disturbed figure, the median the typical one."""
+    """Time each function() with time.perf_counter, the repeats interleaved.
+
+    One repeat of each in turn, so that load from elsewhere on a shared machine falls on all of them
+    alike and their ratios hold.
+
+    Parameters
+    ----------
+    functions : dict of str to callable
+        The functions to time, by name; each is called without arguments.
+    repeats : int
+        Repeats of each, >= 1.
+    min_time_s : float
+        Without `number`: each repeat makes the smallest power of two of calls that lasts this long.
+    number : int, optional
+        Calls per repeat.
+
+    Returns
+    -------
+    dict of str to Timing
+        Per function: the minimum per call (the least disturbed figure) and the median (the typical one).
+
+    Raises
+    ------
+    ValueError
+        `repeats` < 1.
+
+    """
     if repeats < 1:
         raise ValueError(f'repeats must be >= 1; got {repeats}')
     numbers = {name: number or _calls_lasting(function, min_time_s) for name, function in functions.items()}
@@ -137,8 +161,25 @@ def progress(bench: str, message: str) -> None:
 
 def write_report(name: str, markdown_text: str, data_dict: dict,
                  out_dir: str | os.PathLike | None = None) -> tuple[Path, Path]:
-    """Write <out_dir>/<name>.md and <out_dir>/<name>.json (default out_dir: `default_out_dir()`);
-    return both paths. The JSON is strict (no NaN or infinity), so any reader can load it."""
+    """Write a benchmark's report, <out_dir>/<name>.md and <out_dir>/<name>.json.
+
+    Parameters
+    ----------
+    name : str
+        The benchmark's name, the files' stem.
+    markdown_text : str
+        The report.
+    data_dict : dict
+        The figures, written as strict JSON (no NaN or infinity) so that any reader can load them.
+    out_dir : path-like, optional
+        Default: `default_out_dir()`.
+
+    Returns
+    -------
+    tuple of Path
+        The markdown file and the JSON file.
+
+    """
     out = Path(out_dir) if out_dir is not None else default_out_dir()
     out.mkdir(parents=True, exist_ok=True)
     markdown_path, json_path = out / f'{name}.md', out / f'{name}.json'
