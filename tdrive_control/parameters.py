@@ -19,6 +19,9 @@ class ParameterError(ValueError):
 
 @dataclass(frozen=True)
 class Declaration:
+    """One parameter: its name, default (whose type is the parameter's), unit, closed range
+    [low, high] for numbers and lists of numbers, description, and the allowed strings if any."""
+
     name: str
     default: Any
     unit: str
@@ -29,9 +32,11 @@ class Declaration:
 
     @property
     def kind(self) -> type:
+        """The parameter's type: the default's (float, int, bool, str or tuple of floats)."""
         return type(self.default)
 
     def describe_range(self) -> str:
+        """The allowed values in words, as the one-line errors give them."""
         if self.kind is tuple:
             return f'a list of numbers in [{self.low:g}, {self.high:g}]'
         if self.kind is bool:
@@ -43,7 +48,25 @@ class Declaration:
         return f'[{low:g}, {high:g}]{unit}' if self.kind is float else f'[{low}, {high}]{unit}'
 
     def validate(self, value: Any) -> Any:
-        """The value converted to the declared type, or ParameterError."""
+        """Check a value against the declaration.
+
+        Parameters
+        ----------
+        value : Any
+            A value as a scene file, ``--set`` or ROS gives it (an int for a float is taken, an
+            integral float for an int; never a bool for a number).
+
+        Returns
+        -------
+        Any
+            The value converted to the declared type (a tuple of floats for a list).
+
+        Raises
+        ------
+        ParameterError
+            The value is not of the type or not in the range; one line naming the parameter.
+
+        """
         expected = self.kind
         if expected is tuple:
             if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__'):
@@ -77,7 +100,27 @@ class Declaration:
 
 def param(default: Any, unit: str = '', low: float | None = None, high: float | None = None, doc: str = '',
           choices: tuple[str, ...] = ()):
-    """A dataclass field carrying its declaration (completed with the field's name by `declarations`)."""
+    """A dataclass field carrying its declaration (completed with the field's name by `declarations`).
+
+    Parameters
+    ----------
+    default : Any
+        The default; its type is the parameter's.
+    unit : str
+        The unit ('1' for a dimensionless number).
+    low, high : float, optional
+        The closed range of a number or of each item of a list.
+    doc : str
+        The description a user reads, with the threshold's rationale.
+    choices : tuple of str
+        The allowed values of a string; any string if empty.
+
+    Returns
+    -------
+    dataclasses.Field
+        The field, its declaration in the metadata.
+
+    """
     return dataclasses.field(default=default, metadata={'unit': unit, 'low': low, 'high': high, 'doc': doc,
                                                         'choices': choices})
 
@@ -95,7 +138,26 @@ def declarations(cls) -> dict[str, Declaration]:
 def build(cls, values: dict[str, Any], *, prefix: str = ''):
     """An instance of the parameter dataclass `cls` from the defaults updated by `values`.
 
-    Unknown names and out-of-range values raise ParameterError naming `prefix + name`.
+    Parameters
+    ----------
+    cls : type
+        A dataclass of `param` fields, optionally with a ``check()`` of the fields together.
+    values : dict of str to Any
+        The values that differ from the defaults, by field name.
+    prefix : str
+        Put before the name in error messages (a section of a scene, say).
+
+    Returns
+    -------
+    object
+        The instance, every value validated and ``check()`` passed.
+
+    Raises
+    ------
+    ParameterError
+        An unknown name, a value outside its declaration or a failed ``check()``, naming
+        ``prefix + name``.
+
     """
     decls = declarations(cls)
     checked = {}

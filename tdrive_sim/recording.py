@@ -40,6 +40,7 @@ class RecorderParams:
     diagnostics_period: float = param(1.0, 's', 1e-3, 3600.0, 'seconds between /diagnostics reports')
 
     def check(self) -> None:
+        """The fields together: a bag path is given."""
         if not self.bag.strip():
             raise ParameterError('bag: must be a directory path')
 
@@ -50,12 +51,15 @@ class NamesDeclaration(Declaration):
 
     @property
     def kind(self) -> type:
+        """A list: ROS declares it as string[]."""
         return list
 
     def describe_range(self) -> str:
+        """The allowed values in words."""
         return 'a list of names'
 
     def validate(self, value: Any) -> tuple[str, ...]:
+        """The names as a tuple of strings, or ParameterError naming the parameter."""
         if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__') \
                 or not all(isinstance(item, str) for item in value):
             raise ParameterError(f'{self.name}: must be {self.describe_range()}, got {value!r}')
@@ -67,13 +71,13 @@ def recorder_declarations(default_bag: str) -> dict[str, Declaration]:
 
     Parameters
     ----------
-    default_bag
+    default_bag : str
         The bag directory when none is given (``ros2 bag record`` names it by the start time).
 
     Returns
     -------
-    dict
-        Parameter name -> declaration; ``topics`` a `NamesDeclaration`.
+    dict of str to Declaration
+        By parameter name; ``topics`` a `NamesDeclaration`.
 
     """
     decls = declarations(RecorderParams)
@@ -95,13 +99,18 @@ def parse_topics(entries) -> dict[str, str]:
 
     Parameters
     ----------
-    entries
+    entries : iterable of str
         The parameter's strings.
 
     Returns
     -------
-    dict
-        Topic name (as given) -> message type; RecorderError for an unknown or empty name.
+    dict of str to str
+        Topic name (as given) -> message type.
+
+    Raises
+    ------
+    RecorderError
+        An empty or unknown name, or no topic at all.
 
     """
     topics: dict[str, str] = {}
@@ -122,8 +131,24 @@ def parse_topics(entries) -> dict[str, str]:
 
 
 def message_class(msgtype: str):
-    """The message class of 'pkg/msg/Type' from its Python package (RecorderError if it is not one,
-    or not installed)."""
+    """The message class of a type from its Python package.
+
+    Parameters
+    ----------
+    msgtype : str
+        'pkg/msg/Type'.
+
+    Returns
+    -------
+    type
+        The rclpy message class.
+
+    Raises
+    ------
+    RecorderError
+        `msgtype` is not of that form, or its package is not installed.
+
+    """
     match = re.fullmatch(r'([A-Za-z_]\w*)/msg/([A-Za-z_]\w*)', msgtype)
     if not match:
         raise RecorderError(f"topics: {msgtype!r} is not a message type (pkg/msg/Type)")
@@ -134,7 +159,19 @@ def message_class(msgtype: str):
 
 
 def rosbags_qos(profile):
-    """A QoS profile as rclpy reports it -> rosbags Qos (the enums have the same values in both)."""
+    """A publisher's QoS as rclpy reports it, as the bag's metadata records it.
+
+    Parameters
+    ----------
+    profile : rclpy.qos.QoSProfile
+        The profile (the enums have the same values in rclpy and rosbags; an unknown one is UNKNOWN).
+
+    Returns
+    -------
+    rosbags.interfaces.Qos
+        The same policies and durations.
+
+    """
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
     def duration(value) -> QosTime:
@@ -160,7 +197,19 @@ _STAMP_LE, _STAMP_BE = struct.Struct('<iI'), struct.Struct('>iI')
 
 
 def header_stamp_ns(cdr: bytes) -> int:
-    """The header stamp (first field) of a serialized stamped message, in ns."""
+    """The header stamp (first field) of a serialized stamped message.
+
+    Parameters
+    ----------
+    cdr : bytes
+        The message in CDR, either byte order (its encapsulation header says which).
+
+    Returns
+    -------
+    int
+        The stamp (ns).
+
+    """
     unpack = _STAMP_LE.unpack_from if cdr[1] & 1 else _STAMP_BE.unpack_from
     sec, nanosec = unpack(cdr, 4)
     return sec * NS_PER_S + nanosec
@@ -182,14 +231,29 @@ class TopicState:
     hash_mismatch: str | None = None
 
     def gaps(self) -> dict | None:
+        """`sample_gaps` figures of the stamps received, or None where stamps are not tracked."""
         return self.stamp_gaps.summary() if self.track_stamps else None
 
     def lost(self) -> int | None:
+        """Published minus received (never below 0), or None while the publishers have not said."""
         return None if self.published is None else max(self.published - self.received, 0)
 
 
 def loss(topics) -> dict:
-    """Per topic (resolved name): received, bytes, and where known published, lost and the stamp gaps."""
+    """The loss accounting of the recorded topics.
+
+    Parameters
+    ----------
+    topics : iterable of TopicState
+        The recorder's topics.
+
+    Returns
+    -------
+    dict of str to dict
+        Per topic (resolved name): ``received``, ``bytes``, and where known ``published``, ``lost``
+        and the stamp gaps (``stamp_gaps``, ``stamp_missing``, ``stamp_out_of_order``, ``stamp_period_s``).
+
+    """
     out = {}
     for state in topics:
         entry = {'received': state.received, 'bytes': state.bytes}
@@ -204,12 +268,42 @@ def loss(topics) -> dict:
 
 
 def lost_total(loss: dict) -> int:
-    """Messages known lost: publisher-reported minus received, plus samples missing from the stamps."""
+    """Messages known lost: publisher-reported minus received, plus samples missing from the stamps.
+
+    Parameters
+    ----------
+    loss : dict
+        As `loss` returns it.
+
+    Returns
+    -------
+    int
+        The sum over the topics.
+
+    """
     return sum((entry.get('lost') or 0) + (entry.get('stamp_missing') or 0) for entry in loss.values())
 
 
 def recorder_health(messages: int, lost: int, incompatible_qos: int, write_error: str | None) -> tuple[int, str]:
-    """(level, message) of the recorder's status: WARN when anything is lost, ERROR when not recording."""
+    """The level and message of the recorder's status.
+
+    Parameters
+    ----------
+    messages : int
+        Messages recorded.
+    lost : int
+        Messages known lost (`lost_total`).
+    incompatible_qos : int
+        Publishers the recorder could not match.
+    write_error : str or None
+        Why writing stopped, if it did.
+
+    Returns
+    -------
+    tuple of (int, str)
+        ERROR when not recording, WARN when anything is lost or unmatched, OK otherwise; and the message.
+
+    """
     if write_error:
         return ERROR, f'not recording: {write_error}'
     message = f'recording: {messages} messages, {lost} lost'
@@ -220,7 +314,29 @@ def recorder_health(messages: int, lost: int, incompatible_qos: int, write_error
 
 def format_summary(bag: str, storage: str, wall_s: float, loss: dict, error: str | None = None,
                    incompatible_qos: int = 0) -> str:
-    """The ``recording summary``: the bag, its size, and each topic's counts and gaps."""
+    """The ``recording summary`` printed at exit.
+
+    Parameters
+    ----------
+    bag : str
+        The bag's path.
+    storage : str
+        'mcap' or 'sqlite3'.
+    wall_s : float
+        How long the recorder ran (s).
+    loss : dict
+        As `loss` returns it.
+    error : str, optional
+        Why recording stopped, if an error stopped it.
+    incompatible_qos : int
+        Publishers the recorder could not match.
+
+    Returns
+    -------
+    str
+        The bag, its size, and each topic's counts and gaps, one line each.
+
+    """
     total = sum(entry['received'] for entry in loss.values())
     size = sum(entry['bytes'] for entry in loss.values())
     lines = [f'recording summary: {bag} ({storage}), {wall_s:.1f} s, {total} messages, {size / 1e6:.2f} MB']
