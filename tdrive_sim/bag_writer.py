@@ -129,15 +129,16 @@ class _Sqlite3Checkpoints(_Checkpoints):
 
 
 def checkpoint_metadata(writer) -> dict:
-    """metadata.yaml's content for the bag as it stands: rosbags' `Writer.close` dict (rosbags 0.11.9),
-    built here because rosbags' own YAML dump (ruamel, pure Python) takes about 60 ms a time, which
-    would stall the subscriptions; this one is dumped with libyaml. The final metadata.yaml is
-    rosbags' own.
+    """metadata.yaml's content for the bag as it stands: the dict of rosbags' `Writer.close` (0.11.9).
+
+    Built here to be dumped with libyaml: rosbags' own dump (ruamel, pure Python) is slow enough to
+    stall the subscriptions at every checkpoint (docs/design.md, "Checkpoints"). The final
+    metadata.yaml is rosbags' own.
 
     Parameters
     ----------
-    writer
-        An open rosbags `Writer`.
+    writer : rosbags.rosbag2.Writer
+        An open writer.
 
     Returns
     -------
@@ -190,9 +191,9 @@ class BagSink:
 
     Parameters
     ----------
-    path
+    path : str or Path
         The bag directory; it must not exist yet (RecorderError otherwise).
-    storage
+    storage : str
         ``mcap`` or ``sqlite3``.
 
     """
@@ -244,7 +245,23 @@ class BagSink:
         self.checkpoint(force=True)
 
     def add_connection(self, topic: str, msgtype: str, offered_qos_profiles=()):
-        """A topic's connection (rosbags'), with its publishers' QoS (rosbags `Qos` objects)."""
+        """Add a topic to the bag.
+
+        Parameters
+        ----------
+        topic : str
+            The topic's name as the bag records it.
+        msgtype : str
+            'pkg/msg/Type', in rosbags' Jazzy typestore.
+        offered_qos_profiles : iterable of rosbags.interfaces.Qos
+            Its publishers' QoS (`recording.rosbags_qos`).
+
+        Returns
+        -------
+        rosbags.interfaces.Connection
+            The connection to `write` its messages to.
+
+        """
         conn = self.writer.add_connection(topic, msgtype, typestore=self.typestore,
                                           offered_qos_profiles=list(offered_qos_profiles))
         self.dirty = True
@@ -261,7 +278,19 @@ class BagSink:
         self.dirty = True
 
     def checkpoint(self, force: bool = False) -> bool:
-        """Make the bag directory complete as it stands (storage file and metadata.yaml)."""
+        """Make the bag directory complete as it stands (storage file and metadata.yaml).
+
+        Parameters
+        ----------
+        force : bool
+            Checkpoint even if nothing was written since the last one.
+
+        Returns
+        -------
+        bool
+            Whether a checkpoint was made (never after `close`, nor without checkpoints).
+
+        """
         if self.closed or not self.checkpoints_enabled or not (self.dirty or force):
             return False
         metadata = checkpoint_metadata(self.writer)
