@@ -72,6 +72,7 @@ class RunParams:
                                           'sample to its command, rates) as JSON to this file at exit')
 
     def check(self) -> None:
+        """The fields together: the thrust profile has a value per time, and its times increase."""
         if len(self.thrust_times) != len(self.thrust_values):
             raise ParameterError(f'thrust_values: must have as many entries as thrust_times '
                                  f'({len(self.thrust_times)}), got {len(self.thrust_values)}')
@@ -80,10 +81,23 @@ class RunParams:
 
     @property
     def period(self) -> float:
+        """The control period 1 / rate (s)."""
         return 1.0 / self.rate
 
     def open_loop_thrust(self, t: float) -> float:
-        """The profile, linear between its points and constant beyond them (0 N without one)."""
+        """The open-loop thrust at a time.
+
+        Parameters
+        ----------
+        t : float
+            Sim time (s).
+
+        Returns
+        -------
+        float
+            The profile's thrust (N): linear between its points, constant beyond them, 0 without one.
+
+        """
         times, values = self.thrust_times, self.thrust_values
         if not times:
             return 0.0
@@ -97,6 +111,9 @@ class RunParams:
 
 @dataclass(frozen=True)
 class Scene:
+    """A loaded scene: the plant's parameters (device, run, sensors) validated, the other nodes'
+    sections as stated, the shared ``/**:`` facts, and where it came from (`load_scene`)."""
+
     name: str
     path: Path | None
     plant: PlantParams
@@ -152,7 +169,14 @@ def _node_parameter_classes() -> dict[str, type]:
 
 
 def plant_declarations():
-    """Every plant-node parameter's declaration, by its flat ROS name."""
+    """Every plant-node parameter's declaration.
+
+    Returns
+    -------
+    dict of str to Declaration
+        By flat ROS name: `PlantParams`', `RunParams`' and ``sensors.`` + `SensorParams`'.
+
+    """
     out = dict(declarations(PlantParams))
     out.update(declarations(RunParams))
     # under their flat names, so that a rejection names the parameter as the user wrote it
@@ -179,13 +203,25 @@ def _check_shared(shared: dict[str, Any]) -> None:
 
 
 def available_scenes() -> list[str]:
+    """The names of the shipped scenes, sorted."""
     return sorted({path.stem for directory in config_dirs('scenes') for path in directory.glob('*.yaml')})
 
 
 def config_dirs(kind: str) -> list[Path]:
-    """Where shipped config files of a kind (`scenes`, `sweeps`) live: the source tree, and the
-    installed share directory of a sourced ROS workspace (found through the ament index, as `ros2 run`
-    finds the package)."""
+    """Where shipped config files of a kind live.
+
+    Parameters
+    ----------
+    kind : str
+        The folder under config/: ``scenes`` or ``sweeps``.
+
+    Returns
+    -------
+    list of Path
+        Those that exist of: the source tree's, and the share directory of a sourced ROS workspace
+        (found through the ament index, as ``ros2 run`` finds the package).
+
+    """
     dirs = [REPO_CONFIG / kind]
     try:
         from ament_index_python.packages import get_package_share_directory
@@ -196,7 +232,24 @@ def config_dirs(kind: str) -> list[Path]:
 
 
 def resolve_scene(name_or_path: str) -> Path:
-    """A scene file from a path, or from a bare name among the shipped scenes."""
+    """A scene file from a path, or from a bare name among the shipped scenes.
+
+    Parameters
+    ----------
+    name_or_path : str
+        A file's path, or a shipped scene's name.
+
+    Returns
+    -------
+    Path
+        The file.
+
+    Raises
+    ------
+    ParameterError
+        Neither a file nor a shipped scene; the message lists the shipped ones.
+
+    """
     path = Path(name_or_path)
     if path.is_file():
         return path
@@ -232,7 +285,24 @@ def _flatten(prefix: str, mapping: dict) -> dict[str, Any]:
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """'name=value' with the value read as YAML (numbers, true/false, [lists], strings)."""
+    """One ``--set`` override.
+
+    Parameters
+    ----------
+    text : str
+        'name=value', the value read as YAML (numbers, including 2e6; true/false; [lists]; strings).
+
+    Returns
+    -------
+    tuple of (str, Any)
+        The name and the value.
+
+    Raises
+    ------
+    ParameterError
+        No '=' in `text`, or a value YAML cannot read.
+
+    """
     if '=' not in text:
         raise ParameterError(f'--set: expected name=value, got {text!r}')
     name, raw = text.split('=', 1)
@@ -244,7 +314,27 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 
 def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
-    """Read and validate a scene; `overrides` are 'name=value' strings (see module docstring)."""
+    """Read and validate a scene.
+
+    Parameters
+    ----------
+    name_or_path : str
+        A shipped scene's name or a scene file (`resolve_scene`).
+    overrides : sequence of str
+        'NAME=VALUE' for the plant, 'NODE.NAME=VALUE' for another node, '/**.NAME=VALUE' for every
+        node (module docstring).
+
+    Returns
+    -------
+    Scene
+        The scene with its overrides, every plant value validated.
+
+    Raises
+    ------
+    ParameterError
+        A file that is not a params file, an unknown name or a value outside its range; one line.
+
+    """
     path = resolve_scene(name_or_path)
     try:
         document = yaml.safe_load(path.read_text()) or {}
