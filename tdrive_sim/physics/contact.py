@@ -22,6 +22,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 SQRT2 = math.sqrt(2.0)
 
@@ -40,8 +41,7 @@ class Segment:
     is_flat: bool
 
 
-@dataclass
-class ContactForce:
+class ContactForce(NamedTuple):
     """The elastic contact force on the wheel and what the sensors and friction laws need of it."""
 
     normal_force: float

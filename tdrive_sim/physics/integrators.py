@@ -89,24 +89,32 @@ class Ros2:
             inverse = self._inverses[h] = np.linalg.inv(np.eye(self._jac.shape[0]) - GAMMA * h * self._jac)
         return inverse
 
-    def _attempt(self, fun: Rhs, t: float, y: np.ndarray, h: float, f0: np.ndarray):
-        """One ROS2 step and its error estimate: the scaled difference from the first-order
-        linearly implicit Euler solution y + h k1 (infinite if the step is not finite)."""
+    def _attempt(self, fun: Rhs, t: float, y: list, h: float, f0: np.ndarray):
+        """One ROS2 step and whether it passes the guard: the error estimate, the scaled difference
+        from the first-order linearly implicit Euler solution y + h k1, at most 1 in every component
+        (a component that is not finite fails it).
+
+        The vector arithmetic is on plain float lists (9 components: numpy's per-call cost would be
+        most of the step), the two solves on numpy; the results are those of the array expressions
+        ``y + h (1.5 k1 + 0.5 k2)`` and ``|0.5 h (k1 + k2)| / (floor + guard |y_new|)``, operation
+        for operation."""
         inverse = self._inverses.get(h)
         if inverse is None:
             inverse = self._inverse(h)
-        k1 = inverse @ f0
-        f1 = np.asarray(fun(t + h, y + h * k1))
+        k1 = (inverse @ f0).tolist()
+        f1 = _as_list(fun(t + h, np.array([yi + h * ki for yi, ki in zip(y, k1)])))
         self.rhs_calls += 1
-        k2 = inverse @ (f1 - 2.0 * k1)
-        y_new = y + h * (1.5 * k1 + 0.5 * k2)
+        k2 = (inverse @ np.array([a - 2.0 * b for a, b in zip(f1, k1)])).tolist()
+        y_new = [yi + h * (1.5 * a + 0.5 * b) for yi, a, b in zip(y, k1, k2)]
         guard = self.guard_tolerance
         if self._guard_floor is None or self._guard_floor[0] != guard:
-            self._guard_floor = (guard, self.scales * guard)
-        error = (np.abs(0.5 * h * (k1 + k2)) / (self._guard_floor[1] + guard * np.abs(y_new))).max()
-        return y_new, error if math.isfinite(error) else math.inf
+            self._guard_floor = (guard, (self.scales * guard).tolist())
+        half = 0.5 * h
+        passed = all(abs(half * (a + b)) / (floor + guard * abs(yi)) <= 1.0
+                     for a, b, yi, floor in zip(k1, k2, y_new, self._guard_floor[1]))
+        return y_new, passed
 
-    def step(self, fun: Rhs, t: float, y: np.ndarray, h: float, depth: int = 0) -> np.ndarray:
+    def step(self, fun: Rhs, t: float, y, h: float) -> np.ndarray:
         """Advance y from t by h.
 
         The step is taken whole unless its error estimate exceeds the guard tolerance - which it
@@ -115,24 +123,35 @@ class Ros2:
         still too large the step is split in halves (at most `max_split_depth` times). So the
         method is fixed-step where it can be, and never lets a stale linearisation blow up.
         """
-        f0 = np.asarray(fun(t, y))
+        return np.array(self.step_values(fun, t, _as_list(y), h))
+
+    def step_values(self, fun: Rhs, t: float, y: list, h: float, depth: int = 0) -> list:
+        """`step` on a list of plain floats, giving one: the same numbers without the array."""
+        y_array = np.array(y)
+        f0 = np.asarray(fun(t, y_array), dtype=float)
         self.rhs_calls += 1
         key = self.jacobian_key() if self.jacobian_key is not None else None
         fresh = self._jac is None or self._age >= self.jacobian_interval or key != self._key
         if fresh:
-            self._refresh(fun, t, y, f0, key)
+            self._refresh(fun, t, y_array, f0, key)
         self._age += 1
-        y_new, error = self._attempt(fun, t, y, h, f0)
-        if error <= 1.0:
+        y_new, passed = self._attempt(fun, t, y, h, f0)
+        if passed:
             return y_new
         if not fresh:
-            self._refresh(fun, t, y, f0, key)
-            y_new, error = self._attempt(fun, t, y, h, f0)
-            if error <= 1.0:
+            self._refresh(fun, t, y_array, f0, key)
+            y_new, passed = self._attempt(fun, t, y, h, f0)
+            if passed:
                 return y_new
         if depth >= self.max_split_depth:
             return y_new
         self.splits += 1
         half = 0.5 * h
-        middle = self.step(fun, t, y, half, depth + 1)
-        return self.step(fun, t + half, middle, half, depth + 1)
+        middle = self.step_values(fun, t, y, half, depth + 1)
+        return self.step_values(fun, t + half, middle, half, depth + 1)
+
+
+def _as_list(values) -> list:
+    """A vector as a list of plain floats (numpy scalars would make the list arithmetic slow)."""
+    tolist = getattr(values, 'tolist', None)
+    return tolist() if tolist is not None else [float(value) for value in values]

@@ -44,7 +44,7 @@ the wall, t = (cos b, -sin b) along it):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from tdrive_control.model.friction import FrictionLaw, RubberModel
 from tdrive_control.model.regimes import Regime
@@ -75,8 +75,7 @@ def _floats(s) -> list:
     return tolist() if tolist is not None else [float(value) for value in s]
 
 
-@dataclass
-class Observation:
+class Observation(NamedTuple):
     """Everything derived from one state: forces, sensor quantities and the ground-truth regime."""
 
     t: float

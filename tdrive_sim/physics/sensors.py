@@ -3,6 +3,8 @@
 Each channel has a white-noise standard deviation and a resolution (the reading is rounded to a
 multiple of it after the noise is added, as a converter does). Noise is drawn from a seeded numpy
 Generator, so a run is reproducible; where every noise level is zero no generator is built at all.
+The normals are drawn a block of samples at a time (`NormalStream`): the same numbers, in the same
+order, as one draw a sample.
 The sample rate is the plant's publish rate (one sample per control tick).
 
 Default levels, per channel (documented figures of typical parts for such a rig):
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -52,8 +55,7 @@ class SensorParams:
     preload_resolution: float = param(0.01, 'N', 0.0, 10.0, 'preload resolution')
 
 
-@dataclass(frozen=True)
-class SensorSample:
+class SensorSample(NamedTuple):
     """One atomic sample of every channel (SI units), as published on tdrive/sensors."""
 
     stamp: float
@@ -66,23 +68,47 @@ class SensorSample:
     preload: float
 
     def values(self) -> tuple[float, ...]:
-        return tuple(getattr(self, name) for name in CHANNELS)
+        return tuple(self[1:])
+
+
+class NormalStream:
+    """Standard normals of a seeded Generator, `width` a row, drawn `block` rows at a time.
+
+    A Generator's normals do not depend on how they are asked for, so the rows are those of one
+    ``standard_normal(width)`` draw a sample; one draw a block costs a hundredth as much a sample.
+    """
+
+    def __init__(self, seed: int, width: int, block: int = 1024):
+        self.generator = np.random.default_rng(seed)
+        self.width, self.block = width, block
+        self._rows: list = []
+        self._next = 0
+
+    def row(self) -> list[float]:
+        if self._next == len(self._rows):
+            self._rows = self.generator.standard_normal((self.block, self.width)).tolist()
+            self._next = 0
+        self._next += 1
+        return self._rows[self._next - 1]
 
 
 class SensorModel:
+    """The readings of true channel values: noise, then the resolution's rounding."""
+
     def __init__(self, params: SensorParams):
         self.params = params
         self.noise = np.array([getattr(params, f'{c}_noise') for c in CHANNELS]) if params.noise else None
         if self.noise is not None and not np.any(self.noise > 0.0):
             self.noise = None
-        self.generator = np.random.default_rng(params.seed) if self.noise is not None else None
+        self.generator = NormalStream(params.seed, len(CHANNELS)) if self.noise is not None else None
         self.resolution = [getattr(params, f'{c}_resolution') for c in CHANNELS]
+        self._noise = self.noise.tolist() if self.noise is not None else None
 
     def read(self, stamp: float, true_values: tuple[float, ...]) -> SensorSample:
         """The sensors' reading of the true channel values (in CHANNELS order)."""
-        values = list(true_values)
         if self.generator is not None:
-            drawn = self.generator.standard_normal(len(values)) * self.noise
-            values = [v + float(n) for v, n in zip(values, drawn)]
-        values = [round(v / step) * step if step > 0.0 else v for v, step in zip(values, self.resolution)]
-        return SensorSample(stamp, *values)
+            values = [v + n * sd for v, n, sd in zip(true_values, self.generator.row(), self._noise)]
+        else:
+            values = true_values
+        return SensorSample(stamp, *[round(v / step) * step if step > 0.0 else v
+                                     for v, step in zip(values, self.resolution)])

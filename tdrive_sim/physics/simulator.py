@@ -8,7 +8,7 @@ a step whose result is not finite leaves the last finite state in place and sets
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -24,10 +24,11 @@ STATE_SCALES = (1e-3, 1e-3, 1.0, 0.1, 1e-3, 1e-3, 1.0, 1e-4, 0.1)
 
 SOLVE_IVP_METHODS = ('RK45', 'DOP853', 'Radau', 'BDF', 'LSODA')
 INTEGRATORS = ('ros2',) + SOLVE_IVP_METHODS
+_STAGES = {Regime.UNLOADED: 1, Regime.STATIC: 2, Regime.SLIDING: 3, Regime.TRANSITIONAL_ROLLING: 5}
+"""The paper's stage of each regime that has one stage (steady rolling is 4 or 6, see `Truth.stage`)."""
 
 
-@dataclass(frozen=True)
-class Truth:
+class Truth(NamedTuple):
     """Ground truth of one sample, for scoring only (never read by the control nodes)."""
 
     stamp: float
@@ -67,12 +68,22 @@ class PlantSimulator:
         self.rhs_calls_ivp = 0
         self.time = 0.0
         self.ticks = 0
-        self.state = np.array(self.model.initial_state())
+        self.state = self.model.initial_state()
         self.thrust_command = 0.0
         self.failure: str | None = None
         self.transitions_done = 0
         self._edges = self.model.params.step_edges if self.model.params.step_height > 0.0 else ()
         self._observation: Observation | None = None
+
+    @property
+    def state(self) -> np.ndarray:
+        """The plant's state (`plant.STATE_NAMES`)."""
+        return self._state
+
+    @state.setter
+    def state(self, values) -> None:
+        self._state = np.array(values, dtype=float)
+        self._values = self._state.tolist()  # the same as plain floats, for the step and the observation
 
     @property
     def deployed(self) -> bool:
@@ -88,16 +99,16 @@ class PlantSimulator:
             self.model.drive_held = hold
             self.ros2.reset()  # the set point jumps: the lagged Jacobian no longer describes the step
 
-    def _advance(self, command: float) -> np.ndarray:
+    def _advance(self, command: float) -> list[float]:
         model = self.model
         t0, h = self.time, self.period
         if self.integrator == 'ros2':
             def fun(t, s):
                 return model.rhs(t, s, command)
-            y = self.state
+            y = self._values
             sub = h / self.substeps
             for k in range(self.substeps):
-                y = self.ros2.step(fun, t0 + k * sub, y, sub)
+                y = self.ros2.step_values(fun, t0 + k * sub, y, sub)
             return y
 
         def fun_ivp(t, s):
@@ -105,8 +116,8 @@ class PlantSimulator:
             return model.rhs(t, s, command)
         result = solve_ivp(fun_ivp, (t0, t0 + h), self.state, method=self.integrator, rtol=self.rtol, atol=self.atol)
         if not result.success:
-            return np.full(N_STATES, np.nan)
-        return result.y[:, -1]
+            return [math.nan] * N_STATES
+        return result.y[:, -1].tolist()
 
     def step(self, thrust_command: float) -> None:
         """Advance one control period with the thrust command held. Non-finite commands are the
@@ -122,35 +133,34 @@ class PlantSimulator:
             new_state, reason = None, f'integration failed at t = {self.time:.4f} s: {error}'
         else:
             reason = f'state not finite at t = {self.time + self.period:.4f} s'
-        if new_state is None or not np.isfinite(new_state).all():
+        if new_state is None or not all(map(math.isfinite, new_state)):
             self.failure = reason
             return
         self.state = new_state
         self.ticks += 1
         self.time = self.ticks * self.period
         self._observation = None
-        if self.model.drive_enabled and self.state[X] >= self.model.params.travel:
+        x = new_state[X]
+        if self.model.drive_enabled and x >= self.model.params.travel:
             self.model.drive_enabled = False  # deployment complete: the speed set point returns to zero
             self.ros2.reset()
         # steps the wheel has got over (its centre past the edge), not merely tried: a wheel that
         # falls back from a step is not in the next stage
-        while (self.transitions_done < len(self._edges)
-               and self.state[X] > self._edges[self.transitions_done]):
+        while self.transitions_done < len(self._edges) and x > self._edges[self.transitions_done]:
             self.transitions_done += 1
 
     def observation(self) -> Observation:
         if self._observation is None:
-            self._observation = self.model.observe(self.time, self.state)
+            self._observation = self.model.observe(self.time, self._values)
         return self._observation
 
     def sensors(self) -> SensorSample:
-        o, s = self.observation(), self.state
+        o, s = self.observation(), self._values
         return self.sensor_model.read(self.time, (s[X], s[V], s[THETA], s[OMEGA], o.arm_angle, o.embedment,
                                                   o.preload))
 
     def truth(self) -> Truth:
-        o, s = self.observation(), self.state
-        stage = {Regime.UNLOADED: 1, Regime.STATIC: 2, Regime.SLIDING: 3, Regime.TRANSITIONAL_ROLLING: 5}.get(
-            o.regime, 6 if self.transitions_done else 4)
-        return Truth(self.time, o.regime, stage, float(s[X]), float(s[V]), o.preload, o.normal_force, o.traction,
-                     o.mu, float(s[THRUST]), o.embedment, o.torque_saturated)
+        o, s = self.observation(), self._values
+        stage = _STAGES.get(o.regime, 6 if self.transitions_done else 4)
+        return Truth(self.time, o.regime, stage, s[X], s[V], o.preload, o.normal_force, o.traction,
+                     o.mu, s[THRUST], o.embedment, o.torque_saturated)
