@@ -69,7 +69,24 @@ class SweepSpec:
 # ---- the sweep file -------------------------------------------------------------------------------
 
 def resolve_sweep(name_or_path: str) -> Path:
-    """A sweep file from a path, or from a bare name among the shipped sweeps (`config/sweeps`)."""
+    """A sweep file from a path, or from a bare name among the shipped sweeps (config/sweeps/).
+
+    Parameters
+    ----------
+    name_or_path : str
+        A file's path, or a shipped sweep's name.
+
+    Returns
+    -------
+    Path
+        The file.
+
+    Raises
+    ------
+    ParameterError
+        Neither a file nor a shipped sweep; the message lists the shipped ones.
+
+    """
     from tdrive_sim.scene import config_dirs
 
     path = Path(name_or_path)
@@ -247,7 +264,21 @@ def _is_integer(name: str) -> bool:
 # ---- cases ----------------------------------------------------------------------------------------
 
 def case_key(scene: str, overrides: dict[str, Any]) -> str:
-    """A stable key for a case: a hash of its scene and its overrides (order-free)."""
+    """A stable key for a case.
+
+    Parameters
+    ----------
+    scene : str
+        The case's scene.
+    overrides : dict of str to Any
+        Its overrides (JSON-serializable); their order does not matter.
+
+    Returns
+    -------
+    str
+        16 hex digits of the SHA-256 of both.
+
+    """
     text = json.dumps({'scene': scene, 'overrides': overrides}, sort_keys=True)
     return hashlib.sha256(text.encode('utf-8')).hexdigest()[:16]
 
@@ -325,7 +356,19 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
 # ---- the results table ----------------------------------------------------------------------------
 
 def read_results(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """The rows of a results table, as dicts."""
+    """The rows of a results table.
+
+    Parameters
+    ----------
+    path : path-like
+        The Parquet file `run_cases` writes.
+
+    Returns
+    -------
+    list of dict
+        One dict per row, by column name.
+
+    """
     import pyarrow.parquet as pq
 
     return pq.read_table(path).to_pylist()
@@ -353,6 +396,7 @@ class ResultsTable:
         return {key for key, row in self.rows.items() if row.get('status') != 'error'}
 
     def add(self, row: dict[str, Any]) -> None:
+        """Keep a row (replacing one of its key), and write the table if a write is due."""
         self.rows[row['key']] = row
         self._pending = True
         if time.monotonic() - self._last_write_end >= 10 * self._write_s:
@@ -405,21 +449,26 @@ class Progress:
 
     @property
     def elapsed_s(self) -> float:
+        """Wall time since the run started (s)."""
         return time.monotonic() - self.started
 
     @property
     def remaining(self) -> int:
+        """Cases still to run."""
         return self.total - self.skipped - self.done
 
     @property
     def rate_per_min(self) -> float:
+        """Cases finished per minute of this run."""
         return 60.0 * self.done / max(self.elapsed_s, 1e-9)
 
     @property
     def eta_s(self) -> float | None:
+        """Wall time left at the rate so far (s); None before the first case finishes."""
         return self.remaining * 60.0 / self.rate_per_min if self.done else None
 
     def line(self) -> str:
+        """The progress as one line of text."""
         left = '?' if self.eta_s is None else f'{self.eta_s:.0f} s'
         return (f'{self.skipped + self.done}/{self.total} done ({self.skipped} before), {self.failed} failed, '
                 f'{self.rate_per_min:.1f} cases/min, {left} left')
@@ -441,7 +490,22 @@ def _error_row(case: dict[str, Any], error: BaseException) -> dict[str, Any]:
 
 
 def call_case(function: Callable[[dict], dict], case: dict[str, Any]) -> dict[str, Any]:
-    """One case, as a worker runs it: the function's row, or an error row if it raised."""
+    """One case, as a worker runs it.
+
+    Parameters
+    ----------
+    function : callable
+        case -> row (a dict).
+    case : dict of str to Any
+        The case, with its ``key``.
+
+    Returns
+    -------
+    dict of str to Any
+        The function's row, or an error row (status ``error`` and a one-line message) if it raised or
+        returned something else; with the case's ``key`` and the ``worker`` (host:pid).
+
+    """
     try:
         row = function(case)
         if not isinstance(row, dict):
@@ -593,7 +657,19 @@ def _sigint_ignored():
 
 
 def stderr_progress(label: str) -> Callable[[Progress], None]:
-    """A progress callback that rewrites one line on stderr."""
+    """A progress callback that rewrites one line on stderr.
+
+    Parameters
+    ----------
+    label : str
+        Put before the progress.
+
+    Returns
+    -------
+    callable
+        Progress -> None, for `run_cases`.
+
+    """
     def show(state: Progress) -> None:
         print(f'\r{label}: {state.line()}   ', end='', file=sys.stderr, flush=True)
     return show

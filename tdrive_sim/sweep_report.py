@@ -20,7 +20,19 @@ NOT_SWEPT = set(CASE_FIELDS) | set(FIGURES) | set(ROW_FIELDS) | {SEED}
 
 
 def swept_parameters(frame) -> list[str]:
-    """The columns of the cases that take more than one value."""
+    """The swept parameters of a results table.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The results table.
+
+    Returns
+    -------
+    list of str
+        The columns of the cases (module docstring) that take more than one value, in column order.
+
+    """
     return [name for name in frame.columns if name not in NOT_SWEPT and frame[name].nunique(dropna=True) > 1]
 
 
@@ -51,7 +63,23 @@ def _figures(rows) -> dict[str, Any]:
 
 
 def parameter_table(frame, name: str) -> list[dict[str, Any]]:
-    """One entry per group of the parameter: its label, x, and the figures of its finished cases."""
+    """The figures of a results table against one swept parameter.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The results table.
+    name : str
+        The parameter (a column).
+
+    Returns
+    -------
+    list of dict
+        One entry per group of its values: ``value`` (the label), ``x`` (the value or the bin's middle;
+        None for a value that is not a number), and the figures of the group's finished cases (``cases``,
+        ``deploy_rate``, ``slip_events``, ``thrust_mean_N``, ``thrust_max_N``, ``regime_accuracy``).
+
+    """
     finished = frame[frame['status'] != 'error']
     return [{'value': label, 'x': x, **_figures(rows)}
             for label, x, rows in _groups(finished, name)]
