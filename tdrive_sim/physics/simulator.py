@@ -77,7 +77,7 @@ class PlantSimulator:
 
     @property
     def state(self) -> np.ndarray:
-        """The plant's state (`plant.STATE_NAMES`)."""
+        """The plant's state vector, in the order of `plant.STATE_NAMES`."""
         return self._state
 
     @state.setter
