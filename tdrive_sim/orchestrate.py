@@ -30,7 +30,8 @@ from pathlib import Path
 PACKAGE = 'tdrive'
 COMPOSED = 'tdrive_control_stack'
 """The executable running the stage detector and the preload controller as two nodes of one process."""
-EXECUTABLES = ('plant', 'stage_detector', 'preload_controller', 'recorder', COMPOSED)
+EXECUTABLES = ('plant', 'stage_detector', 'preload_controller', 'recorder')
+"""The stack's processes as `tdrive run` starts them by default (one node each)."""
 STOP_ORDER = ('plant', 'preload_controller', COMPOSED, 'stage_detector', 'recorder')
 """The plant first (no new samples), the recorder last (it keeps what the others said at the end)."""
 DOMAIN_IDS = range(1, 102)

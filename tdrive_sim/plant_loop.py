@@ -328,7 +328,9 @@ class LoopFigures:
         elapsed = (end - self.started_ns) * 1e-9 if self.started_ns is not None else 0.0
         return {'samples_published': self.published, 'clocks_published': self.clocks,
                 'samples_answered': self.latency.count, 'latency_ms': self.latency.summary(),
-                'sample_rate_hz': self.published / elapsed if elapsed > 0 else 0.0, 'wall_time_s': elapsed}
+                'sample_rate_hz': self.published / elapsed if elapsed > 0 else 0.0, 'wall_time_s': elapsed,
+                # the stepping window on CLOCK_MONOTONIC, so that other processes' figures align with it
+                'stepping_window_ns': [self.started_ns, end] if self.started_ns is not None else None}
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
-"""Smoke test of `tdrive bench loop` (tdrive_sim/bench/loop.py): one short run of the stack with the
-anchor pair, two short lockstep runs and a short profile, and the pure helpers the report rests on.
-Checks that the bench measures and reports, not that this machine meets the targets."""
+"""`tdrive bench loop` (tdrive_sim/bench/loop.py, loop_report.py, loop_profile.py): a short run of both
+modes at the default rate with the anchor pair, lockstep and the profile must meet every target; and
+the pure helpers the report rests on. A missed target fails the test: the targets are what the
+default rate promises (docs/loop.md)."""
 from __future__ import annotations
 
 import json
@@ -10,56 +11,48 @@ import os
 import pytest
 
 from tdrive_sim import cli
-from tdrive_sim.bench import BENCHES, loop
+from tdrive_sim.bench import BENCHES, loop, loop_report
+from tdrive_sim.nodes.loop_anchor import quantile_ms
 
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_bench_loop_runs_the_stack_and_the_anchor_and_writes_its_report(tmp_path, capsys):
+def test_bench_loop_meets_every_target_at_the_default_rate(tmp_path, capsys):
     out, summary_file = tmp_path / 'bench', tmp_path / 'summary.json'
-    status = cli.main(['bench', 'loop', '--rates', '250', '--duration', '1.0', '--lockstep-duration', '0.3',
+    status = cli.main(['bench', 'loop', '--rates', '250', '--duration', '3', '--lockstep-duration', '6',
                        '--profile-samples', '100', '--out', str(out), '--json', str(summary_file)])
     captured = capsys.readouterr()
-    assert status in (0, 1), captured.err  # 1: a target missed (no 1 kHz run here), not an error
     summary = json.loads(summary_file.read_text())
+    missed = {name: t['measured'] for name, t in summary['targets'].items() if not t['pass']}
+    assert status == 0 and not missed, (missed, captured.err[-2000:])
     assert summary == json.loads((out / 'loop.json').read_text())
-    assert summary['command'].startswith('tdrive bench loop --rates 250 --duration 1')
-    (run,) = summary['runs']
-    metrics = run['plant_metrics']
-    assert metrics['samples_published'] == 250 and metrics['state'] == 'finished'
-    assert metrics['samples_answered'] > 0 and metrics['latency_ms']['p50'] > 0
-    assert set(run['rates_hz']) == {'plant', 'stage_detector', 'preload_controller'}
-    assert run['rates_hz']['plant'] > 0 and run['published']['stage_detector'] > 0
-    assert run['bag_counts']['tdrive/sensors'] > 0
-    # CPU is read from /proc in clock ticks (10 ms): a node idle over a 1 s run may show 0
-    assert set(run['cpu_percent']) == set(loop.NODES) and all(v is not None and v >= 0
-                                                              for v in run['cpu_percent'].values())
-    assert sum(run['cpu_percent'].values()) > 0
-    assert all(v > 0 for v in run['rss_mb'].values())
-    assert len(run['load_start']) == 3 and len(run['load_end']) == 3
-    ping, echo = run['anchor']['ping'], run['anchor']['echo']
-    assert ping['published'] == 250 and ping['answered'] > 0 and echo['received'] > 0
-    assert ping['rtt_ms']['p50'] > 0 and echo['hop_ms']['p50'] > 0
-    assert run['vs_anchor']['latency_p50'] is not None
-    assert 'total' in run['dropped'] and 'samples_unanswered' in run['dropped']
-    # lockstep: two runs, the plant's speed, the comparison of their thrust sequences
-    lockstep = summary['lockstep']
-    assert len(lockstep['runs']) == 2 and all(r['speed'] > 0 for r in lockstep['runs'])
-    assert 'identical' in lockstep['determinism']
-    assert {'lockstep_speed_1khz', 'lockstep_deterministic', 'rate_held_1khz'} <= set(summary['targets'])
-    assert summary['targets']['rate_held_1khz']['pass'] is False  # no 1 kHz run was made
-    assert 'pure' in summary['profile'] and 'serialization_us' in summary['profile']
+    assert (out / 'loop.png').stat().st_size > 10_000
+    assert set(summary['targets']) == {f'{name}:{mode}' for name in loop_report.TARGETS for mode in loop_report.MODES}
+    separate, composed = summary['runs']
+    assert (separate['mode'], composed['mode']) == ('separate', 'composed')
+    for run in (separate, composed):
+        metrics = run['plant_metrics']
+        assert metrics['samples_published'] == metrics['samples_answered'] == 750 and metrics['state'] == 'finished'
+        assert run['published'] == {'plant': 750, 'stage_detector': 750, 'preload_controller': 750}
+        assert run['bag_counts']['tdrive/regime'] == run['bag_counts']['tdrive/thrust_cmd'] == 750
+        assert run['dropped']['transport']['regimes_not_received_by_controller'] == 0
+        assert all(v > 0 for v in run['cpu_percent'].values()), run['cpu_percent']
+    assert set(separate['cpu_percent']) == set(loop_report.NODES)
+    assert set(composed['cpu_percent']) == set(loop_report.COMPOSED_NODES)
+    (anchor,) = summary['anchors']
+    assert anchor['ping']['published'] == anchor['ping']['answered'] == 750 and anchor['echo']['received'] == 750
+    for mode in loop_report.MODES:
+        lock = summary['lockstep'][mode]
+        assert lock['determinism']['identical'] and lock['determinism']['commands'] == [1501, 1501]
+        assert lock['determinism']['sensors_identical']
+    assert summary['profile']['callbacks']['timed_samples'] == 100
     report = (out / 'loop.md').read_text()
-    for heading in ('## Targets', '## Rate held and latency', '## Messages dropped', '## CPU per node',
-                    '## Lockstep', '## Profile', '## Machine'):
-        assert heading in report
-    assert 'PASS' in report or 'FAIL' in report
-    assert 'tdrive bench loop: 250 Hz' in captured.err and 'report:' in captured.out
+    assert 'FAIL' not in report and report.count('PASS') == len(summary['targets'])
+    assert 'report:' in captured.out
 
 
-def test_loop_and_soak_are_registered():
+def test_loop_is_registered():
     assert BENCHES['loop'][0] == 'tdrive_sim.bench.loop'
-    assert BENCHES['soak'][0] == 'tdrive_sim.bench.soak'
 
 
 def test_bad_input_is_one_line(capsys):
@@ -84,9 +77,9 @@ def test_cpu_percent_over_a_window():
 
 def test_quantile_is_the_plants():
     values = list(range(1, 101))  # ns
-    assert loop.quantile_ms(values, 0.5) == pytest.approx(51e-6)
-    assert loop.quantile_ms(values, 0.99) == pytest.approx(100e-6)
-    assert math.isnan(loop.quantile_ms([], 0.5))
+    assert quantile_ms(values, 0.5) == pytest.approx(51e-6)
+    assert quantile_ms(values, 0.99) == pytest.approx(100e-6)
+    assert math.isnan(quantile_ms([], 0.5))
 
 
 def test_compare_thrust_finds_where_runs_part():
@@ -100,23 +93,27 @@ def test_compare_thrust_finds_where_runs_part():
     assert loop.compare_thrust(None, a)['identical'] is False
 
 
-def test_judge_reports_each_target():
-    run = {'rate_hz': 1000.0, 'rates_hz': {'plant': 1000.0, 'stage_detector': 995.0, 'preload_controller': 980.0},
-           'dropped': {'total': 0, 'samples_unanswered': 0, 'unknown': []},
-           'plant_metrics': {'latency_ms': {'p99': 1.5}}}
-    lockstep = {'runs': [{'speed': 2.5}], 'determinism': {'identical': True}}
-    targets = loop.judge([run], lockstep)
-    assert targets['rate_held_1khz'] == {'pass': False, 'measured': run['rates_hz'], 'below': ['preload_controller']}
-    assert targets['zero_dropped_1khz']['pass'] and targets['p99_latency_1khz']['pass']
-    assert targets['lockstep_speed_1khz']['pass'] and targets['lockstep_deterministic']['pass']
+def _run(mode: str, rate: float, held: float, p99_ms: float, dropped: int = 0) -> dict:
+    return {'mode': mode, 'rate_hz': rate, 'rates_hz': {'plant': rate, 'stage_detector': rate * held,
+                                                        'preload_controller': rate},
+            'plant_metrics': {'latency_ms': {'p99': p99_ms}},
+            'dropped': {'total': dropped, 'samples_unanswered': 0}}
 
 
-def test_soak_memory_figures():
-    from tdrive_sim.bench import soak
-    # (t, ticks, rss kB): 100 MB for the first minute, 104 MB for the last
-    samples = [(float(t), 0, 100 * 1024 if t < 60 else 104 * 1024) for t in range(0, 121)]
-    growth = soak.rss_growth(samples, 0.0, 120.0)
-    assert growth['first_mb'] == pytest.approx(100.0 + 4.0 / 61) and growth['last_mb'] == pytest.approx(104.0)
-    assert 0.035 < growth['growth'] < 0.04 and growth['max_mb'] == pytest.approx(104.0)
-    assert soak.rss_per_minute(samples, 0.0, 120.0) == [pytest.approx(100.0), pytest.approx(104.0)]
-    assert soak.rss_growth([], 0.0, 120.0)['growth'] is None
+def test_judge_applies_each_target_at_the_default_rate_only():
+    summary = {'default_rate_hz': 250.0, 'modes': ['separate', 'composed'],
+               'runs': [_run('separate', 250.0, 0.996, 3.9), _run('composed', 250.0, 0.994, 4.1, dropped=1),
+                        _run('separate', 1000.0, 0.5, 900.0)],
+               'lockstep': {'separate': {'speed': 2.1, 'determinism': {'identical': True}},
+                            'composed': {'speed': 1.9, 'determinism': {'identical': False}}}}
+    verdicts = {name: t['pass'] for name, t in loop_report.judge(summary).items()}
+    assert verdicts == {'rate_held:separate': True, 'dropped:separate': True, 'p99_periods:separate': True,
+                        'lockstep_speed:separate': True, 'lockstep_identical:separate': True,
+                        'rate_held:composed': False, 'dropped:composed': False, 'p99_periods:composed': False,
+                        'lockstep_speed:composed': False, 'lockstep_identical:composed': False}
+    assert loop_report.run_figures(summary['runs'][0])['p99_periods'] == pytest.approx(3.9e-3 * 250)
+
+
+def test_a_missing_run_fails_its_targets():
+    summary = {'default_rate_hz': 250.0, 'modes': ['separate'], 'runs': [_run('separate', 500.0, 1.0, 1.0)]}
+    assert not any(t['pass'] for t in loop_report.judge(summary).values())

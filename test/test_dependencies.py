@@ -43,7 +43,7 @@ def normal(name: str) -> str:
 
 
 def pins(text: str) -> dict[str, str]:
-    """name -> version of every `name==version` (extras dropped) in `text`."""
+    """Map each `name==version` in `text` (extras dropped): name -> version."""
     pattern = r'([A-Za-z0-9][A-Za-z0-9._-]*)(?:\[[^\]]*\])?==([0-9][A-Za-z0-9.+!]*[A-Za-z0-9])'
     return {normal(m.group(1)): m.group(2) for m in re.finditer(pattern, text)}
 

@@ -31,8 +31,8 @@ def test_the_device_code_never_imports_the_lab():
     assert not offenders, offenders
 
 
-MEASURES_RCLPY = ('tdrive_sim/bench/loop.py',)
-"""The loop bench times rclpy itself (its bare anchor pair, its in-process profile): the one module
+MEASURES_RCLPY = ('tdrive_sim/bench/loop_profile.py',)
+"""The loop bench times rclpy itself (its in-process profile of the nodes' steps): the one module
 outside the nodes that imports it, named here so that no other can join it unnoticed."""
 
 

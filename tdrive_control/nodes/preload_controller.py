@@ -71,8 +71,8 @@ class PreloadControllerNode(ControlNode):
         self.errors = 0
         self.nonfinite = 0
 
-        self._thrust_msg = WrenchStamped()
-        self._thrust_msg.header.frame_id = THRUST_FRAME_ID
+        self.thrust_msg = WrenchStamped()
+        self.thrust_msg.header.frame_id = THRUST_FRAME_ID
         events = self.diagnostics
         self._thrust_pub = self.create_publisher(WrenchStamped, THRUST_TOPIC, LATCHED_STREAM_QOS,
                                                  event_callbacks=events.publisher_events())
@@ -83,9 +83,9 @@ class PreloadControllerNode(ControlNode):
         self._estimate_msg = DiagnosticArray(status=[self._estimate_status])
         self._estimate_sent: tuple | None = None
         self._estimate_sent_at = -math.inf
-        self._regime_sub = self.create_subscription(DiagnosticArray, REGIME_TOPIC, self._on_regime, LATCHED_STREAM_QOS,
+        self._regime_sub = self.create_subscription(DiagnosticArray, REGIME_TOPIC, self.on_regime, LATCHED_STREAM_QOS,
                                                     event_callbacks=events.subscription_events())
-        self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self._on_sensors, STREAM_QOS,
+        self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self.on_sensors, STREAM_QOS,
                                                      event_callbacks=events.subscription_events())
         self._start_watchdog()
         self.get_logger().info(f'answering {SENSORS_TOPIC} with {THRUST_TOPIC} (regimes from {REGIME_TOPIC}); '
@@ -103,7 +103,8 @@ class PreloadControllerNode(ControlNode):
 
     # --- regimes ----------------------------------------------------------------------------------
 
-    def _on_regime(self, msg: DiagnosticArray) -> None:
+    def on_regime(self, msg: DiagnosticArray) -> None:
+        """Keep one regime for pairing; answer the sample that waited for it."""
         status = next((s for s in msg.status if s.name == REGIME_STATUS), None)
         try:
             regime = Regime(status.message)
@@ -120,7 +121,8 @@ class PreloadControllerNode(ControlNode):
 
     # --- sensor samples ---------------------------------------------------------------------------
 
-    def _on_sensors(self, msg: JointState) -> None:
+    def on_sensors(self, msg: JointState) -> None:
+        """Answer one sensor sample with a thrust command (`thrust_msg`, reused), or keep it for its regime."""
         self._note_arrival()
         key = stamp_ns(msg.header.stamp)
         if self.controller.params.regime_wait > 0.0 and key not in self.regimes:
@@ -161,9 +163,9 @@ class PreloadControllerNode(ControlNode):
             self.nonfinite += 1
             self.health.window['errors'] += 1
             thrust = self._last_thrust
-        self._thrust_msg.header.stamp = stamp
-        self._thrust_msg.wrench.force.x = float(thrust)
-        self._thrust_pub.publish(self._thrust_msg)
+        self.thrust_msg.header.stamp = stamp
+        self.thrust_msg.wrench.force.x = float(thrust)
+        self._thrust_pub.publish(self.thrust_msg)
         self._last_thrust = thrust
         self._publish_estimate(command, stamp)
         self.commands += 1

@@ -73,11 +73,11 @@ class StageDetectorNode(ControlNode):
         self._values: list[KeyValue] = []
         self._keys: tuple[str, ...] = ()
         self._status = DiagnosticStatus(name=REGIME_STATUS, hardware_id=HARDWARE_ID)
-        self._regime_msg = DiagnosticArray(status=[self._status])
+        self.regime_msg = DiagnosticArray(status=[self._status])
 
         self._regime_pub = self.create_publisher(DiagnosticArray, REGIME_TOPIC, LATCHED_STREAM_QOS,
                                                  event_callbacks=self.diagnostics.publisher_events())
-        self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self._on_sensors, STREAM_QOS,
+        self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self.on_sensors, STREAM_QOS,
                                                      event_callbacks=self.diagnostics.subscription_events())
         self._start_watchdog()
         self.get_logger().info(f'classifying {SENSORS_TOPIC} into {REGIME_TOPIC}; stale after '
@@ -92,7 +92,8 @@ class StageDetectorNode(ControlNode):
             self.stale_timeout = self.node_params.stale_timeout
             self._start_watchdog()
 
-    def _on_sensors(self, msg: JointState) -> None:
+    def on_sensors(self, msg: JointState) -> None:
+        """Classify one sensor sample and publish its regime (`regime_msg`, reused)."""
         self._note_arrival()
         values, problem = read_joints(msg, DETECTOR_NEEDS)
         if problem is not None:
@@ -129,8 +130,8 @@ class StageDetectorNode(ControlNode):
         values[1].value = repr(confidence)
         for item, name in zip(values[2:], names):
             item.value = fmt(features[name])
-        self._regime_msg.header.stamp = stamp
-        self._regime_pub.publish(self._regime_msg)
+        self.regime_msg.header.stamp = stamp
+        self._regime_pub.publish(self.regime_msg)
 
     def _reset_window(self) -> None:
         self._window_skipped = 0

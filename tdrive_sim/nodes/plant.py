@@ -87,7 +87,7 @@ class PlantNode(Node):
                                                 event_callbacks=events)
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS, event_callbacks=events)
                            if run.publish_clock else None)
-        self._thrust_sub = self.create_subscription(WrenchStamped, THRUST_TOPIC, self._on_thrust, STREAM_QOS,
+        self._thrust_sub = self.create_subscription(WrenchStamped, THRUST_TOPIC, self.on_thrust, STREAM_QOS,
                                                     event_callbacks=self.diagnostics.subscription_events(False))
         self.diagnostics.baseline()
         if run.wait_for_subscribers > 0:
@@ -135,7 +135,7 @@ class PlantNode(Node):
     def _start_stepping(self) -> None:
         """(Re)make the stepping timer for the current real_time_factor, anchored at now."""
         if self.run.lockstep:
-            # Event-driven: the sample goes out now, the next step follows its answer (`_on_thrust`),
+            # Event-driven: the sample goes out now, the next step follows its answer (`on_thrust`),
             # and a watchdog steps on without it after command_timeout of wall time.
             if self._step_timer is None:
                 self._publish_sample()
@@ -174,13 +174,13 @@ class PlantNode(Node):
 
     def _lockstep_watchdog(self) -> None:
         if self.scheduler.overdue(steady_ns(), self.run.command_timeout):
-            self._step_once()
+            self.step_once()
 
     def _tick(self) -> None:
         """The stepping timer: the steps due (free running: `FREE_RUN_STEPS`)."""
         free = self.scheduler.real_time_factor == 0.0
         for _ in range(FREE_RUN_STEPS if free else self.scheduler.due(steady_ns(), self.sim.ticks)):
-            if not self._step_once():
+            if not self.step_once():
                 return
 
     def _thrust_for_step(self) -> float:
@@ -196,7 +196,7 @@ class PlantNode(Node):
             self.diagnostics.publish()
         return thrust
 
-    def _step_once(self) -> bool:
+    def step_once(self) -> bool:
         """One control period; False once stepping has stopped."""
         if self._state != 'running' or not self.context.ok():
             return False
@@ -229,7 +229,8 @@ class PlantNode(Node):
 
     # --- thrust commands ------------------------------------------------------------------------
 
-    def _on_thrust(self, msg: WrenchStamped) -> None:
+    def on_thrust(self, msg: WrenchStamped) -> None:
+        """Take one thrust command (the subscription's callback; the loop bench's profile calls it too)."""
         stamp = stamp_seconds(msg.header.stamp)
         verdict = self.commands.take(msg.wrench.force.x, stamp, self.sim.time)
         if verdict.warning is not None:
@@ -246,7 +247,7 @@ class PlantNode(Node):
         self.figures.answered(stamp_ns(msg.header.stamp), steady_ns())
         self.diagnostics.publish_if_levels_changed()
         if self.scheduler.answered(stamp, self.run.period):
-            self._step_once()  # the answer to the last sample (lockstep): take the next step now
+            self.step_once()  # the answer to the last sample (lockstep): take the next step now
 
     # --- diagnostics ----------------------------------------------------------------------------
 
