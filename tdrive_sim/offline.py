@@ -27,6 +27,12 @@ from tdrive_sim.summary import RunRecord, summarize
 MODES = ('closed-loop', 'open-loop')
 REGIME_SOURCES = ('detector', 'truth')
 DETECTOR_NODE, CONTROLLER_NODE = 'stage_detector', 'preload_controller'
+TRUTH_COLUMNS = ('t', 'position', 'velocity', 'preload', 'embedment', 'thrust_command', 'normal_force', 'traction',
+                 'mu', 'wheel_velocity', 'measured_preload', 'step_fraction',
+                 'true_regime', 'detected_regime', 'true_stage', 'torque_saturated')
+"""What the record keeps of each tick: the per-sample columns, then the four per-sample labels."""
+CONTROL_COLUMNS = ('preload_target', 'friction_ratio', 'demand_ratio', 'contact_modulus')
+"""The controller's per-sample columns (zero in open loop)."""
 
 
 def simulator_for(scene: Scene) -> PlantSimulator:
@@ -63,21 +69,16 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
     else:
         controller = ConstantPreloadController(constant_preload, controller_params(scene, adapt=False))
     n = int(round(scene.run.duration * scene.run.rate))
-    names = ('t', 'position', 'velocity', 'preload', 'embedment', 'thrust_command', 'normal_force', 'traction',
-             'mu', 'preload_target', 'wheel_velocity', 'measured_preload', 'step_fraction', 'friction_ratio',
-             'demand_ratio', 'contact_modulus')
-    columns = {name: np.zeros(n) for name in names}
-    regime = np.zeros(n, dtype=np.int8)
-    detected = np.zeros(n, dtype=np.int8)
-    stage = np.zeros(n, dtype=np.int8)
-    saturated = np.zeros(n, dtype=bool)
+    # one tuple a tick (TRUTH_COLUMNS, then CONTROL_COLUMNS in closed loop), made arrays at the end:
+    # a tuple costs a tenth of sixteen writes into numpy arrays
+    truth_rows, control_rows = [], []
     held = 0
     command = 0.0
+    closed_loop, open_loop, from_detector = mode == 'closed-loop', mode == 'open-loop', regime_source == 'detector'
     started = time.perf_counter()
-    count = 0
     report_every = max(n // 20, 1)
     for k in range(n):
-        if mode == 'open-loop':
+        if open_loop:
             command = scene.run.open_loop_thrust(sim.time)
         sim.step(command)
         if sim.failure:
@@ -86,50 +87,42 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
         sample = sim.sensors()
         detection = detector.update(Reading(sample.stamp, sample.axial_velocity, sample.wheel_velocity,
                                             sample.arm_angle, sample.embedment, sample.preload))
-        used_regime = detection.regime if regime_source == 'detector' else truth.regime
-        if mode == 'closed-loop':
-            out = controller.update(ControlInput(sample.stamp, used_regime, sample.axial_position,
-                                                 sample.axial_velocity, sample.arm_angle, sample.embedment,
-                                                 sample.preload, sample.wheel_velocity,
+        if closed_loop:
+            out = controller.update(ControlInput(sample.stamp, detection.regime if from_detector else truth.regime,
+                                                 sample.axial_position, sample.axial_velocity, sample.arm_angle,
+                                                 sample.embedment, sample.preload, sample.wheel_velocity,
                                                  detection.features['device_modulus']))
             command = out.thrust
             held += out.status.held
-            columns['preload_target'][k] = out.preload_target
-            columns['friction_ratio'][k] = out.estimate.friction_ratio
-            columns['demand_ratio'][k] = out.estimate.demand_ratio
-            columns['contact_modulus'][k] = out.contact_modulus
-        columns['t'][k] = truth.stamp
-        columns['position'][k] = truth.position
-        columns['velocity'][k] = truth.velocity
-        columns['preload'][k] = truth.preload
-        columns['embedment'][k] = truth.embedment
-        columns['thrust_command'][k] = command
-        columns['normal_force'][k] = truth.normal_force
-        columns['traction'][k] = truth.traction
-        columns['mu'][k] = truth.mu
-        columns['wheel_velocity'][k] = sample.wheel_velocity
-        columns['measured_preload'][k] = sample.preload
-        columns['step_fraction'][k] = sim.observation().contact.step_fraction  # the truth's step share
-        regime[k] = truth.regime.index
-        detected[k] = detection.regime.index
-        stage[k] = truth.stage
-        saturated[k] = truth.torque_saturated
-        count = k + 1
+            control_rows.append((out.preload_target, out.estimate.friction_ratio, out.estimate.demand_ratio,
+                                 out.contact_modulus))
+        truth_rows.append((truth.stamp, truth.position, truth.velocity, truth.preload, truth.embedment, command,
+                           truth.normal_force, truth.traction, truth.mu, sample.wheel_velocity, sample.preload,
+                           sim.observation().contact.step_fraction,  # the truth's step share
+                           truth.regime.index, detection.regime.index, truth.stage, truth.torque_saturated))
         if progress is not None and k % report_every == 0:
             progress(k / n)
+    count = len(truth_rows)
+    table = np.array(truth_rows, dtype=float).reshape(count, len(TRUTH_COLUMNS))
+    columns = {name: table[:, j].copy() for j, name in enumerate(TRUTH_COLUMNS[:-4])}
+    regime, detected, stage = (table[:, j].astype(np.int8) for j in range(-4, -1))
+    saturated = table[:, -1].astype(bool)
+    control = np.array(control_rows, dtype=float).reshape(len(control_rows), len(CONTROL_COLUMNS))
+    columns.update({name: control[:, j].copy() if closed_loop else np.zeros(count)
+                    for j, name in enumerate(CONTROL_COLUMNS)})
     wall = time.perf_counter() - started
     plant = scene.plant
-    record = RunRecord(t=columns['t'][:count], position=columns['position'][:count],
-                       velocity=columns['velocity'][:count], preload=columns['preload'][:count],
-                       embedment=columns['embedment'][:count], thrust_command=columns['thrust_command'][:count],
-                       true_regime=regime[:count], true_stage=stage[:count], torque_saturated=saturated[:count],
-                       detected_regime=detected[:count], drive_speed=plant.drive_speed, drive_start=plant.drive_start,
+    record = RunRecord(t=columns['t'], position=columns['position'], velocity=columns['velocity'],
+                       preload=columns['preload'], embedment=columns['embedment'],
+                       thrust_command=columns['thrust_command'],
+                       true_regime=regime, true_stage=stage, torque_saturated=saturated,
+                       detected_regime=detected, drive_speed=plant.drive_speed, drive_start=plant.drive_start,
                        travel=plant.travel, failure=sim.failure,
                        extra={'mode': mode if constant_preload is None else f'constant preload {constant_preload:g} N',
                               'regime_source': regime_source, 'integrator': scene.run.integrator,
                               'rate_hz': scene.run.rate, 'rhs_calls': sim.rhs_calls, 'jacobians': sim.ros2.jacobians,
                               'step_splits': sim.ros2.splits, 'held_commands': held})
-    record.columns = {name: values[:count] for name, values in columns.items()}
+    record.columns = columns
     return summarize(record, scene.name, wall), record
 
 
