@@ -489,19 +489,16 @@ def table1_markdown(s: dict) -> list[str]:
     cells = {(cell['stage'], cell['key']): cell for cell in comparison['table1']['cells']}
     reasons = {}
     for stage in TABLE1:
-        if s['table1'].get(str(stage)) is None and all(not cells[stage, key]['comparable'] for key in paper.TABLE1_KEYS):
-            row = [f"not reached | {cells[stage, key]['paper']:.3f} | n/c" for key in paper.TABLE1_KEYS]
-        elif s['table1'].get(str(stage)) is None:
-            row = [f"not reached | {cells[stage, key]['paper']:.3f} | " for key in paper.TABLE1_KEYS]
-        else:
-            row = []
-            for key in paper.TABLE1_KEYS:
-                cell = cells[stage, key]
-                error = 'n/c' if not cell['comparable'] else f"{cell['relative_error']:+.1%}"
-                row.append(f"{cell['ours']:.3f} | {cell['paper']:.3f} | {error}")
+        row = []
         for key in paper.TABLE1_KEYS:
-            if not cells[stage, key]['comparable']:
-                reasons.setdefault(cells[stage, key]['not_comparable'], []).append(f'{stage} {key.split("_")[0]}')
+            cell = cells[stage, key]
+            ours = 'not reached' if cell['ours'] is None else f"{cell['ours']:.3f}"
+            error = 'n/c' if not cell['comparable'] else ''
+            if cell['relative_error'] is not None:
+                error = f"{cell['relative_error']:+.1%}"
+            row.append(f"{ours} | {cell['paper']:.3f} | {error}")
+            if not cell['comparable']:
+                reasons.setdefault(cell['not_comparable'], []).append(f'{stage} {key.split("_")[0]}')
         lines.append(f'| {stage} | ' + ' | '.join(row) + ' |')
     tally = comparison['table1']
     lines += ['', f"{tally['within_tolerance']} of the {tally['comparable']} comparable cells within "
@@ -510,8 +507,9 @@ def table1_markdown(s: dict) -> list[str]:
     lines += [f"- not comparable ({', '.join(names)}): {reason}" for reason, names in reasons.items()]
     if s.get('parked'):
         park = s['parked']
-        lines += ['', f"Parked (after the travel is complete, from {park['from_s']:.3f} s for {park['duration_s']:.3f} s; "
-                      f"no paper stage, left out of the extremes): speed up to {park['speed_mm_s']:.3f} mm/s, preload "
+        lines += ['', f"Parked (after the travel is complete, from {park['from_s']:.3f} s for "
+                      f"{park['duration_s']:.3f} s; no paper stage, left out of the extremes): speed up to "
+                      f"{park['speed_mm_s']:.3f} mm/s, preload "
                       f"{park['preload_N']:.2f} N, embedment {park['embedment_mm']:.3f} mm."]
     peaks = comparison['peaks']
     if peaks['peaks_N']:

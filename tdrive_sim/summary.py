@@ -14,6 +14,8 @@ Definitions (from the plant's ground truth):
 - status: `error` if the plant failed; `deployed` if the carriage reached the travel; otherwise
   `jammed` if a jam lasts to the end, `slipped` if the run ends sliding or running back or had slip
   events, else `incomplete` (the time ran out before the travel was done, with no jam and no slip).
+- Table 1 and the paper comparison (`tdrive_sim.paper`) are read over the deployment only: after the
+  travel is complete the device is `parked`, no paper stage, with extremes of its own (`parked`).
 """
 from __future__ import annotations
 
@@ -24,12 +26,15 @@ import numpy as np
 
 from tdrive_control.model.reference import TABLE1
 from tdrive_control.model.regimes import REGIMES, Regime
+from tdrive_sim import paper
 
 SLIP_MIN_DURATION = 0.01
 BACKSLIDE_SPEED = 2e-3
 JAM_MIN_DURATION = 0.2
 JAM_SPEED_SHARE = 0.1
 TRANSITION_MERGE_GAP = 0.2
+ROLLING_SHARE = 0.5
+"""Share of the drive speed above which the paper comparison reads the plant's rolling friction."""
 
 
 @dataclass
@@ -51,6 +56,8 @@ class RunRecord:
     travel: float = math.inf
     failure: str | None = None
     extra: dict = field(default_factory=dict)
+    columns: dict = field(default_factory=dict)
+    """Further per-sample arrays by name; the paper comparison reads `mu` and `normal_force` if there."""
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -66,7 +73,7 @@ def _long_runs(mask: np.ndarray, t: np.ndarray, min_duration: float) -> list[tup
     return [(a, b) for a, b in _runs(mask) if (b - a) * period >= min_duration - 1e-12]
 
 
-def _deploying(record: RunRecord) -> np.ndarray:
+def deploying(record: RunRecord) -> np.ndarray:
     """Samples before the deployment completed (after it the drive stops and holds)."""
     deployed_at = np.flatnonzero(record.position >= record.travel)
     return np.arange(record.t.size) < (deployed_at[0] if deployed_at.size else record.t.size)
@@ -76,11 +83,11 @@ def slip_events(record: RunRecord) -> list[tuple[int, int]]:
     rolled = np.cumsum(record.true_regime == Regime.STEADY_ROLLING.index) > 0
     sliding = (record.true_regime == Regime.SLIDING.index) & rolled
     backwards = record.velocity < -BACKSLIDE_SPEED
-    return _long_runs((sliding | backwards) & _deploying(record), record.t, SLIP_MIN_DURATION)
+    return _long_runs((sliding | backwards) & deploying(record), record.t, SLIP_MIN_DURATION)
 
 
 def jam_events(record: RunRecord) -> list[tuple[int, int]]:
-    drive_on = (record.t > record.drive_start) & _deploying(record)
+    drive_on = (record.t > record.drive_start) & deploying(record)
     stuck = record.velocity < JAM_SPEED_SHARE * record.drive_speed
     return _long_runs(drive_on & stuck & record.torque_saturated, record.t, JAM_MIN_DURATION)
 
@@ -118,21 +125,48 @@ def transitions(record: RunRecord) -> list[dict]:
     return out
 
 
+def _extremes(record: RunRecord, mask: np.ndarray) -> dict:
+    return {'speed_mm_s': float(np.max(np.abs(record.velocity[mask]))) * 1e3,
+            'preload_N': float(np.max(record.preload[mask])),
+            'embedment_mm': float(np.max(record.embedment[mask])) * 1e3}
+
+
 def table1(record: RunRecord) -> dict:
-    """Extreme values per paper stage 2-6 (as Table 1 reports them) against the paper's."""
+    """Extreme values per paper stage 2-6 over the deployment (as Table 1 reports them) against the
+    paper's; a cell Table 1 cannot be compared with says why (`tdrive_sim.paper.NOT_COMPARABLE`)."""
     out = {}
-    for stage, paper in TABLE1.items():
-        mask = record.true_stage == stage
+    during = deploying(record)
+    for stage, row in TABLE1.items():
+        mask = (record.true_stage == stage) & during
         if not np.any(mask):
             out[str(stage)] = None
             continue
-        ours = {'speed_mm_s': float(np.max(np.abs(record.velocity[mask]))) * 1e3,
-                'preload_N': float(np.max(record.preload[mask])),
-                'embedment_mm': float(np.max(record.embedment[mask])) * 1e3}
-        out[str(stage)] = {key: {'value': value, 'paper': getattr(paper, key),
-                                 'relative_error': value / getattr(paper, key) - 1.0}
-                           for key, value in ours.items()}
+        cells = {}
+        for key, value in _extremes(record, mask).items():
+            cell = {'value': value, 'paper': getattr(row, key), 'relative_error': value / getattr(row, key) - 1.0}
+            reason = paper.not_comparable(stage, key)
+            cells[key] = {**cell, 'comparable': reason is None, **({'not_comparable': reason} if reason else {})}
+        out[str(stage)] = cells
     return out
+
+
+def parked(record: RunRecord) -> dict | None:
+    """The device after the deployment (no paper stage): from when, for how long, its extremes."""
+    after = ~deploying(record)
+    if not np.any(after):
+        return None
+    start = int(np.argmax(after))
+    return {'from_s': float(record.t[start]), 'duration_s': float(record.t[-1] - record.t[start]),
+            **_extremes(record, after)}
+
+
+def paper_comparison(record: RunRecord, table: dict, transitions_: list[dict]) -> dict:
+    """`tdrive_sim.paper.compare` of the run, with the plant's friction points where the record has them."""
+    points = None
+    if 'mu' in record.columns and 'normal_force' in record.columns:
+        points = paper.stage_points(record.true_stage, record.preload, record.columns['mu'],
+                                    record.columns['normal_force'], deploying(record), record.velocity)
+    return paper.compare(table, transitions_, points, ROLLING_SHARE * record.drive_speed)
 
 
 def confusion(true: np.ndarray, detected: np.ndarray) -> list[list[int]]:
@@ -152,6 +186,7 @@ def summarize(record: RunRecord, scene: str, wall_time: float) -> dict:
         'progress': float(min(np.max(record.position) / record.travel, 1.0)) if record.t.size else 0.0,
         'transitions': transitions(record),
         'table1': table1(record),
+        'parked': parked(record),
         'slip_events': len(slips),
         'jam_events': len(jams),
         'thrust_mean_N': float(np.mean(record.thrust_command)) if record.t.size else 0.0,
@@ -159,6 +194,7 @@ def summarize(record: RunRecord, scene: str, wall_time: float) -> dict:
         'regime_time_s': {r.value: float(np.sum(record.true_regime == r.index) * np.median(np.diff(record.t)))
                           if record.t.size > 1 else 0.0 for r in REGIMES},
     }
+    summary['paper'] = paper_comparison(record, summary['table1'], summary['transitions'])
     if record.failure:
         summary['failure'] = record.failure
     if record.detected_regime is not None:
