@@ -54,34 +54,10 @@ SAMPLES_PUBLISHED_KEY = 'samples_published'
 
 
 def sensors_status(node_name: str) -> str:
-    """The name of a control node's sensor-input status.
-
-    Parameters
-    ----------
-    node_name : str
-        The node's name.
-
-    Returns
-    -------
-    str
-        '<node_name>: sensors'.
-
-    """
+    """The name of a control node's sensor-input status: '<node_name>: sensors'."""
     return f'{node_name}: sensors'
 
 
 def command_status(node_name: str) -> str:
-    """The name of the preload controller's thrust-command status.
-
-    Parameters
-    ----------
-    node_name : str
-        The node's name.
-
-    Returns
-    -------
-    str
-        '<node_name>: thrust command'.
-
-    """
+    """The name of the preload controller's thrust-command status: '<node_name>: thrust command'."""
     return f'{node_name}: thrust command'

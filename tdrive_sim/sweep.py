@@ -69,24 +69,8 @@ class SweepSpec:
 # ---- the sweep file -------------------------------------------------------------------------------
 
 def resolve_sweep(name_or_path: str) -> Path:
-    """A sweep file from a path, or from a bare name among the shipped sweeps (config/sweeps/).
-
-    Parameters
-    ----------
-    name_or_path : str
-        A file's path, or a shipped sweep's name.
-
-    Returns
-    -------
-    Path
-        The file.
-
-    Raises
-    ------
-    ParameterError
-        Neither a file nor a shipped sweep; the message lists the shipped ones.
-
-    """
+    """A sweep file from a path, or from a shipped sweep's name (config/sweeps/), as `scene.resolve_scene`
+    finds scenes; ParameterError, listing the shipped sweeps, when it is neither."""
     from tdrive_sim.scene import config_dirs
 
     path = Path(name_or_path)

@@ -295,18 +295,8 @@ def minimum_thrust(*, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0, gamma=0.
 
     Parameters
     ----------
-    alpha : float or array_like
-        Angle between the thrust and the arm's horizontal component (rad), in [0, pi/2).
-    mu : float or array_like
-        Friction coefficient at the contact, in [0, 1e6].
-    f_t, f_z2 : float or array_like
-        Force components of the wheel's equilibrium (N).
-    f_gz : float or array_like
-        Gravity along the tube (N); zero in orbit.
-    beta : float or array_like
-        Inclination at the contact point on the step (rad), in [0, pi/2]; 0 on one surface.
-    gamma : float or array_like
-        Clamping angle of the elastic force (rad), in [0, pi/2]; 0 on one surface.
+    alpha, mu, f_t, f_z2, f_gz, beta, gamma : float or array_like
+        As in `radial_preload`.
 
     Returns
     -------
@@ -334,18 +324,8 @@ def required_thrust(*, preload, alpha, mu, f_t=0.0, f_z2=0.0, f_gz=0.0, beta=0.0
     ----------
     preload : float or array_like
         The wanted radial preload F_y (N), in [0, 1e15].
-    alpha : float or array_like
-        Angle between the thrust and the arm's horizontal component (rad), in [0, pi/2).
-    mu : float or array_like
-        Friction coefficient at the contact, in [0, 1e6].
-    f_t, f_z2 : float or array_like
-        Force components of the wheel's equilibrium (N).
-    f_gz : float or array_like
-        Gravity along the tube (N); zero in orbit.
-    beta : float or array_like
-        Inclination at the contact point on the step (rad), in [0, pi/2]; 0 on one surface.
-    gamma : float or array_like
-        Clamping angle of the elastic force (rad), in [0, pi/2]; 0 on one surface.
+    alpha, mu, f_t, f_z2, f_gz, beta, gamma : float or array_like
+        As in `radial_preload`.
 
     Returns
     -------

@@ -1,9 +1,10 @@
 """The friction laws of each regime (paper eq. 3, 10-15, 31-34, 40, 42-47), read dimensionally.
 
-Each term is a function of numpy arrays (`mu_static` ... `mu_elastic_rolling`), combined per regime by
-`friction_coefficient` (eq. 44-47); `FrictionLaw` is the same law on Python floats, the one the plant
-and the detector evaluate every sample (a test holds the two equal). The traction-creep law of steady
-rolling (eq. 31-33) is `traction_from_creep` with its inverse `creep_from_traction`.
+Each term (`mu_static` ... `mu_elastic_rolling`) takes a float or an array and the `RubberModel`, and
+returns an array of the input's shape; `friction_coefficient` combines them per regime (eq. 44-47).
+`FrictionLaw` is the same law on Python floats, the one the plant and the detector evaluate every
+sample (a test holds the two equal). The traction-creep law of steady rolling (eq. 31-33) is
+`traction_from_creep` with its inverse `creep_from_traction`.
 
 Contract: every coefficient is dimensionless, every pressure (Pa) is the mean Hertz contact pressure
 and is compared with `RubberModel.reference_pressure`; the power laws are held below
@@ -91,125 +92,37 @@ class RubberModel:
 
 
 def mu_static(pressure, rubber: RubberModel):
-    """Eq. 3, the static coefficient mu0 (p / p_ref)^(-n); n = 1/3 in the paper, held below the pressure floor.
-
-    Parameters
-    ----------
-    pressure : float or array_like
-        Mean contact pressure p (Pa).
-    rubber : RubberModel
-        The rubber and surface constants.
-
-    Returns
-    -------
-    numpy.ndarray
-        The coefficient (dimensionless), of the input's shape.
-
-    """
+    """Eq. 3, the static coefficient mu0 (p / p_ref)^(-n) at the pressure p (Pa); n = 1/3 in the paper."""
     ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, PRESSURE_FLOOR)
     return rubber.mu0 * ratio ** (-rubber.static_exponent)
 
 
 def mu_adhesion(pressure, rubber: RubberModel):
-    """Eq. 42 as read, the adhesion coefficient K_a (E''/E*) (p_ref / p)^r; held below the pressure floor.
-
-    Parameters
-    ----------
-    pressure : float or array_like
-        Mean contact pressure p (Pa).
-    rubber : RubberModel
-        The rubber and surface constants.
-
-    Returns
-    -------
-    numpy.ndarray
-        The coefficient (dimensionless), of the input's shape.
-
-    """
+    """Eq. 42 as read, the adhesion coefficient K_a (E''/E*) (p_ref / p)^r at the pressure p (Pa)."""
     ratio = np.maximum(np.asarray(pressure, dtype=float) / rubber.reference_pressure, PRESSURE_FLOOR)
     return rubber.k_adhesion * rubber.loss_modulus / rubber.e_star * ratio ** (-rubber.adhesion_exponent)
 
 
 def mu_hysteresis(pressure, rubber: RubberModel):
-    """Eq. 43 as read, the hysteresis coefficient K_h (E''/E*) (p / E*); zero at negative pressures.
-
-    Parameters
-    ----------
-    pressure : float or array_like
-        Mean contact pressure p (Pa).
-    rubber : RubberModel
-        The rubber and surface constants.
-
-    Returns
-    -------
-    numpy.ndarray
-        The coefficient (dimensionless), of the input's shape.
-
-    """
+    """Eq. 43 as read, the hysteresis coefficient K_h (E''/E*) (p / E*) at the pressure p (Pa); 0 below 0 Pa."""
     p = np.maximum(np.asarray(pressure, dtype=float), 0.0)
     return rubber.k_hysteresis * rubber.loss_modulus / rubber.e_star * p / rubber.e_star
 
 
 def mu_sliding_viscous(slip_speed, rubber: RubberModel):
-    """Eq. 10-15 as read, the sliding coefficient (grad_z / kappa) G''(w) / |G(w)| at w = |v_slip| / r.
-
-    Parameters
-    ----------
-    slip_speed : float or array_like
-        Sliding speed in the contact (m/s); its sign does not matter.
-    rubber : RubberModel
-        The rubber and surface constants.
-
-    Returns
-    -------
-    numpy.ndarray
-        The coefficient (dimensionless), of the input's shape.
-
-    """
+    """Eq. 10-15 as read, (grad_z / kappa) G''(w) / |G(w)| at w = |v_slip| / r, the slip speed in m/s."""
     omega = np.abs(np.asarray(slip_speed, dtype=float)) / rubber.micro_contact_size
     storage, loss = rubber.complex_shear_modulus(omega)
     return rubber.surface_slope / rubber.kappa * loss / np.hypot(storage, loss)
 
 
 def mu_rolling_resistance(speed, rubber: RubberModel, radius: float):
-    """Eq. 40, the rolling-resistance coefficient 3/4 |v| tau / R.
-
-    Parameters
-    ----------
-    speed : float or array_like
-        Rolling speed v (m/s).
-    rubber : RubberModel
-        The rubber and surface constants.
-    radius : float
-        Wheel radius R (m).
-
-    Returns
-    -------
-    numpy.ndarray
-        The coefficient (dimensionless), of the input's shape.
-
-    """
+    """Eq. 40, the rolling-resistance coefficient 3/4 |v| tau / R at the speed v (m/s), radius R (m)."""
     return 0.75 * np.abs(np.asarray(speed, dtype=float)) * rubber.relaxation_time / radius
 
 
 def mu_elastic_rolling(pressure, rubber: RubberModel):
-    """Eq. 34 at critical traction, the elastic-rolling coefficient 6 (1 - nu) / (4 - 3 nu) mu_s.
-
-    The reduction of eq. 34: docs/model.md, "Each term".
-
-    Parameters
-    ----------
-    pressure : float or array_like
-        Mean contact pressure p (Pa).
-    rubber : RubberModel
-        The rubber and surface constants.
-
-    Returns
-    -------
-    numpy.ndarray
-        The coefficient (dimensionless), of the input's shape.
-
-    """
+    """Eq. 34 at critical traction, 6 (1 - nu) / (4 - 3 nu) mu_s at the pressure p (Pa) (docs/model.md, "Each term")."""
     nu = rubber.poisson
     return 6.0 * (1.0 - nu) / (4.0 - 3.0 * nu) * mu_static(pressure, rubber)
 
@@ -379,14 +292,8 @@ def traction_from_creep(creep, *, mu, normal_force, half_width, rubber: RubberMo
     ----------
     creep : float or array_like
         The creep s; a driving wheel (Omega R > v) has s < 0.
-    mu : float or array_like
-        Friction coefficient of the contact.
-    normal_force : float or array_like
-        Normal force F_N (N).
-    half_width : float or array_like
-        Contact radius or half-width a (m).
-    rubber : RubberModel
-        The rubber and surface constants.
+    mu, normal_force, half_width, rubber
+        As in `creep_saturation`.
 
     Returns
     -------
@@ -408,14 +315,8 @@ def creep_from_traction(traction, *, mu, normal_force, half_width, rubber: Rubbe
     ----------
     traction : float or array_like
         Traction F_x (N), |F_x| <= mu F_N.
-    mu : float or array_like
-        Friction coefficient of the contact.
-    normal_force : float or array_like
-        Normal force F_N (N).
-    half_width : float or array_like
-        Contact radius or half-width a (m).
-    rubber : RubberModel
-        The rubber and surface constants.
+    mu, normal_force, half_width, rubber
+        As in `creep_saturation`.
 
     Returns
     -------

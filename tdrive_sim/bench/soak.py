@@ -78,12 +78,8 @@ def rss_per_minute(samples: list, t0: float, t1: float, window: float = WINDOW_S
 
     Parameters
     ----------
-    samples : list of tuple
-        (monotonic time s, CPU clock ticks, VmRSS kB) of one process, one a second.
-    t0, t1 : float
-        The stepping window (s, the samples' clock).
-    window : float
-        The length of a window (s).
+    samples, t0, t1, window
+        As in `rss_growth`.
 
     Returns
     -------
