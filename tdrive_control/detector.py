@@ -56,10 +56,13 @@ class DetectorParams:
     step_leave_ratio: float = param(1.03, '1', 1.0, 10.0,
                                     'embedment ratio of the edge under the wheel (20 times the ratio\'s noise '
                                     'above 1; the edge lifts it to 1.15 at a 2 mm step, 1.5 at 6 mm)')
-    step_exit_travel: float = param(1.1, '1', 0.0, 10.0,
-                                    'the step is left after this many contact half-widths sqrt(R d) of travel '
-                                    'past the ratio\'s peak, less the peak\'s excess over 1 (the edge leaving '
-                                    'the contact window; fitted on the tuning geometries)')
+    step_exit_travel: float = param(1.11, '1', 0.0, 10.0,
+                                    'the step is left after at most this many contact half-widths sqrt(R d) of '
+                                    'travel past the ratio\'s peak (a long, shallow face; fitted on the tuning '
+                                    'geometries, docs/detector.md)')
+    step_exit_shape: float = param(1.54, '1', 0.0, 100.0,
+                                   'how fast the exit travel grows with the face\'s share on the way in, '
+                                   '(1 - rho_min) / (rho_peak - 1) (fitted with step_exit_travel)')
     step_correction_limit: float = param(0.3, '1', 0.0, 10.0,
                                          'no step approach while the damping correction exceeds this share')
     step_abort_travel: float = param(0.001, 'm', 0.0, 1.0, 'travel near flat after which an approach is abandoned')
@@ -148,6 +151,8 @@ class StageDetector:
         self.step_armed = True
         """False after a loss of contact or a slide until the ratio reads a flat wall again."""
         self._abort_travel = 0.0
+        self._approach_low = 1.0
+        """The lowest embedment ratio of the approach: how much of the load the face took on the way in."""
         self._peak = (1.0, 0.0, 0.0)
         """While leaving a step: the highest embedment ratio, the travel since it (m), the depth at it."""
         self.steps_crossed = 0
@@ -303,8 +308,9 @@ class StageDetector:
         if self.step_phase is None:
             if (self.step_armed and self.rolling_time >= p.calibration_time and share > p.step_share_on
                     and abs(f['damping_correction']) < p.step_correction_limit):
-                self.step_phase, self._abort_travel = self.APPROACH, 0.0
+                self.step_phase, self._abort_travel, self._approach_low = self.APPROACH, 0.0, rho
         elif self.step_phase == self.APPROACH:
+            self._approach_low = min(self._approach_low, rho)
             if rho > p.step_leave_ratio:
                 self.step_phase = self.LEAVING
                 self._peak = (rho, 0.0, f['smoothed_embedment'])
@@ -324,12 +330,18 @@ class StageDetector:
         return self.step_phase is not None
 
     def exit_travel(self) -> float:
-        """Travel past the ratio's peak after which the step is left (m): `step_exit_travel` contact
-        half-widths a = sqrt(R d) at the peak, shortened by the peak's excess over 1 (a higher peak, a
-        steeper and taller edge, loads less of the window as it leaves; at least a third of a)."""
+        """Travel past the ratio's peak after which the step is left (m).
+
+        ``step_exit_travel a tanh(step_exit_shape q)``, a = sqrt(R d) the contact half-width at the peak and
+        ``q = (1 - rho_min) / (rho_peak - 1)`` the face's share of the load on the way in (how far the ratio
+        fell below 1 in the approach) against the corner's lift of the ratio: a long, shallow face that
+        carried much of the load on the way in still carries it for about a half-width on the way out; a
+        sharp, tall corner leaves the contact window soon after it passed under the wheel (docs/detector.md).
+        """
         peak, _travel, depth = self._peak
         half_width = math.sqrt(self.params.wheel_radius * max(depth, 0.0))
-        return self.params.step_exit_travel * half_width * max(2.0 - peak, 1.0 / 3.0)
+        face_share = (1.0 - min(self._approach_low, 1.0)) / max(peak - 1.0, 1e-3)
+        return self.params.step_exit_travel * half_width * math.tanh(self.params.step_exit_shape * face_share)
 
     def _classify(self, f: dict[str, float], dt: float) -> tuple[Regime, float]:
         p = self.params

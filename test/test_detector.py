@@ -226,11 +226,14 @@ def test_a_step_crossing_is_reported_from_the_approach_to_the_exit():
     published = changes([d for d in detections if d.stamp > 1.0])
     assert [regime for _, regime in published] == [Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING,
                                                    Regime.STEADY_ROLLING]
-    # entry where the share off the flat reaches 3 % (rho = 0.97^(2/3) = 0.980); exit step_exit_travel
-    # contact half-widths (less the peak's excess) past the peak at 5.5 s, rolling at ROLL_SPEED
+    # entry where the share off the flat reaches 3 % (rho = 0.97^(2/3) = 0.980); exit past the peak at
+    # 5.5 s after step_exit_travel tanh(step_exit_shape q) contact half-widths, q the approach's dip to
+    # 0.88 against the peak's 1.33, rolling at ROLL_SPEED
     entry = 3.0 + (1.0 - 0.97 ** (2.0 / 3.0)) / 0.12 * 0.8
     depth = detections[next(k for k, d in enumerate(detections) if d.stamp >= 5.5)].features['smoothed_embedment']
-    leave = 5.5 + DetectorParams().step_exit_travel * math.sqrt(R * depth) * (2.0 - 1.33) / ROLL_SPEED
+    p = DetectorParams()
+    half_widths = p.step_exit_travel * math.tanh(p.step_exit_shape * (1.0 - 0.88) / (1.33 - 1.0))
+    leave = 5.5 + half_widths * math.sqrt(R * depth) / ROLL_SPEED
     assert published[1][0] == pytest.approx(entry, abs=0.04)
     assert published[2][0] == pytest.approx(leave, abs=0.04)
     assert detector.steps_crossed == 1
