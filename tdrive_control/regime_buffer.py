@@ -54,8 +54,8 @@ class RegimeBuffer:
             regimes.popitem(last=False)
         self.received += 1
 
-    def regime_for(self, key: int) -> Regime:
-        """The regime for the sample stamped `key` (ns); counts the kind of pairing and sets `age`."""
+    def regime_for(self, key: int | None) -> Regime:
+        """The regime for the stamp `key` (ns); counts the kind of pairing and sets `age`. None: the default."""
         regimes = self._regimes
         entry = regimes.get(key)
         if entry is not None:
@@ -63,7 +63,7 @@ class RegimeBuffer:
             self.age = 0.0
             regime, self.payload = entry
             return regime
-        if not regimes:
+        if not regimes or key is None:
             self.none += 1
             self.age = math.nan
             self.payload = None

@@ -188,7 +188,8 @@ def write_stack_params(scene, bag: Path, metrics: Path, path: Path) -> Path:
     override in its node's section (``/**:`` for the shared facts), and what a run adds - the plant
     waiting for the whole loop in the graph and exiting when done with its loop figures in `metrics`,
     sim time for the other nodes when the plant publishes /clock, the recorder's `bag`, and for
-    lockstep the controller's regime_wait (every command from its own sample's regime)."""
+    lockstep the controller's regime_wait with regime_pairing previous (every command from the regime of
+    the sample before its own, deterministically, without waiting for the detector's hop)."""
     import yaml
 
     document = scene.params_document()
@@ -204,6 +205,8 @@ def write_stack_params(scene, bag: Path, metrics: Path, path: Path) -> Path:
         section['use_sim_time'] = bool(scene.run.publish_clock)
     document['recorder']['ros__parameters']['bag'] = str(bag.resolve())
     if scene.run.lockstep and closed:
-        document['preload_controller']['ros__parameters'].setdefault('regime_wait', 0.1)
+        controller = document['preload_controller']['ros__parameters']
+        controller.setdefault('regime_wait', 0.1)
+        controller.setdefault('regime_pairing', 'previous')
     path.write_text(yaml.safe_dump(document, sort_keys=False))
     return path

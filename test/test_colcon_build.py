@@ -172,6 +172,12 @@ def test_console_scripts_are_declared():
         assert module and function, f'console script {name} = {target!r} is not module:function'
 
 
+def test_the_composed_control_stack_is_an_executable():
+    # `ros2 run tdrive tdrive_control_stack`: the detector and the controller in one process
+    assert CONSOLE_SCRIPTS['tdrive_control_stack'] == 'tdrive_control.nodes.control_stack:main'
+    assert {'plant', 'stage_detector', 'preload_controller', 'recorder'} <= set(CONSOLE_SCRIPTS)
+
+
 def test_installed_entry_points_match_setup_py(colcon_workspace):
     site_packages = colcon_workspace.prefix / 'lib'
     egg_infos = sorted(site_packages.glob(f'python3*/site-packages/{PACKAGE}-*.egg-info'))

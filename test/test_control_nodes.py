@@ -348,6 +348,24 @@ def test_controller_answers_every_sample_with_the_regime_of_its_stamp(graph):
     assert values_of(status)['regime_matched'] == '60'
 
 
+def test_controller_pairing_previous_answers_with_the_regime_of_the_sample_before(graph):
+    """regime_pairing previous (what a lockstep run sets): sample k gets the regime of sample k - 1 even
+    when its own has arrived, the first sample the default; with regime_wait it waits for that one."""
+    node = graph.controller(regime_pairing='previous', regime_wait=0.5)
+    samples = phase(0, 40, preload=0.0)
+    regimes = [Regime.STATIC if i % 10 < 5 else Regime.SLIDING for i in range(len(samples))]
+    graph.send_regimes(node, [(s.stamp_ns, r) for s, r in zip(samples, regimes)])
+    graph.send(samples, graph.thrusts)
+
+    reference = PreloadController(ControllerParams())
+    used = [Regime.UNLOADED] + regimes[:-1]
+    expected = [reference.update(s.control_input(r)).thrust for s, r in zip(samples, used)]
+    check_thrusts(graph.thrusts, samples, expected, ControllerParams().thrust_max)
+    assert (node.regimes.matched, node.regimes.latest, node.regimes.none) == (len(samples) - 1, 0, 1)
+    own = PreloadController(ControllerParams())
+    assert [own.update(s.control_input(r)).thrust for s, r in zip(samples, regimes)] != expected
+
+
 def test_controller_holds_the_last_thrust_on_bad_input_and_reports_it(graph):
     node = graph.controller(feed_regimes=False)   # no detector: controls as 'unloaded' (engaging)
     samples = phase(0, 10, preload=5.0)

@@ -55,3 +55,10 @@ def test_the_payload_comes_with_the_regime_it_was_sent_with():
     assert (buffer.regime_for(15), buffer.payload) == (Regime.STATIC, 1.0e6)  # the latest before it
     assert (buffer.regime_for(20), buffer.payload) == (Regime.STEADY_ROLLING, 1.1e6)
     assert (RegimeBuffer().regime_for(5), RegimeBuffer().payload) == (DEFAULT_REGIME, None)
+
+
+def test_no_stamp_gets_the_default_even_with_regimes_kept():
+    buffer = RegimeBuffer()
+    buffer.add(1_000, Regime.SLIDING)
+    assert buffer.regime_for(None) is DEFAULT_REGIME
+    assert (buffer.none, buffer.matched, buffer.latest) == (1, 0, 0) and buffer.payload is None

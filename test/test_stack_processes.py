@@ -463,3 +463,29 @@ def test_tdrive_run_json_and_no_process_left(tmp_path):
     assert summary['dropped'] <= 0.05 * 3001, summary['dropped_detail']
     assert summary['unanswered_samples'] == summary['loop']['samples_published'] - summary['loop']['samples_answered']
     assert summary['unanswered_samples'] in (0, 1)  # at most the last sample, answered after the plant left
+
+
+def _tdrive_run(tmp_path, name: str, *options: str) -> tuple[dict, object]:
+    summary_path, bag_path = tmp_path / f'{name}.json', tmp_path / name / 'bag'
+    result = subprocess.run([sys.executable, '-m', 'tdrive_sim.cli', 'run', 'prototype', '--set', 'rate=250',
+                             '--duration', '2', '--lockstep', '--json', str(summary_path), '--bag', str(bag_path),
+                             '--quiet', *options], cwd=tmp_path, capture_output=True, text=True,
+                            timeout=START_S + RUN_S)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return json.loads(summary_path.read_text()), read_bag(bag_path)
+
+
+def test_composed_run_gives_the_separate_runs_commands(tmp_path):
+    """tdrive run --composed: detector and controller in one process (tdrive_control_stack); in lockstep
+    its commands are the separate processes' to the bit, and every stream is accounted for."""
+    separate, separate_bag = _tdrive_run(tmp_path, 'separate')
+    composed, composed_bag = _tdrive_run(tmp_path, 'composed', '--composed')
+    assert composed['process_exit_codes'] == {'recorder': 0, 'tdrive_control_stack': 0, 'plant': 0}
+    for summary in (separate, composed):
+        detail = summary['dropped_detail']
+        assert summary['dropped'] == 0 and detail['reader_reported_lost'] == {'tdrive/regime': 0}, detail
+        assert set(detail['publisher_reported_lost']) == {'tdrive/sensors', 'tdrive/regime', 'tdrive/thrust_cmd'}
+        assert summary['loop']['samples_answered'] == summary['loop']['samples_published'] == 501
+    assert len(composed_bag.thrust) == 501
+    assert composed_bag.thrust.stamp.tolist() == separate_bag.thrust.stamp.tolist()
+    assert composed_bag.thrust.force.tolist() == separate_bag.thrust.force.tolist()

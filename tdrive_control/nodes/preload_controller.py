@@ -18,6 +18,7 @@ import argparse
 import math
 import sys
 from collections import OrderedDict
+from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
@@ -33,6 +34,7 @@ from tdrive_control.nodes.diagnostics import status as diagnostic_status
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
 from tdrive_control.nodes.ros_executor import steady_ns
 from tdrive_control.nodes.stamps import stamp_ns, stamp_seconds
+from tdrive_control.parameters import param
 from tdrive_control.regime_buffer import DEFAULT_REGIME, RegimeBuffer
 
 NODE_NAME = 'preload_controller'
@@ -47,12 +49,27 @@ ESTIMATE_PERIOD = 0.1
 """Sample-time seconds between estimate messages at most; one goes out at once when the belief changes."""
 
 
+@dataclass(frozen=True)
+class ControllerNodeParams:
+    """The node's own parameters (the controller's are `ControllerParams`)."""
+
+    regime_pairing: str = param('own', '', doc='the regime a sample is answered with: own (the regime of its own '
+                                               'stamp, else the latest before it) or previous (the regime of the '
+                                               'sample before it: with regime_wait the controller then never waits '
+                                               "for the detector's hop on this sample, and a lockstep run is still "
+                                               'deterministic; docs/loop.md)',
+                                choices=('own', 'previous'))
+
+
 class PreloadControllerNode(ControlNode):
     """Answers every sensor sample with a thrust command; publishes tdrive/thrust_cmd and /diagnostics."""
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
-        super().__init__(node_name, (ControllerParams,), **kwargs)
+        super().__init__(node_name, (ControllerParams, ControllerNodeParams), **kwargs)
         self.controller = PreloadController(self.parameters.objects[ControllerParams])
+        self.node_params: ControllerNodeParams = self.parameters.objects[ControllerNodeParams]
+        self._previous_key: int | None = None
+        """The stamp (ns) of the sample received before the current one (regime_pairing previous)."""
         self.stale_timeout = self.controller.params.stale_timeout
 
         # regimes, for pairing
@@ -60,8 +77,9 @@ class PreloadControllerNode(ControlNode):
         self.bad_regimes = 0
         self._regime_used = DEFAULT_REGIME
         self._pending: OrderedDict[int, tuple[JointState, int]] = OrderedDict()
-        """Samples waiting for the regime of their own stamp (regime_wait > 0), with their arrival (ns)."""
-        self._pending_timer = self.create_timer(PENDING_PERIOD, self._flush_pending, clock=self._steady)
+        """Samples by the stamp of the regime they wait for (regime_wait > 0), with their arrival (ns)."""
+        self._pending_timer = None
+        self._make_pending_timer()
 
         # commands
         self.commands = 0
@@ -100,6 +118,19 @@ class PreloadControllerNode(ControlNode):
         if new.stale_timeout != self.stale_timeout:
             self.stale_timeout = new.stale_timeout
             self._start_watchdog()
+        self.node_params = objects[ControllerNodeParams]
+        self._make_pending_timer()
+
+    def _make_pending_timer(self) -> None:
+        """The look for samples that waited too long, only while samples may wait: an idle timer still
+        costs the executor a wake-up per period."""
+        waits = self.controller.params.regime_wait > 0.0
+        if waits and self._pending_timer is None:
+            self._pending_timer = self.create_timer(PENDING_PERIOD, self._flush_pending, clock=self._steady)
+        elif not waits and self._pending_timer is not None:
+            self.destroy_timer(self._pending_timer)
+            self._pending_timer = None
+            self._flush_pending()
 
     # --- regimes ----------------------------------------------------------------------------------
 
@@ -117,7 +148,7 @@ class PreloadControllerNode(ControlNode):
         self.regimes.add(key, regime, _value(status, 'device_modulus'))
         waiting = self._pending.pop(key, None)
         if waiting is not None:
-            self._answer(waiting[0])
+            self._answer(waiting[0], key)
 
     # --- sensor samples ---------------------------------------------------------------------------
 
@@ -125,10 +156,17 @@ class PreloadControllerNode(ControlNode):
         """Answer one sensor sample with a thrust command (`thrust_msg`, reused), or keep it for its regime."""
         self._note_arrival()
         key = stamp_ns(msg.header.stamp)
-        if self.controller.params.regime_wait > 0.0 and key not in self.regimes:
-            self._pending[key] = (msg, steady_ns())  # answered when its regime comes
+        if self.node_params.regime_pairing == 'previous':
+            wanted, self._previous_key = self._previous_key, key
+            if wanted is None:  # the first sample has no previous one: the default regime, deterministically
+                self._answer(msg, None)
+                return
+        else:
+            wanted = key
+        if self.controller.params.regime_wait > 0.0 and wanted not in self.regimes:
+            self._pending[wanted] = (msg, steady_ns())  # answered when its regime comes
             return
-        self._answer(msg)
+        self._answer(msg, wanted)
 
     def _flush_pending(self) -> None:
         """Answer the samples whose regime did not come within regime_wait, with the latest regime."""
@@ -138,14 +176,14 @@ class PreloadControllerNode(ControlNode):
             if arrived > limit and self.controller.params.regime_wait > 0.0:
                 break
             del self._pending[key]
-            self._answer(msg)
+            self._answer(msg, key)
 
-    def _answer(self, msg: JointState) -> None:
-        """The thrust command answering one sensor sample."""
+    def _answer(self, msg: JointState, regime_key: int | None) -> None:
+        """The thrust command answering one sensor sample, with the regime for `regime_key` (None: the default)."""
         values, problem = read_joints(msg, CONTROLLER_NEEDS)
         stamp = msg.header.stamp
         t = stamp_seconds(stamp)
-        regime = self.regimes.regime_for(stamp_ns(stamp))
+        regime = self.regimes.regime_for(regime_key)
         self._regime_used = regime
         now = self.get_clock().now().nanoseconds * 1e-9
         controller = self.controller
