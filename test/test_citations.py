@@ -17,7 +17,7 @@ DOCUMENTS = sorted((ROOT / 'docs').rglob('*.md')) + [ROOT / 'README.md']
 
 PATH = re.compile(r'(?<![\w/.-])((?:\.\./)*[\w.-]+(?:/[\w.-]+)+\.(?:md|rst|txt))\b')
 NAMED_DOCUMENT = re.compile(r'\b(?:[A-Z][A-Z0-9]+(?:-[A-Z0-9]+)*\.md|ROS-NOTES|DASK-NOTES)\b')
-SECTION = re.compile(r'(docs/[\w/.-]+\.md),? "([^"]+)"')
+SECTION = re.compile(r'(docs/[\w/.-]+\.md)`?,? "([^"]+)"')
 TEST_NAME = re.compile(r'`(test_\w+)`')
 
 # Citations of documents outside the repository still to be replaced in code that is not the model's.
