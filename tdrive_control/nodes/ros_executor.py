@@ -26,6 +26,8 @@ from rclpy.utilities import remove_ros_args
 from tdrive_control.parameters import ParameterError
 
 SPIN_SLICE_S = 0.5
+DRAIN_SLICE_S = 0.1
+DRAIN_MAX_S = 2.0
 
 steady_ns = time.monotonic_ns
 """Now on rclpy's STEADY_TIME clock (rcutils reads CLOCK_MONOTONIC, as this does), in integer ns,
@@ -49,6 +51,15 @@ def spin_in_slices(executor, context, stop: Future | None = None, slice_s: float
         executor.spin_until_future_complete(stop, timeout_sec=slice_s)
 
 
+def drain_queued(executor, context, count: Callable[[], int]) -> None:
+    """Spin in DRAIN_SLICE_S slices while `count()` grows, at most DRAIN_MAX_S."""
+    deadline = time.monotonic() + DRAIN_MAX_S
+    before = -1
+    while context.ok() and time.monotonic() < deadline and count() != before:
+        before = count()
+        executor.spin_until_future_complete(Future(), timeout_sec=DRAIN_SLICE_S)
+
+
 def one_line(error: BaseException) -> str:
     """An rcl error's first line without its source locations (', at /path/file.c:123')."""
     text = (str(error) or repr(error)).splitlines()[0]
@@ -58,7 +69,8 @@ def one_line(error: BaseException) -> str:
 def node_main(parser, args: list[str] | None, make_node: Callable[[Future], object], *,
               start_errors: tuple[type[BaseException], ...] = (ParameterError,),
               on_stop: Callable[[object], None] | None = None,
-              exit_code: Callable[[Future, object], int] | None = None) -> int:
+              exit_code: Callable[[Future, object], int] | None = None,
+              drain: Callable[[object], int] | None = None) -> int:
     """The body of a node's main(). --help and bad arguments from `parser` (the non-ROS arguments);
     a start-up error (rcl refusing the ROS arguments, ROS not starting, one of `start_errors` from
     `make_node(stop)`) is one line on stderr and exit status 2. `make_node` may make a tuple of nodes:
@@ -66,7 +78,9 @@ def node_main(parser, args: list[str] | None, make_node: Callable[[Future], obje
     SIGTERM, or until something completes `stop` (the plant at its end). Not rclpy's signal handlers:
     they raise KeyboardInterrupt inside whichever callback runs (the plant's 1 kHz timer, a bag
     write), which the EventsExecutor reports as a FATAL callback exception; ours complete `stop` and
-    the spin returns between callbacks. At the end `on_stop(node)` (metrics, a bag closed), the
+    the spin returns between callbacks. With `drain` (a count of messages taken) the executor then
+    spins on while that count grows (at most DRAIN_MAX_S): a reader that fell behind (the recorder)
+    takes what DDS still queues for it instead of losing it. At the end `on_stop(node)` (metrics, a bag closed), the
     executor and the node are shut down, and the status is `exit_code(stop, node)` (default 0)."""
     prog = parser.prog
     argv = list(sys.argv if args is None else args)
@@ -104,6 +118,8 @@ def node_main(parser, args: list[str] | None, make_node: Callable[[Future], obje
         for one in nodes:
             executor.add_node(one)
         spin_in_slices(executor, nodes[0].context, stop)
+        if drain is not None:
+            drain_queued(executor, nodes[0].context, lambda: drain(node))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

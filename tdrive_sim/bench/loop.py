@@ -518,9 +518,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _clean(value):
-    """Infinity and NaN to None, recursively (the report's JSON is strict)."""
+    """Infinity and NaN to None, floats to 6 significant digits, recursively (the JSON is strict and
+    compact; the timings are not that precise)."""
     if isinstance(value, float):
-        return value if math.isfinite(value) else None
+        return float(f'{value:.6g}') if math.isfinite(value) else None
     if isinstance(value, dict):
         return {str(k): _clean(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

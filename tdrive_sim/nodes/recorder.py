@@ -230,7 +230,8 @@ def main(args: list[str] | None = None) -> int:
 
     return node_main(build_arg_parser(), args, lambda stop: RecorderNode(),
                      start_errors=(RecorderError, ParameterError, ParameterException), on_stop=on_stop,
-                     exit_code=lambda stop, node: 1 if node is not None and node.write_error else 0)
+                     exit_code=lambda stop, node: 1 if node is not None and node.write_error else 0,
+                     drain=lambda node: node.sink.messages)
 
 
 if __name__ == '__main__':
