@@ -21,9 +21,10 @@ from tdrive_control.nodes.stage_detector import StageDetectorNode
 EXECUTABLE = 'tdrive_control_stack'
 
 
-def make_nodes() -> tuple[StageDetectorNode, PreloadControllerNode]:
-    """Both control nodes, for one executor: the detector first, so it is served first."""
-    return StageDetectorNode(), PreloadControllerNode()
+def make_nodes() -> tuple[PreloadControllerNode, StageDetectorNode]:
+    """Both control nodes, for one executor; the controller first: its answer is the loop's critical
+    path, and it answers a sample with the regime of the one before (docs/loop.md), not its own."""
+    return PreloadControllerNode(), StageDetectorNode()
 
 
 def build_arg_parser() -> argparse.ArgumentParser:

@@ -202,6 +202,14 @@ def markdown(summary: dict) -> str:
                   'each); determinism: ' + '; '.join(
                       f"{mode} {'identical' if e['determinism'].get('identical') else 'NOT identical'} "
                       f"({e['determinism'].get('commands')} commands)" for mode, e in lock.items()) + '.']
+    hops = lockstep_hops(summary)
+    if hops:
+        lines += ['', f"## A lockstep sample, hop by hop ({summary['lockstep_rate_hz']:g} Hz, separate)", '',
+                  'The critical path of one sample with `regime_pairing previous`: the detector works beside it, '
+                  'on the other core. Work from the in-process profile (medians), the two hops from the anchor '
+                  'pair in lockstep (a ping-pong exchange: two hops and nothing else), the whole from the runs.',
+                  '', '| part | µs |', '|---|---|']
+        lines += [f'| {name} | {_f(value, ".0f")} |' for name, value in hops.items()]
     prof = summary.get('profile')
     if prof:
         lines += ['', '## Per-sample work of each node (in-process, no DDS; `tdrive_sim/bench/loop_profile.py`)', '']
@@ -220,6 +228,29 @@ def markdown(summary: dict) -> str:
                 lines.append(f"| {name} | {s['bytes']} | {s['serialize']:.1f} | {s['deserialize']:.1f} |")
     lines += ['', '## Machine', '', '| | |', '|---|---|'] + [f'| {k} | {v} |' for k, v in m.items()]
     return '\n'.join(lines) + '\n'
+
+
+def lockstep_hops(summary: dict) -> dict | None:
+    """µs per lockstep sample: each step of its critical path, their sum, and the measured whole."""
+    prof = summary.get('profile') or {}
+    lock = (summary.get('lockstep') or {}).get('separate')
+    ping = (summary.get('lockstep_anchor') or {}).get('ping') or {}
+    if 'callbacks' not in prof or 'serialization_us' not in prof or not lock or not lock.get('speed') \
+            or not ping.get('sample_rate_hz'):
+        return None
+    cb, ser = prof['callbacks']['us_per_sample'], prof['serialization_us']
+    parts = {
+        'plant: step, publish sensors, truth (and /clock)': cb['plant']['median'] - cb['plant_on_thrust']['median'],
+        'controller: take the sample, answer, publish the command': cb['preload_controller']['median']
+        + ser['sensors (JointState)']['deserialize'],
+        'plant: take the command': cb['plant_on_thrust']['median'] + ser['thrust_cmd (WrenchStamped)']['deserialize'],
+        'two DDS hops and wake-ups (the anchor pair in lockstep)': 1e6 / ping['sample_rate_hz'],
+    }
+    parts['sum'] = sum(parts.values())
+    parts['measured per sample (lockstep, slower of two runs)'] = 1e6 / (lock['speed'] * summary['lockstep_rate_hz'])
+    parts['rest: the detector and the recorder on the same 2 cores, timers'] = \
+        parts['measured per sample (lockstep, slower of two runs)'] - parts['sum']
+    return parts
 
 
 PLOT_LINE = f'![Held rate and p99 against the requested rate, per mode, with the anchor]({PLOT})'
