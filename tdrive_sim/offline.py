@@ -120,8 +120,8 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
                        travel=plant.travel, failure=sim.failure,
                        extra={'mode': mode if constant_preload is None else f'constant preload {constant_preload:g} N',
                               'regime_source': regime_source, 'integrator': scene.run.integrator,
-                              'rate_hz': scene.run.rate, 'rhs_calls': sim.rhs_calls, 'jacobians': sim.ros2.jacobians,
-                              'step_splits': sim.ros2.splits, 'held_commands': held})
+                              'rate_hz': scene.run.rate, 'rhs_calls': sim.rhs_calls, 'jacobians': sim.stepper.jacobians,
+                              'step_splits': sim.stepper.splits, 'held_commands': held})
     record.columns = columns
     return summarize(record, scene.name, wall), record
 

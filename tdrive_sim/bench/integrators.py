@@ -311,8 +311,8 @@ def simulator_job(problem: Problem, interval: int):
                 raise ArithmeticError(sim.failure)
             sim.observation()
             states.append(sim.state)
-        run.steps, run.rhs_calls = problem.ticks + sim.ros2.splits, sim.rhs_calls
-        run.jacobians, run.splits = sim.ros2.jacobians, sim.ros2.splits
+        run.steps, run.rhs_calls = problem.ticks + sim.stepper.splits, sim.rhs_calls
+        run.jacobians, run.splits = sim.stepper.jacobians, sim.stepper.splits
         if not sim.deployed and states[-1][0] >= problem.scene.plant.travel:
             run.note += '; reached travel'
         return Trajectory(np.arange(problem.ticks + 1), np.array(states))

@@ -1,9 +1,10 @@
 """The plant stepped at the control period: what the plant node and the offline loop drive.
 
 `PlantSimulator.step(thrust_command)` advances the plant by one control period with the thrust
-command held (zero-order hold), with the fixed-step ROS2 method or, for comparison, with a
-`scipy.integrate.solve_ivp` method restarted every tick. It never raises and never lets a NaN out:
-a step whose result is not finite leaves the last finite state in place and sets `failure`.
+command held (zero-order hold), with one of `steppers.STEPPERS`: the fixed-step ROS2 method or, for
+comparison, a scipy solver restarted every tick or carried across the ticks. It never raises and never
+lets a NaN out: a step whose result is not finite leaves the last finite state in place and sets
+`failure`.
 """
 from __future__ import annotations
 
@@ -11,19 +12,17 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from tdrive_control.model.regimes import Regime
-from tdrive_sim.physics.integrators import Ros2
 from tdrive_sim.physics.params import PlantParams
-from tdrive_sim.physics.plant import N_STATES, OMEGA, THETA, THRUST, V, X, Observation, PlantModel
+from tdrive_sim.physics.plant import OMEGA, THETA, THRUST, V, X, Observation, PlantModel
 from tdrive_sim.physics.sensors import SensorModel, SensorParams, SensorSample
+from tdrive_sim.physics.steppers import STEPPERS, StepperOptions
 
 STATE_SCALES = (1e-3, 1e-3, 1.0, 0.1, 1e-3, 1e-3, 1.0, 1e-4, 0.1)
 """Typical magnitude of each state, for the finite-difference Jacobian's increments."""
 
-SOLVE_IVP_METHODS = ('RK45', 'DOP853', 'Radau', 'BDF', 'LSODA')
-INTEGRATORS = ('ros2',) + SOLVE_IVP_METHODS
+INTEGRATORS = tuple(STEPPERS)
 _STAGES = {Regime.UNLOADED: 1, Regime.STATIC: 2, Regime.SLIDING: 3, Regime.TRANSITIONAL_ROLLING: 5}
 """The paper's stage of each regime that has one stage (steady rolling is 4 or 6, see `Truth.stage`)."""
 
@@ -60,12 +59,10 @@ class PlantSimulator:
         self.period = period
         self.integrator = integrator
         self.substeps = substeps
-        self.rtol = rtol
-        self.atol = np.asarray(STATE_SCALES) * 1e-6 if atol is None else atol
         # the plant's right-hand side never reads the wheel angle: its Jacobian column is zero
-        self.ros2 = Ros2(STATE_SCALES, jacobian_interval, jacobian_key=lambda: self.model.jacobian_key,
-                         zero_columns=(THETA,))
-        self.rhs_calls_ivp = 0
+        self.stepper = STEPPERS[integrator](StepperOptions(
+            STATE_SCALES, rtol, atol, jacobian_interval, jacobian_key=lambda: self.model.jacobian_key,
+            zero_columns=(THETA,)))
         self.time = 0.0
         self.ticks = 0
         self.state = self.model.initial_state()
@@ -91,33 +88,23 @@ class PlantSimulator:
 
     @property
     def rhs_calls(self) -> int:
-        return self.ros2.rhs_calls + self.rhs_calls_ivp
+        return self.stepper.rhs_calls
 
     def hold_drive(self, hold: bool) -> None:
         """Stop the drive (speed set point zero) while `hold`; resume the scene's profile after."""
         if hold != self.model.drive_held:
             self.model.drive_held = hold
-            self.ros2.reset()  # the set point jumps: the lagged Jacobian no longer describes the step
+            self.stepper.reset()  # the set point jumps: a lagged Jacobian or a history no longer describes the step
 
     def _advance(self, command: float) -> list[float]:
         model = self.model
-        t0, h = self.time, self.period
-        if self.integrator == 'ros2':
-            def fun(t, s):
-                return model.rhs(t, s, command)
-            y = self._values
-            sub = h / self.substeps
-            for k in range(self.substeps):
-                y = self.ros2.step_values(fun, t0 + k * sub, y, sub)
-            return y
 
-        def fun_ivp(t, s):
-            self.rhs_calls_ivp += 1
+        def fun(t, s):
             return model.rhs(t, s, command)
-        result = solve_ivp(fun_ivp, (t0, t0 + h), self.state, method=self.integrator, rtol=self.rtol, atol=self.atol)
-        if not result.success:
-            return [math.nan] * N_STATES
-        return result.y[:, -1].tolist()
+        y, sub = self._values, self.period / self.substeps
+        for k in range(self.substeps):
+            y = self.stepper.advance(fun, self.time + k * sub, y, sub)
+        return y
 
     def step(self, thrust_command: float) -> None:
         """Advance one control period with the thrust command held. Non-finite commands are the
@@ -143,7 +130,7 @@ class PlantSimulator:
         x = new_state[X]
         if self.model.drive_enabled and x >= self.model.params.travel:
             self.model.drive_enabled = False  # deployment complete: the speed set point returns to zero
-            self.ros2.reset()
+            self.stepper.reset()
         # steps the wheel has got over (its centre past the edge), not merely tried: a wheel that
         # falls back from a step is not in the next stage
         while self.transitions_done < len(self._edges) and x > self._edges[self.transitions_done]:
