@@ -106,7 +106,8 @@ def test_a_bag_is_read_over_the_deployment_only(tmp_path, capsys):
     bag, out, summary_file = tmp_path / 'run', tmp_path / 'out', tmp_path / 'summary.json'
     write_truth(bag)
     assert tdrive(['report', str(bag), '--out', str(out), '--json', str(summary_file), '--scene', 'prototype']) == 0
-    capsys.readouterr()
+    printed = capsys.readouterr().out
+    assert 'paper: 6 of 11 comparable Table 1 cells within 10%; peaks fall - (ADAMS 0.789, 0.813)' in printed  # by hand
     s = json.loads(summary_file.read_text())
     expected = extremes_over_the_deployment(read_truth(bag), TRAVEL)
     assert_table1_matches(s['table1'], expected)

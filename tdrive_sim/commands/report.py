@@ -50,6 +50,11 @@ def run(args: argparse.Namespace) -> int:
             (f"latency p50 {s['latency_ms']['p50']:.2f} ms, p99 {s['latency_ms']['p99']:.2f} ms"
              if 'latency_ms' in s else None),
             f"dropped {s.get('dropped', 0)}") if part))
+    if 'paper' in s:
+        table, peaks = s['paper']['table1'], s['paper']['peaks']
+        print(f"  paper: {table['within_tolerance']} of {table['comparable']} comparable Table 1 cells within "
+              f"{table['tolerance']:.0%}; peaks fall " + (', '.join(f'{r:.3f}' for r in peaks['fall_ratios']) or '-')
+              + ' (ADAMS ' + ', '.join(f'{r:.3f}' for r in peaks['adams_fall_ratios']) + ')')
     for note in report.notes:
         print(f'  note: {note}')
     plots = ''.join(f', {path.name}' for key, path in report.files.items() if key != 'report')
