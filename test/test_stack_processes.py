@@ -476,8 +476,8 @@ def _tdrive_run(tmp_path, name: str, *options: str) -> tuple[dict, object]:
 
 
 def test_composed_run_gives_the_separate_runs_commands(tmp_path):
-    """tdrive run --composed: detector and controller in one process (tdrive_control_stack); in lockstep
-    its commands are the separate processes' to the bit, and every stream is accounted for."""
+    """Run --composed: detector and controller in one process (tdrive_control_stack); in lockstep its
+    commands are the separate processes' to the bit, and every stream is accounted for."""
     separate, separate_bag = _tdrive_run(tmp_path, 'separate')
     composed, composed_bag = _tdrive_run(tmp_path, 'composed', '--composed')
     assert composed['process_exit_codes'] == {'recorder': 0, 'tdrive_control_stack': 0, 'plant': 0}
