@@ -26,9 +26,17 @@ def test_bench_integrators_writes_its_report_and_summary(tmp_path, capsys):
     errors = [run['error']['headline'] for run in scene['runs'] if run['status'] == 'ok']
     assert errors and difference < 0.1 * min(errors)
     families = {run['family'] for run in scene['runs']}
-    assert {'ros2', 'ros2_unguarded', 'simulator', 'whole', 'restarted'} <= families
+    assert {'ros2', 'ros2_unguarded', 'simulator', 'whole', 'restarted', 'held'} <= families
     ros2 = next(run for run in scene['runs'] if run['label'] == 'ROS2 h=1 ms J=20')
-    assert ros2['status'] == 'ok' and 0 < ros2['error']['headline'] < 1e-2
+    # 1.41e-3 over these 0.5 s (contact and break-away, the least smooth stretch; over the 10 s of
+    # docs/bench/integrators.md rolling dilutes it to 5e-5): the run is deterministic, the margin is for
+    # the quick reference's own error (rtol 1e-8)
+    assert ros2['status'] == 'ok' and ros2['error']['headline'] == pytest.approx(1.41e-3, rel=0.05)
+    # the held-thrust runs, against the held reference: the plant as shipped, the carried LSODA peer
+    held = {run['label']: run for run in scene['runs'] if run['family'] == 'held'}
+    assert held['held ros2 h=1 ms']['error']['headline'] == pytest.approx(8.1e-4, rel=0.05)
+    assert held['held LSODA-carried rtol=0.001']['error']['headline'] == pytest.approx(2.2e-4, rel=0.05)
+    assert held['held LSODA-carried rtol=0.001']['rhs_calls'] > 4 * held['held ros2 h=1 ms']['rhs_calls']
     assert ros2['rhs_calls'] > 2 * 500 and ros2['jacobians'] >= 500 // 20 and ros2['real_time_factor'] > 0
     assert set(ros2['error']) == {'embedment', 'preload', 'x', 'headline', 'final_state'}
     # an explicit method stopped at its budget counts as a lower bound, not as a result
@@ -36,7 +44,7 @@ def test_bench_integrators_writes_its_report_and_summary(tmp_path, capsys):
     assert rk45 and all(run['status'] in ('ok', 'over budget', 'skipped') for run in rk45)
     assert all(run['lower_bound'] for run in rk45 if run['status'] == 'over budget')
     assert scene['stiffness']['max_abs_lambda'] > 1e3
-    assert {'1_prototype_real_time', '2_speedup_vs_lsoda_every_tick_prototype'} <= set(summary['targets'])
+    assert {'1_prototype_real_time', '2_plant_vs_carried_scipy_prototype'} <= set(summary['targets'])
     assert all(target['text'].startswith(('PASS', 'FAIL')) for target in summary['targets'].values())
     report = (out / 'integrators.md').read_text()
     assert summary['command'] in report and '## Machine' in report
@@ -45,6 +53,11 @@ def test_bench_integrators_writes_its_report_and_summary(tmp_path, capsys):
     # progress on stderr, the summary on stdout
     assert 'tdrive bench integrators: prototype: reference Radau' in captured.err
     assert '1_prototype_real_time' in captured.out and 'report:' in captured.out
+    # the report half alone, on the kept summary: the same verdicts and the same markdown
+    again = tmp_path / 'again'
+    assert cli.main(['bench', 'integrators', '--from', str(out / 'integrators.json'), '--out', str(again)]) == 0
+    assert json.loads((again / 'integrators.json').read_text())['targets'] == summary['targets']
+    assert (again / 'integrators.md').read_text() == report
 
 
 @pytest.mark.parametrize('argv, message', [

@@ -1,36 +1,16 @@
-"""`tdrive bench integrators`: error against run time of the plant's integrators.
+"""`tdrive bench integrators`: error against run time of the plant's integrators (the measuring half).
 
-The ODE is the plant alone (`PlantModel.rhs`) under the scene's open-loop thrust, evaluated at the
-time itself (``fun(t, s) = model.rhs(t, s, scene.run.open_loop_thrust(t))``: piecewise linear and
-continuous, so every method integrates the same smooth-in-time problem and the figures are
-integration error only, not the zero-order hold of a control loop). The window (default the first
-10 s) starts from rest and covers the break-away, rolling and, on the prototype, the first step
-transition; it ends before the deployment completes (the drive switching off at `travel` is a
-discontinuity; the bench's ODE never switches it, and the report says if the window reaches it).
+Two problems from rest over a window (default 10 s): the plant under the open-loop thrust evaluated
+at the time itself (integration error alone; reference Radau at rtol 1e-10 over the window, checked
+by DOP853 or BDF), and the thrust held over each 1 ms tick as the plant runs (the "held" runs;
+reference Radau carried across the ticks at 1e-10, checked by LSODA). Methods: ROS2 at several steps
+and Jacobian intervals, `PlantSimulator`, `solve_ivp` over the window and restarted every tick, and
+the carried scipy solvers of `tdrive_sim.physics.steppers`. Each run: headline error (the largest
+relative L2 of embedment, preload and x on the 1 ms grid), rhs calls, Jacobians, wall and CPU time.
 
-- Reference: `solve_ivp` Radau over the whole window at rtol 1e-10, atol = STATE_SCALES x 1e-10,
-  evaluated on the control grid (1 ms ticks) by its dense output; checked by a second method
-  (DOP853 on a scene whose explicit cost is bearable, BDF otherwise; both at 1e-10). The table gives
-  their difference, which has to lie far below the errors it judges.
-- Methods: the project's fixed-step ROS2 (`Ros2`, as `PlantSimulator` builds it) at several steps and
-  Jacobian intervals, also without its step guard; `PlantSimulator` itself at the control period (as
-  the plant node runs it: thrust held over each tick, observation every tick); `solve_ivp` RK45,
-  DOP853, Radau, BDF and LSODA over the whole window at rtol 1e-3 ... 1e-8 (atol = STATE_SCALES x
-  rtol); and LSODA and Radau restarted every control tick, as a real-time plant built on scipy would
-  run (`PlantSimulator(integrator='LSODA')` makes the same calls).
-- Error: relative L2 over the common grid of embedment and preload (`model.observe`) and of the
-  axial position (state 0), ``||a - a_ref|| / ||a_ref||``; the headline error is the largest of the
-  three. Also the final state's error, max_i |s_i - s_ref,i| / STATE_SCALES_i.
-- Cost: steps, rhs evaluations (every call, finite-difference Jacobians included), Jacobian
-  evaluations, wall time (median of --repeats runs for runs under FAST_RUN_S, interleaved at the end
-  so that load from elsewhere falls on all alike) and CPU time, real-time factor = window / wall.
-  Explicit methods on a stiff scene stop at an rhs budget: their count is then a lower bound.
-
-Targets (judged in the report, PASS or FAIL with the margin):
-1. prototype: headline error <= 1e-3 at >= 50x real time with the fixed-step method;
-2. the fixed-step method >= 5x faster than LSODA restarted every control tick at equal or better error;
-3. stiff: the fixed-step method stable at the control period (1 ms), and RK45 needing > 20x its rhs
-   evaluations (at the tolerance giving comparable error, or at its loosest tolerance).
+The measured summary is the JSON; `integrators_report` judges its targets (as data) and renders the
+markdown and the figure; ``--from FILE`` reports a kept summary again. docs/numerics.md says what the
+figures mean and why the targets are these.
 """
 from __future__ import annotations
 
@@ -44,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tdrive_sim.bench import integrators_report
 from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, write_report
 from tdrive_sim.cli import UsageError
 
@@ -68,14 +49,8 @@ FAST_RUN_S = 3.0
 """Runs shorter than this (wall, first run) are repeated --repeats times, and so are the runs the
 targets compare; the median is reported."""
 
-ERROR_TARGET = 1e-3
-REAL_TIME_TARGET = 50.0
-SPEEDUP_TARGET = 5.0
-RK45_RHS_RATIO_TARGET = 20.0
 UNGUARDED = 1e300
 """Ros2's guard tolerance that accepts every finite step (math.inf would make 0 x inf = nan)."""
-STABLE_ERROR = 0.1
-"""A run whose headline error exceeds this is counted as not stable (or not meaningful)."""
 
 
 @dataclass(frozen=True)
@@ -98,23 +73,22 @@ class Settings:
     check_rtol: float = CHECK_RTOL
     explicit_check_budget: int = 2_000_000
     """rhs calls DOP853 may take as the reference's check before BDF replaces it."""
+    held: tuple = (('ros2', 1, (None,)), ('ros2', 2, (None,)),
+                   ('LSODA-carried', 1, (1e-3, 1e-4, 1e-5, 1e-6, 1e-8)), ('BDF-carried', 1, (1e-4, 1e-6)),
+                   ('Radau-carried', 1, (1e-4, 1e-6)), ('LSODA', 1, (1e-4,)))
+    """The held-thrust runs: (`STEPPERS` name, substeps a tick, rtols; None for ROS2, which has none)."""
+    held_reference: tuple = ('Radau-carried', 1e-10)
+    held_check: tuple = ('LSODA-carried', 1e-10)
 
 
 FULL = Settings()
 QUICK = Settings(ros2_steps_ms=(1.0, 5.0), ros2_intervals=(20,), unguarded_steps_ms=(1.0,),
                  whole_methods=('RK45', 'LSODA'), whole_rtols=(1e-3, 1e-5), explicit_rtols=(1e-3,),
                  restarted=(('LSODA', (1e-3,)),), explicit_budget=20_000, reference_rtol=1e-8,
-                 reference_fallback_rtol=1e-7, reference_budget=300_000, check_rtol=1e-8, explicit_check_budget=200_000)
+                 reference_fallback_rtol=1e-7, reference_budget=300_000, check_rtol=1e-8, explicit_check_budget=200_000,
+                 held=(('ros2', 1, (None,)), ('LSODA-carried', 1, (1e-3, 1e-6))),
+                 held_reference=('Radau-carried', 1e-8), held_check=('LSODA-carried', 1e-8))
 QUICK_WINDOW = 0.6
-
-FAMILIES = {
-    # family -> (label in the table and the plot, plot style)
-    'ros2': 'ROS2 fixed step',
-    'ros2_unguarded': 'ROS2 fixed step, no guard',
-    'simulator': 'PlantSimulator (ROS2, held thrust)',
-    'whole': 'solve_ivp, whole window',
-    'restarted': 'solve_ivp restarted every tick',
-}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -131,6 +105,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='directory of integrators.md/.json/.png (default docs/bench at the repo root)')
     parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary to FILE')
     parser.add_argument('--no-plot', action='store_true', help='skip the work-precision figure')
+    parser.add_argument('--from', dest='from_file', type=Path, default=None, metavar='FILE',
+                        help='no runs: report the measured summary FILE (an integrators.json) again')
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -370,6 +346,48 @@ def restarted_job(problem: Problem, method: str, rtol: float):
     return run, integrate
 
 
+def held_states(problem: Problem, integrator: str, rtol: float | None, substeps: int = 1):
+    """`PlantSimulator` on `integrator` over the window, the thrust held over each 1 ms tick; the states
+    on the grid and the simulator (for its counts)."""
+    from tdrive_sim.physics.simulator import PlantSimulator
+
+    options = {} if rtol is None else {'rtol': rtol, 'atol': problem.scales * rtol}
+    sim = PlantSimulator(problem.scene.plant, period=GRID_DT, integrator=integrator, substeps=substeps, **options)
+    states = [sim.state]
+    with np.errstate(all='ignore'):
+        for _ in range(problem.ticks):
+            sim.step(problem.thrust(sim.time))
+            if sim.failure:
+                raise ArithmeticError(sim.failure)
+            sim.observation()
+            states.append(sim.state)
+    return np.array(states), sim
+
+
+def held_job(problem: Problem, integrator: str, substeps: int, rtol: float | None):
+    """The plant as a real-time loop runs it: the thrust held over each tick, the stepper carried or not."""
+    step = f' h={GRID_DT * 1e3 / substeps:g} ms' if integrator == 'ros2' else f' rtol={rtol:g}'
+    run = Run('held', integrator, f'held {integrator}{step}', h_ms=GRID_DT * 1e3 / substeps, rtol=rtol,
+              jacobian_interval=20 if integrator == 'ros2' else None)
+
+    def integrate():
+        states, sim = held_states(problem, integrator, rtol, substeps)
+        run.rhs_calls, run.jacobians, run.splits = sim.rhs_calls, sim.stepper.jacobians, sim.stepper.splits
+        run.steps = problem.ticks * substeps + sim.stepper.splits if integrator == 'ros2' else None
+        return Trajectory(np.arange(problem.ticks + 1), states)
+    return run, integrate
+
+
+def held_reference(problem: Problem, integrator: str, rtol: float, say) -> dict:
+    """The held-thrust problem solved tightly, tick by tick (each tick's end a step's end)."""
+    say(f'{problem.scene.name}: held-thrust reference {integrator} rtol {rtol:g}')
+    (states, sim), wall, cpu = _timed(lambda: held_states(problem, integrator, rtol))
+    out = problem.observables(problem.grid, states)
+    out.update(states=states, method=integrator, rtol=rtol, atol=f'STATE_SCALES x {rtol:g}', wall_s=wall, cpu_s=cpu,
+               rhs_calls=sim.rhs_calls, jacobians=sim.stepper.jacobians)
+    return out
+
+
 # ---------------------------------------------------------------------------------------------------
 # Errors
 
@@ -510,7 +528,7 @@ def bench_scene(name: str, window: float, settings: Settings, repeats: int, say)
 
     runs = []
 
-    def execute(run, integrate):
+    def execute(run, integrate, against=reference):
         runs.append(run)
         if integrate is None:
             say(f'{scene.name}: {run.label}: {run.status}')
@@ -526,7 +544,7 @@ def bench_scene(name: str, window: float, settings: Settings, repeats: int, say)
         if trajectory is None:
             say(f'{scene.name}: {run.label}: {run.status} ({run.note}), {wall:.1f} s')
             return
-        run.error = compare(problem, trajectory, reference)
+        run.error = compare(problem, trajectory, against)
         run._integrate = integrate
         say(f'{scene.name}: {run.label}: error {run.headline:.2e}, {wall:.3f} s, {run.rhs_calls} rhs')
 
@@ -543,11 +561,18 @@ def bench_scene(name: str, window: float, settings: Settings, repeats: int, say)
         if run.status == 'over budget':
             over_budget.add(method)
 
+    held = held_reference(problem, *settings.held_reference, say)
+    held_check = held_reference(problem, *settings.held_check, say)
+    held_difference = compare(problem, Trajectory(np.arange(problem.ticks + 1), held_check['states']), held)
+    say(f'{scene.name}: held check {held_check["method"]} differs by {held_difference["headline"]:.2e} (headline)')
+    for integrator, substeps, rtols in settings.held:
+        for rtol in rtols:
+            execute(*held_job(problem, integrator, substeps, rtol), against=held)
+
     # Timing repeats of the fast runs, interleaved, so that load from elsewhere falls on all alike.
-    # Repeated: the fast runs, and whatever the targets compare (every fixed-step run, LSODA every tick).
+    # Repeated: the fast runs, and whatever the targets compare (every fixed-step and held-thrust run).
     fast = [run for run in runs if run.status == 'ok' and run.wall_s and (
-        run.wall_s[0] < FAST_RUN_S or run.family in ('ros2', 'ros2_unguarded', 'simulator')
-        or (run.family == 'restarted' and run.method == 'LSODA'))]
+        run.wall_s[0] < FAST_RUN_S or run.family in ('ros2', 'ros2_unguarded', 'simulator', 'held'))]
     if repeats > 1 and fast:
         say(f'{scene.name}: timing repeats of {len(fast)} fast runs')
         for _ in range(repeats - 1):
@@ -570,6 +595,10 @@ def bench_scene(name: str, window: float, settings: Settings, repeats: int, say)
                                                       'jacobians', 'lu', 'abandoned')},
         'check': {**{key: check[key] for key in ('method', 'rtol', 'atol', 'wall_s', 'cpu_s', 'rhs_calls')},
                   'difference': check_difference},
+        'held_reference': {key: held[key] for key in ('method', 'rtol', 'atol', 'wall_s', 'cpu_s', 'rhs_calls',
+                                                      'jacobians')},
+        'held_check': {**{key: held_check[key] for key in ('method', 'rtol', 'atol', 'wall_s', 'cpu_s', 'rhs_calls')},
+                       'difference': held_difference},
         'transitions': regimes,
         'onset_s': list(problem.onset) if problem.onset else None,
         'stiffness': spectrum,
@@ -577,149 +606,6 @@ def bench_scene(name: str, window: float, settings: Settings, repeats: int, say)
         'notes': notes,
         'runs': runs,
     }
-
-
-# ---------------------------------------------------------------------------------------------------
-# Targets
-
-
-def _ros2_runs(result, family='ros2'):
-    return [run for run in result['runs'] if run.family == family and run.status == 'ok']
-
-
-def _seconds(run, clock: str) -> float:
-    return run.wall if clock == 'wall' else run.cpu
-
-
-def target_real_time(result, clock: str = 'wall') -> dict:
-    """Target 1 on `clock` ('wall' or 'cpu' medians)."""
-    window = result['window_s']
-    ros2 = _ros2_runs(result)
-    meeting = [run for run in ros2
-               if run.headline <= ERROR_TARGET and window / _seconds(run, clock) >= REAL_TIME_TARGET]
-    accurate = [run for run in ros2 if run.headline <= ERROR_TARGET]
-    fastest_accurate = max(accurate, key=lambda run: window / _seconds(run, clock), default=None)
-    fast = [run for run in ros2 if window / _seconds(run, clock) >= REAL_TIME_TARGET]
-    most_accurate_fast = min(fast, key=lambda run: run.headline, default=None)
-    out = {'scene': result['scene'], 'clock': clock, 'error_target': ERROR_TARGET, 'real_time_target': REAL_TIME_TARGET,
-           'passed': bool(meeting)}
-    if meeting:
-        best = max(meeting, key=lambda run: window / _seconds(run, clock))
-        out.update(run=best.label, error=best.headline, real_time_factor=window / _seconds(best, clock))
-        out['text'] = (f'PASS: {best.label} reaches error {best.headline:.2e} at '
-                       f'{window / _seconds(best, clock):.0f}x real time '
-                       f'(targets <= {ERROR_TARGET:g} at >= {REAL_TIME_TARGET:g}x)')
-    else:
-        parts = []
-        if fastest_accurate is not None:
-            parts.append(f'the fastest run within {ERROR_TARGET:g} is {fastest_accurate.label} at '
-                         f'{window / _seconds(fastest_accurate, clock):.0f}x real time '
-                         f'({REAL_TIME_TARGET / (window / _seconds(fastest_accurate, clock)):.2f}x short)')
-        if most_accurate_fast is not None:
-            parts.append(f'the most accurate run at >= {REAL_TIME_TARGET:g}x is {most_accurate_fast.label} with '
-                         f'error {most_accurate_fast.headline:.2e} ({most_accurate_fast.headline / ERROR_TARGET:.1f}x '
-                         f'the target)')
-        if not parts and ros2:
-            best = min(ros2, key=lambda run: run.headline)
-            quick = max(ros2, key=lambda run: window / _seconds(run, clock))
-            parts.append(f'no ROS2 run is within {ERROR_TARGET:g} or at >= {REAL_TIME_TARGET:g}x: the most accurate, '
-                         f'{best.label}, has error {best.headline:.2e}; the fastest, {quick.label}, runs at '
-                         f'{window / _seconds(quick, clock):.0f}x real time')
-        out['text'] = 'FAIL: ' + ('; '.join(parts) if parts else 'no ROS2 run finished')
-    return out
-
-
-def target_speedup(result, clock: str = 'wall') -> dict:
-    """ROS2 against LSODA restarted every tick, at each LSODA tolerance: the fastest ROS2 run with an
-    error at most LSODA's, and the ratio of their times on `clock`."""
-    ros2 = _ros2_runs(result)
-    pairs = []
-    for lsoda in result['runs']:
-        if lsoda.family != 'restarted' or lsoda.method != 'LSODA' or lsoda.status != 'ok':
-            continue
-        matching = [run for run in ros2 if run.headline <= lsoda.headline]
-        best = min(matching, key=lambda run: _seconds(run, clock), default=None)
-        pairs.append({'lsoda': lsoda.label, 'lsoda_error': lsoda.headline, 'lsoda_s': _seconds(lsoda, clock),
-                      'ros2': best.label if best else None, 'ros2_error': best.headline if best else None,
-                      'ros2_s': _seconds(best, clock) if best else None,
-                      'speedup': _seconds(lsoda, clock) / _seconds(best, clock) if best else None})
-    comparable = [pair for pair in pairs if pair['speedup'] is not None]
-    out = {'scene': result['scene'], 'clock': clock, 'speedup_target': SPEEDUP_TARGET, 'pairs': pairs,
-           'passed': bool(comparable) and all(pair['speedup'] >= SPEEDUP_TARGET for pair in comparable)}
-    if not comparable:
-        out['text'] = 'FAIL: no ROS2 run is as accurate as any LSODA-every-tick run'
-        return out
-    worst = min(comparable, key=lambda pair: pair['speedup'])
-    unmatched = [pair['lsoda'] for pair in pairs if pair['speedup'] is None]
-    text = (f'{"PASS" if out["passed"] else "FAIL"}: at every LSODA tolerance a ROS2 run at equal or better error '
-            f'is {worst["speedup"]:.0f}x faster or more (least: {worst["ros2"]} against {worst["lsoda"]}, '
-            f'{worst["ros2_s"]:.3g} s against {worst["lsoda_s"]:.3g} s; target >= {SPEEDUP_TARGET:g}x)')
-    if unmatched:
-        text += f'; no ROS2 run is as accurate as {", ".join(unmatched)}'
-    out['text'] = text
-    return out
-
-
-def target_stiff(result) -> dict:
-    ros2 = [run for run in result['runs'] if run.family in ('ros2', 'ros2_unguarded') and run.h_ms == 1.0]
-    stable = [run for run in ros2 if run.status == 'ok' and run.headline <= STABLE_ERROR]
-    guarded = [run for run in stable if run.family == 'ros2']
-    out = {'scene': result['scene'], 'stable_error': STABLE_ERROR, 'rhs_ratio_target': RK45_RHS_RATIO_TARGET,
-           'ros2_at_1ms': [{'run': run.label, 'status': run.status, 'error': _finite(run.headline),
-                            'rhs_calls': run.rhs_calls, 'splits': run.splits} for run in ros2]}
-    default = next((run for run in guarded if run.jacobian_interval == 20), guarded[0] if guarded else None)
-    if default is None:
-        out['passed'], out['text'] = False, 'FAIL: ROS2 at 1 ms did not run stably'
-        return out
-    rk45 = [run for run in result['runs'] if run.family == 'whole' and run.method == 'RK45'
-            and run.status in ('ok', 'over budget')]
-    comparable = [run for run in rk45 if run.status == 'ok' and run.headline <= default.headline]
-    if comparable:
-        chosen = min(comparable, key=lambda run: run.rhs_calls)
-        how = f'at {chosen.label}, the cheapest RK45 run with error <= ROS2\'s ({chosen.headline:.2e})'
-    elif rk45:
-        chosen = max(rk45, key=lambda run: run.rtol)
-        how = f'at its loosest tolerance ({chosen.label}{", stopped at the budget" if chosen.lower_bound else ""})'
-    else:
-        out['passed'], out['text'] = False, 'FAIL: no RK45 run to compare with'
-        return out
-    ratio = chosen.rhs_calls / default.rhs_calls
-    out.update(ros2=default.label, ros2_error=default.headline, ros2_rhs_calls=default.rhs_calls,
-               ros2_splits=default.splits, rk45=chosen.label, rk45_rhs_calls=chosen.rhs_calls,
-               rk45_lower_bound=chosen.lower_bound, rhs_ratio=ratio,
-               passed=ratio > RK45_RHS_RATIO_TARGET)
-    bound = '>= ' if chosen.lower_bound else ''
-    out['text'] = (f'{"PASS" if out["passed"] else "FAIL"}: {default.label} is stable (error {default.headline:.2e}, '
-                   f'{default.splits} guard splits) with {default.rhs_calls} rhs calls; RK45 needs {bound}'
-                   f'{chosen.rhs_calls} {how}: {bound}{ratio:.0f}x (target > {RK45_RHS_RATIO_TARGET:g}x)')
-    unguarded = [run for run in ros2 if run.family == 'ros2_unguarded']
-    if unguarded:
-        run = unguarded[0]
-        out['text'] += (f'; without the guard: {run.status}, error {run.headline:.2e}'
-                        if run.status == 'ok' else f'; without the guard: {run.status}')
-    return out
-
-
-def _with_cpu(on_wall: dict, on_cpu: dict) -> dict:
-    """The wall-time verdict, with the CPU-time one beside it (a loaded shared machine stretches wall
-    times unevenly; CPU time is the steadier measure of the work)."""
-    on_wall['on_cpu_time'] = on_cpu
-    on_wall['text'] += f' [on CPU time: {on_cpu["text"].split(":")[0]}' + (
-        f', {on_cpu["text"].split(": ", 1)[1]}]' if on_cpu['passed'] != on_wall['passed'] else ']')
-    return on_wall
-
-
-def evaluate_targets(results: dict) -> dict:
-    targets = {}
-    if 'prototype' in results:
-        targets['1_prototype_real_time'] = _with_cpu(target_real_time(results['prototype']),
-                                                     target_real_time(results['prototype'], 'cpu'))
-    for name, result in results.items():
-        targets[f'2_speedup_vs_lsoda_every_tick_{name}'] = _with_cpu(target_speedup(result),
-                                                                     target_speedup(result, 'cpu'))
-    if 'stiff' in results:
-        targets['3_stiff_stable_and_rk45_cost'] = target_stiff(results['stiff'])
-    return targets
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -759,7 +645,7 @@ def stiffness(problem: Problem, reference: dict, samples: int = 20) -> dict:
 def convergence(result) -> list:
     """Observed order of the ROS2 headline error between successive steps, per Jacobian interval."""
     out = []
-    ros2 = _ros2_runs(result)
+    ros2 = [run for run in result['runs'] if run.family == 'ros2' and run.status == 'ok']
     for interval in sorted({run.jacobian_interval for run in ros2}):
         series = sorted((run for run in ros2 if run.jacobian_interval == interval), key=lambda run: run.h_ms)
         for a, b in zip(series, series[1:]):
@@ -767,294 +653,6 @@ def convergence(result) -> list:
                 out.append({'J': interval, 'h_ms': [a.h_ms, b.h_ms],
                             'order': math.log(b.headline / a.headline) / math.log(b.h_ms / a.h_ms)})
     return out
-
-
-# ---------------------------------------------------------------------------------------------------
-# Report
-
-
-def _fmt(value, spec='.2e', none='-'):
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return none
-    return format(value, spec)
-
-
-def table(result: dict) -> str:
-    window = result['window_s']
-    lines = ['| family | run | status | headline error | embedment | preload | x | final state | steps | rhs calls '
-             '| Jacobians | splits | wall s | x real time | CPU s |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
-    for run in result['runs']:
-        error = run.error or {}
-        rhs = _fmt(run.rhs_calls, 'd') if run.rhs_calls is not None else '-'
-        if run.lower_bound:
-            rhs = '> ' + rhs
-        wall = run.wall
-        rtf = window / wall if run.wall_s and wall > 0 else None
-        status = run.status if not run.note or run.status == 'ok' else f'{run.status}: {run.note}'
-        lines.append(f'| {FAMILIES[run.family]} | {run.label} | {status} | {_fmt(error.get("headline"))} | '
-                     f'{_fmt(error.get("embedment"))} | {_fmt(error.get("preload"))} | {_fmt(error.get("x"))} | '
-                     f'{_fmt(error.get("final_state"))} | {_fmt(run.steps, "d")} | {rhs} | '
-                     f'{_fmt(run.jacobians, "d")} | {_fmt(run.splits, "d")} | '
-                     f'{_fmt(wall if run.wall_s else None, ".3g")} | '
-                     f'{_fmt(rtf, ".1f")} | {_fmt(run.cpu if run.cpu_s else None, ".3g")} |')
-    return '\n'.join(lines)
-
-
-def reading(summary: dict, results: dict) -> list[str]:
-    """What the numbers say, in sentences computed from them (the report's "Reading" section)."""
-    lines = ['## Reading the results', '']
-    for name, result in results.items():
-        window = result['window_s']
-        runs = [run for run in result['runs'] if run.status == 'ok' and run.error]
-        by_label = {run.label: run for run in runs}
-        ros2_1ms = by_label.get('ROS2 h=1 ms J=20')
-        simulator = next((run for run in runs if run.family == 'simulator'), None)
-        items = []
-        if ros2_1ms is not None:
-            text = (f'At the control period (1 ms) ROS2 runs at {window / ros2_1ms.wall:.0f}x real time '
-                    f'({window / ros2_1ms.cpu:.0f}x on CPU time) with error {ros2_1ms.headline:.1e}, '
-                    f'{ros2_1ms.rhs_calls / max(ros2_1ms.steps, 1):.2f} rhs calls a step (2 a step and 8 per '
-                    'Jacobian).')
-            if simulator is not None:
-                text += (f' The plant node\'s loop (`PlantSimulator`, thrust held over each tick, an observation every '
-                         f'tick) has error {simulator.headline:.1e} on the same step'
-                         + (': the zero-order hold of the thrust (half a tick behind its ramp), not the integrator, '
-                            'sets the loop\'s accuracy at this period.' if simulator.headline > 2 * ros2_1ms.headline
-                            else ': the hold of the thrust adds little at this period.'))
-            onset = result['onset_s']
-            shares = [(run.label, run.error.get('share_at_onset')) for run in (ros2_1ms, simulator) if run is not None]
-            if onset and all(share is not None for _, share in shares):
-                text += (' The error lies where the motion is least smooth: '
-                         + ', '.join(f'{share:.1%} of {label}\'s squared preload error' for label, share in shares)
-                         + f' falls between the wheel meeting the wall ({onset[0]:g} s) and half a second after it '
-                         f'starts to move ({onset[1]:g} s); this is also why ROS2\'s observed order (above) is '
-                         'irregular rather than 2.')
-            items.append(text)
-        fast = [run for run in runs if run.family == 'ros2' and run.headline <= ERROR_TARGET]
-        if fast:
-            best = max(fast, key=lambda run: window / run.wall)
-            text = (f'The fastest ROS2 run within error {ERROR_TARGET:g} is {best.label}: '
-                    f'{window / best.wall:.0f}x real time.')
-            if best.h_ms > GRID_DT * 1e3:
-                text += (' A step longer than the control period serves an offline run (sweeps, tests); a 1 kHz loop '
-                         'has to produce a state every tick.')
-            items.append(text)
-        whole = [run for run in runs if run.family == 'whole']
-        if whole and fast:
-            cheapest = min((run for run in whole if run.headline <= ERROR_TARGET), key=lambda run: run.wall,
-                           default=None)
-            fastest_ros2 = min(fast, key=lambda run: run.wall)
-            if cheapest is not None and cheapest.wall < fastest_ros2.wall:
-                items.append(f'Over the whole window at once, adaptive implicit methods reach error {ERROR_TARGET:g} '
-                             f'more cheaply than any fixed-step run ({cheapest.label}: error '
-                             f'{cheapest.headline:.1e} in {cheapest.wall:.2g} s, {cheapest.rhs_calls} rhs calls, '
-                             f'against {fastest_ros2.label}\'s '
-                             f'{fastest_ros2.wall:.2g} s): they take long steps through the smooth rolling. A '
-                             'real-time plant cannot: its thrust command changes every tick, so scipy\'s solvers '
-                             'would restart every tick (the "restarted every tick" rows), and their start-up cost '
-                             'is paid a thousand times a second.')
-        rk45 = [run for run in result['runs'] if run.family == 'whole' and run.method == 'RK45' and run.rhs_calls
-                and run.status == 'ok']
-        stiff = result['stiffness']
-        if rk45:
-            counts = [run.rhs_calls for run in rk45]
-            plant = result['problem'].scene.plant
-            rate = plant.hub_damping / plant.hub_mass
-            span = (f'{min(counts) / window:.3g} to {max(counts) / window:.3g} rhs calls per simulated second from '
-                    f'rtol {max(run.rtol for run in rk45):g} to {min(run.rtol for run in rk45):g}: its cost is set by '
-                    'stability, not by the tolerance' if len(rk45) > 1 else
-                    f'{counts[0] / window:.3g} rhs calls per simulated second at rtol {rk45[0].rtol:g}')
-            items.append(f'RK45 needs {span}. The largest |eigenvalue| along the '
-                         f'reference is {stiff["max_abs_lambda"]:.3g} /s, in the {stiff["mode"]} state: the hub\'s '
-                         f'radial motion, whose rate is set by the hub damping over the hub mass '
-                         f'({plant.hub_damping:g} N s/m / {plant.hub_mass:g} kg = {rate:.3g} /s) with the contact\'s '
-                         'stiffness and damping on top.')
-        if items:
-            lines.append(f'**{name}**')
-            lines.append('')
-            lines += [f'- {item}' for item in items]
-            lines.append('')
-    if 'prototype' in results and 'stiff' in results:
-        proto, stiff = results['prototype']['stiffness'], results['stiff']['stiffness']
-        if stiff['max_abs_lambda'] < 1.5 * proto['max_abs_lambda']:
-            text = (f'The stiff scene is not stiffer for an explicit method than the prototype: its largest '
-                    f'|eigenvalue| is {stiff["max_abs_lambda"]:.3g} /s against the prototype\'s '
-                    f'{proto["max_abs_lambda"]:.3g} /s. Its rubber is 100 times stiffer, but its relaxation time (and '
-                    'so the contact\'s Kelvin-Voigt damping time) 100 times shorter, so the contact\'s damped mode '
-                    'does not outrun the hub\'s own.')
-        else:
-            text = (f'The stiff scene\'s largest |eigenvalue| is {stiff["max_abs_lambda"]:.3g} /s, '
-                    f'{stiff["max_abs_lambda"] / proto["max_abs_lambda"]:.1f} times the prototype\'s.')
-        final_x = results['stiff']['final_reference_state'][0]
-        if final_x < 0.0:
-            text += (' Under the open-loop thrust its carriage never leaves the stowed stop (x stays '
-                     f'{final_x * 1e6:.1f} um): the wheel slides in place, a steady state after the first seconds.')
-        text += (' The RK45-to-ROS2 ratio of target 3 is therefore about (RK45 rhs per simulated second) / (ROS2\'s '
-                 '~2.4 rhs per 1 ms step): set by the physics\' structure (the stiffest mode), not by the speed of '
-                 'either code.')
-        lines += [text, '']
-    return lines
-
-
-def markdown(summary: dict, results: dict, figure: str | None) -> str:
-    machine = summary['machine']
-    lines = [
-        '# Benchmark: the plant\'s integrators, error against run time',
-        '',
-        f'Command: `{summary["command"]}`',
-        '',
-        'The plant alone (`PlantModel.rhs`) under the scene\'s open-loop thrust evaluated at the time itself, from '
-        f'rest over the first {summary["window_s"]:g} s. Every error is taken on the control grid (1 ms ticks) '
-        f'against a `solve_ivp` {REFERENCE_METHOD} solution at rtol {summary["reference_rtol"]:g} (or looser where '
-        'a scene says so): relative L2 over time of embedment, preload and axial position x; the headline error is '
-        'the largest of the three; "final state" is max_i |s_i - s_ref,i| / STATE_SCALES_i at the window\'s end. '
-        'rhs calls count every call, finite-difference Jacobians included. Wall (and CPU) times are medians of '
-        f'--repeats interleaved runs for the runs under {FAST_RUN_S:g} s and for every run a target compares, '
-        'single runs otherwise; ratios within this run are what to read, not the '
-        'absolute times (a shared machine, see below). "x real time" = window / wall.',
-        '',
-        'Methods: `ROS2 fixed step` is `Ros2` as `PlantSimulator` builds it (step guard on, lagged finite-difference '
-        'Jacobian refreshed every J steps or when `jacobian_key` changes), on the same ODE as the reference; '
-        '"no guard" turns its step guard off. `PlantSimulator` is the plant node\'s loop at the control period: '
-        'thrust held over each tick (zero-order hold, so its error includes the hold\'s, not integration alone) '
-        'and an observation every tick. `solve_ivp, whole window` runs over the window at once with atol = '
-        'STATE_SCALES x rtol; explicit methods stop at an rhs budget (their count is then a lower bound, marked >). '
-        '`solve_ivp restarted every tick` restarts at each 1 ms tick, as a real-time plant on scipy would '
-        '(`PlantSimulator(integrator=\'LSODA\')` makes the same calls).',
-        '',
-        '## Targets',
-        '',
-    ]
-    for key, target in summary['targets'].items():
-        lines.append(f'- **{key}**: {target["text"]}')
-    lines.append('')
-    for name, result in results.items():
-        s = summary['scenes'][name]
-        ref, check = s['reference'], s['check']
-        diff = check['difference']
-        smallest = min((r['error']['headline'] for r in s['runs'] if r['error'] and r['error']['headline'] is not None),
-                       default=None)
-        lines += [
-            f'## Scene `{name}`',
-            '',
-            f'Window 0 - {result["window_s"]:g} s; the reference\'s regimes: '
-            + ', '.join(f'{tr["regime"]} from {tr["t_s"]:g} s' for tr in s['transitions']) + '.',
-            '',
-            f'Reference: {ref["method"]} rtol {ref["rtol"]:g}, atol {ref["atol"]}: {ref["wall_s"]:.1f} s wall, '
-            f'{ref["rhs_calls"]} rhs calls, {ref["jacobians"]} Jacobians. Check: {check["method"]} rtol '
-            f'{check["rtol"]:g} ({check["wall_s"]:.1f} s, {check["rhs_calls"]} rhs calls) differs from it by '
-            f'{_fmt(diff["headline"], ".1e")} '
-            f'(embedment {_fmt(diff["embedment"], ".1e")}, preload {_fmt(diff["preload"], ".1e")}, '
-            f'x {_fmt(diff["x"], ".1e")}; final state {_fmt(diff["final_state"], ".1e")}); the smallest headline '
-            f'error below is {_fmt(smallest, ".1e")}.',
-            '',
-        ]
-        if ref.get('abandoned'):
-            gone = ref['abandoned']
-            lines += [f'{ref["method"]} at rtol {gone["rtol"]:g} was stopped after {gone["rhs_calls"]} rhs calls at '
-                      f't = {gone["t_s"]:.3g} s ({gone["wall_s"]:.0f} s wall): in steady sliding the traction sits '
-                      f'within ~1e-12 of its clamp at mu F_N, below what that tolerance resolves, and scipy\'s Radau '
-                      f'creeps; the reference is {ref["method"]} at rtol {ref["rtol"]:g}, and the check above says '
-                      'how far that is from the truth.', '']
-        stiff = s['stiffness']
-        lines += [f'Stiffness: the largest |eigenvalue| of the Jacobian along the reference is '
-                  f'{stiff["max_abs_lambda"]:.3g} /s (mostly the {stiff["mode"]} state, at t = {stiff["at_t_s"]:g} s): '
-                  f'an explicit method such as RK45 is held to steps of about 3.3 / |lambda| = '
-                  f'{stiff["rk45_step_bound_s"] * 1e3:.3g} ms by stability, whatever its tolerance.', '']
-        for note in s['notes']:
-            lines += [f'Note: {note}.', '']
-        lines += [table(result), '']
-        if s['convergence']:
-            lines += ['Observed order of ROS2\'s headline error between successive steps: '
-                      + ', '.join(f'J={c["J"]} {c["h_ms"][0]:g}->{c["h_ms"][1]:g} ms: {c["order"]:.2f}'
-                                  for c in s['convergence']) + '.', '']
-    lines += reading(summary, results)
-    if figure:
-        lines += ['## Work-precision', '', f'![error against wall time]({figure})', '',
-                  'Headline error against wall time, one curve per method family (points of a curve: the steps or '
-                  'tolerances). Dotted: the targets (error 1e-3, 50x real time); dash-dot: the reference check.', '']
-    lines += ['## Machine', '']
-    lines += [f'- {key}: {value}' for key, value in machine.items()]
-    lines.append('')
-    return '\n'.join(lines)
-
-
-CURVE_STYLES = {
-    # curve -> (colour, marker, line style): fixed-step runs solid, whole-window dash-dot, restarted dashed
-    'ROS2 J=1': ('#9ecae1', 'o', '-'),
-    'ROS2 J=5': ('#4292c6', 's', '-'),
-    'ROS2 J=20': ('#08306b', 'D', '-'),
-    'ROS2 J=100': ('#41ab5d', '^', '-'),
-    'ROS2 J=20 no guard': ('#807dba', 'v', '-'),
-    'PlantSimulator ROS2 1 ms': ('#8c510a', 'P', ''),
-    'LSODA every tick': ('#e7298a', '>', '--'),
-    'Radau every tick': ('#969696', '<', '--'),
-    'RK45': ('#bcbd22', 'p', '-.'),
-    'DOP853': ('#17becf', '*', '-.'),
-    'Radau': ('#d62728', 'h', '-.'),
-    'BDF': ('#ff7f0e', 'X', '-.'),
-    'LSODA': ('#000000', 'd', '-.'),
-}
-
-
-def _curve(run) -> tuple[str, float]:
-    """The curve a run belongs to, and its position along it (step, or tolerance)."""
-    if run.family in ('ros2', 'ros2_unguarded'):
-        return f'ROS2 J={run.jacobian_interval}' + (' no guard' if run.family == 'ros2_unguarded' else ''), run.h_ms
-    if run.family == 'simulator':
-        return 'PlantSimulator ROS2 1 ms', 0.0
-    if run.family == 'restarted':
-        return f'{run.method} every tick', -run.rtol
-    return run.method, -run.rtol
-
-
-def plot(results: dict, path: Path) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    import matplotlib.ticker
-
-    fig, axes = plt.subplots(1, len(results), figsize=(6.5 * len(results), 6.0), squeeze=False)
-    handles = {}
-    for ax, (name, result) in zip(axes[0], results.items()):
-        window = result['window_s']
-        curves = {}
-        for run in result['runs']:
-            if run.status != 'ok' or not run.error or not math.isfinite(run.headline) or run.headline <= 0:
-                continue
-            key, position = _curve(run)
-            curves.setdefault(key, []).append((position, run))
-        for key, members in curves.items():
-            colour, marker, line = CURVE_STYLES.get(key, ('#444444', 'o', '-'))
-            order = [run for _, run in sorted(members, key=lambda member: member[0])]
-            (handle,) = ax.loglog([run.wall for run in order], [run.headline for run in order], marker=marker,
-                                  color=colour, linestyle=line or 'none', markersize=6 if marker != '*' else 8,
-                                  linewidth=1.2)
-            handles[key] = handle
-            if key == 'ROS2 J=20':
-                for run in order:
-                    ax.annotate(f'{run.h_ms:g} ms', (run.wall, run.headline), textcoords='offset points',
-                                xytext=(5, -9), fontsize=7, color=colour)
-        ax.axhline(ERROR_TARGET, color='grey', linestyle=':', linewidth=1)
-        ax.axvline(window / REAL_TIME_TARGET, color='grey', linestyle=':', linewidth=1)
-        ax.text(window / REAL_TIME_TARGET, ax.get_ylim()[1], f' {REAL_TIME_TARGET:g}x real time', fontsize=7,
-                color='grey', va='top')
-        difference = result['check_difference']['headline']
-        if difference and difference > 0:
-            ax.axhline(difference, color='black', linestyle='-.', linewidth=0.7)
-            ax.text(ax.get_xlim()[0], difference, ' reference check', fontsize=7, va='bottom')
-        ax.set_title(f'{name}: first {window:g} s')
-        ax.set_xlabel('wall time (s)')
-        ax.set_ylabel('headline error (largest relative L2 of embedment, preload, x)')
-        ax.grid(True, which='both', alpha=0.25)
-        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    keys = [key for key in CURVE_STYLES if key in handles] + [key for key in handles if key not in CURVE_STYLES]
-    fig.legend([handles[key] for key in keys], keys, loc='lower center', ncol=min(len(keys), 7), fontsize=8,
-               frameon=False)
-    fig.tight_layout(rect=(0, 0.09, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -1073,6 +671,13 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.from_file is not None:
+        try:
+            summary = json.loads(args.from_file.read_text(encoding='utf-8'))
+        except (OSError, ValueError) as error:
+            raise UsageError(f'--from: cannot read a measured summary from {args.from_file}: {error}') from None
+        check_out_dir(args.out)
+        return report(summary, args)
     settings = QUICK if args.quick else FULL
     window = args.window if args.window is not None else (QUICK_WINDOW if args.quick else DEFAULT_WINDOW)
     if not (math.isfinite(window) and window > 0.0):
@@ -1106,9 +711,10 @@ def run(args: argparse.Namespace) -> int:
         'machine': machine,
         'window_s': window,
         'grid_dt_s': GRID_DT,
+        'reference_method': REFERENCE_METHOD,
         'reference_rtol': settings.reference_rtol,
+        'fast_run_s': FAST_RUN_S,
         'quick': bool(args.quick),
-        'targets': evaluate_targets(results),
         'scenes': {},
     }
     for name, result in results.items():
@@ -1116,6 +722,11 @@ def run(args: argparse.Namespace) -> int:
             'window_s': result['window_s'],
             'reference': result['reference'],
             'check': result['check'],
+            'held_reference': result['held_reference'],
+            'held_check': result['held_check'],
+            'ticks': result['problem'].ticks,
+            'plant': {name: getattr(result['problem'].scene.plant, name)
+                      for name in ('hub_damping', 'hub_mass', 'travel')},
             'transitions': result['transitions'],
             'onset_s': result['onset_s'],
             'stiffness': result['stiffness'],
@@ -1124,31 +735,32 @@ def run(args: argparse.Namespace) -> int:
             'convergence': result['convergence'],
             'runs': [run.as_dict(result['window_s']) for run in result['runs']],
         }
-    summary['targets_met'] = all(target['passed'] for target in summary['targets'].values())
-    summary = _clean(summary)
+    return report(_clean(summary), args)
 
-    out_dir = args.out
+
+def report(summary: dict, args: argparse.Namespace) -> int:
+    """Judge a measured summary, write its markdown, JSON and figure, and print the verdicts."""
+    summary['targets'] = integrators_report.judge(summary)
+    summary['targets_met'] = all(target['passed'] for target in summary['targets'].values())
     figure = None
     if not args.no_plot:
         from tdrive_sim.bench.common import default_out_dir
-        directory = Path(out_dir) if out_dir is not None else default_out_dir()
+        directory = Path(args.out) if args.out is not None else default_out_dir()
         directory.mkdir(parents=True, exist_ok=True)
-        plot(results, directory / f'{NAME}.png')
+        integrators_report.plot(summary, directory / f'{NAME}.png')
         figure = f'{NAME}.png'
-    markdown_path, json_path = write_report(NAME, markdown(summary, results, figure), summary, out_dir)
+    markdown_path, json_path = write_report(NAME, integrators_report.markdown(summary, figure), summary, args.out)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2, allow_nan=False) + '\n', encoding='utf-8')
-
-    for name, result in results.items():
-        s = summary['scenes'][name]
-        print(f'{name}: reference {s["reference"]["method"]} {s["reference"]["wall_s"]:.1f} s; check '
-              f'{s["check"]["method"]} differs by {s["check"]["difference"]["headline"]:.1e}')
-        for run in result['runs']:
-            if run.family in ('ros2', 'simulator') or (run.family == 'restarted' and run.method == 'LSODA'):
-                if run.status == 'ok':
-                    print(f'  {run.label:34} error {run.headline:.2e}  {result["window_s"] / run.wall:8.1f}x real time'
-                          f'  {run.rhs_calls:9d} rhs')
+    for name, scene in summary['scenes'].items():
+        print(f'{name}: reference {scene["reference"]["method"]} {scene["reference"]["wall_s"]:.1f} s; check '
+              f'{scene["check"]["method"]} differs by {scene["check"]["difference"]["headline"]:.1e}')
+        for run in scene['runs']:
+            if run['status'] == 'ok' and (run['family'] in ('ros2', 'simulator', 'held') or (
+                    run['family'] == 'restarted' and run['method'] == 'LSODA')):
+                print(f'  {run["label"]:34} error {run["error"]["headline"]:.2e}  '
+                      f'{run["real_time_factor"]:8.1f}x real time  {run["rhs_calls"]:9d} rhs')
     for key, target in summary['targets'].items():
         print(f'{key}: {target["text"]}')
     print(f'report: {markdown_path}, {json_path}' + (f', {Path(markdown_path).parent / figure}' if figure else ''))
