@@ -13,7 +13,7 @@ from tdrive_sim.bench import solver
 
 def test_bench_solver_writes_its_report_and_summary(tmp_path, capsys):
     out, summary_file = tmp_path / 'bench', tmp_path / 'summary.json'
-    status = cli.main(['bench', 'solver', '--n', '2000', '--repeats', '1', '--grid', 'coarse',
+    status = cli.main(['bench', 'solver', '--n', '2000', '--repeats', '3', '--grid', 'coarse',
                        '--out', str(out), '--json', str(summary_file)])
     captured = capsys.readouterr()
     assert status == 0, captured.err
@@ -27,7 +27,9 @@ def test_bench_solver_writes_its_report_and_summary(tmp_path, capsys):
     # (fixed point diverges): the iterative solvers must show it.
     assert grid['brentq']['by_kind'].get('missed', 0) > 0
     assert grid['fixed_point']['failures'] > 0
-    assert summary['scalar']['speedup_vs_brentq'] > 1.0
+    # docs/bench/solver.md: 13.1x (medians of 7 interleaved repeats); half of it here, the margin for a
+    # loaded shared machine and 3 repeats (the ratio is of calls timed in turn, so load falls on both)
+    assert summary['scalar']['speedup_vs_brentq'] > 6.5
     assert summary['vectorized']['n'] == 2000 and set(summary['targets']) == {
         'scalar_speedup', 'ns_per_element', 'zero_failures'}
     report = (out / 'solver.md').read_text()
@@ -36,6 +38,11 @@ def test_bench_solver_writes_its_report_and_summary(tmp_path, capsys):
     # Progress on stderr, one line per phase; the summary on stdout.
     assert 'tdrive bench solver: grid: brentq' in captured.err
     assert 'targets' in captured.out and 'grid failures' in captured.out
+    # the report half alone, on the kept summary: the same verdicts and the same markdown
+    again = tmp_path / 'again'
+    assert cli.main(['bench', 'solver', '--from', str(out / 'solver.json'), '--out', str(again)]) == 0
+    assert json.loads((again / 'solver.json').read_text())['targets'] == summary['targets']
+    assert (again / 'solver.md').read_text() == report
 
 
 @pytest.mark.parametrize('argv, message', [

@@ -23,9 +23,10 @@ an exact (rational arithmetic) classification of the same floating-point coeffic
   residual |F^2 + (k F + c)^2 - P^2| / P^2 is at most 1e-9;
 - a reported "no equilibrium" is right if the equation has no root F_y >= 0.
 
-The targets: closed form at least 10x faster than brentq per scalar call, at most 20 ns per element
-vectorized, and zero failures. The run writes docs/bench/solver.md and solver.json (or --out), prints a
-short summary, and exits 1 if the closed form failed any grid point (a defect, unlike a timing miss).
+The targets (`solver_report.TARGETS`): closed form at least 10x faster than brentq per scalar call, at
+most 20 ns per element vectorized, and zero failures. The run writes docs/bench/solver.md and
+solver.json (or --out; `solver_report` renders them, ``--from FILE`` again from a kept summary), prints
+a short summary, and exits 1 if the closed form failed any grid point (a defect, unlike a timing miss).
 """
 from __future__ import annotations
 
@@ -39,14 +40,14 @@ from pathlib import Path
 import numpy as np
 
 from tdrive_control.model.equilibrium import InfeasibleEquilibrium, radial_preload
-from tdrive_sim.bench.common import (check_out_dir, machine_info, machine_section, output_options, progress,
-                                     time_call, time_calls, write_report)
+from tdrive_sim.bench import solver_report
+from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, time_call, time_calls, \
+    write_report
 from tdrive_sim.cli import UsageError
 
 NAME = 'solver'
 RESIDUAL_TARGET = 1e-9
-SCALAR_SPEEDUP_TARGET = 10.0
-NS_PER_ELEMENT_TARGET = 20.0
+"""Relative residual above which a returned F_y counts as wrong (the judge's, not a speed target)."""
 FIXED_POINT_MAX_ITERATIONS = 500
 FIXED_POINT_STEP_TOL = 1e-13
 BRENTQ_LOOP_SAMPLE = 2000
@@ -93,6 +94,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='directory of solver.md and solver.json (default docs/bench at the repo root)')
     parser.add_argument('--json', type=Path, default=None, metavar='FILE',
                         help='also write the summary dict to FILE')
+    parser.add_argument('--from', dest='from_file', type=Path, default=None, metavar='FILE',
+                        help='no runs: report the measured summary FILE (a solver.json) again')
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -353,119 +356,14 @@ def command_line(args: argparse.Namespace) -> str:
     return ' '.join(parts)
 
 
-def axis_text(name: str, values: list[float]) -> str:
-    """One grid axis for the report: angles in degrees, forces in N."""
-    if name in ('alpha', 'beta', 'gamma'):
-        return f'{name} {", ".join(f"{math.degrees(value):.4g}" for value in values)} deg'
-    unit = '' if name == 'mu' else ' N'
-    return f'{name} {", ".join(f"{value:g}" for value in values)}{unit}'
-
-
-def markdown(summary: dict) -> str:
-    scalar, vector, grid = summary['scalar'], summary['vectorized'], summary['grid']
-    targets = summary['targets']
-    machine = summary['machine']
-    per, per_min = vector['ns_per_element'], vector['ns_per_element_min']
-    mark = {True: 'met', False: 'NOT met'}
-    solvers = grid['solvers']
-
-    def kinds(name):
-        by_kind = solvers[name]['by_kind']
-        return ', '.join(f'{kind} {count}' for kind, count in sorted(by_kind.items())) or '-'
-
-    lines = [
-        '# Radial-preload solver: closed form against brentq and fixed point',
-        '',
-        f'Made by `{summary["command"]}` on {machine["date"]}.',
-        '',
-        'The same equation for every solver: eq. 50/54, F_y = sqrt(P^2 - (k F_y + c)^2) (MODEL.md '
-        'section 5). Closed form: `radial_preload`, input checks included. brentq: '
-        '`scipy.optimize.brentq` on G(F) = F^2 + (k F + c)^2 - P^2 over [0, P], xtol = 1e-14 P; '
-        'vectorized, `scipy.optimize.elementwise.find_root` (the elementwise bracketed solver) on the '
-        'same G and bracket, and a Python loop of brentq over '
-        f'{vector["elements_timed"]["brentq_loop"]} elements of the sweep. Fixed point: '
-        f'F <- sqrt(P^2 - (k F + c)^2) from F = P, step below {FIXED_POINT_STEP_TOL:g} P, at most '
-        f'{FIXED_POINT_MAX_ITERATIONS} iterations, "no equilibrium" on a negative radicand '
-        '(vectorized: on the elements still iterating only).',
-        '',
-        '## Targets',
-        '',
-        '| target | measured | |',
-        '|---|---|---|',
-        f'| scalar call >= {SCALAR_SPEEDUP_TARGET:g}x faster than brentq | '
-        f'{scalar["speedup_vs_brentq"]:.1f}x | {mark[targets["scalar_speedup"]]} |',
-        f'| vectorized <= {NS_PER_ELEMENT_TARGET:g} ns per element (n = {vector["n"]}) | '
-        f'{vector["ns_per_element"]["closed_form"]:.2f} ns | {mark[targets["ns_per_element"]]} |',
-        f'| zero failures over the extreme grid ({grid["points"]} points) | '
-        f'{solvers["closed_form_array"]["failures"]} (array), {solvers["closed_form_scalar"]["failures"]} '
-        f'(scalar) | {mark[targets["zero_failures"]]} |',
-        '',
-        '## Scalar call (median of repeats)',
-        '',
-        f'At thrust {scalar["inputs"]["thrust"]:g} N, alpha 30 deg, mu 0.8, F_t 20 N, F_z2 15 N, '
-        f'F_gz 5 N: F_y = {scalar["answers_N"]["closed_form"]:.6f} N.',
-        '',
-        '| solver | ns per call | closed form faster by |',
-        '|---|---|---|',
-        f'| closed form | {scalar["median_ns"]["closed_form"]:.0f} | 1 |',
-        f'| brentq | {scalar["median_ns"]["brentq"]:.0f} | {scalar["speedup_vs_brentq"]:.1f}x |',
-        f'| fixed point | {scalar["median_ns"]["fixed_point"]:.0f} | '
-        f'{scalar["speedup_vs_fixed_point"]:.1f}x |',
-        '',
-        f'## Vectorized sweep: {vector["n"]} thrust values in [0, {SWEEP_THRUST_MAX:g}] N, the other '
-        'inputs as above',
-        '',
-        f'{vector["infeasible_elements"]} elements have no equilibrium (thrust below the minimum).',
-        '',
-        '| solver | ns per element, median | min | closed form faster by '
-        '| feasible elements left unanswered |',
-        '|---|---|---|---|---|',
-        f'| closed form (masked array) | {per["closed_form"]:.2f} | {per_min["closed_form"]:.2f} | 1 | - |',
-        f'| find_root (elementwise, bracketed) | {per["find_root"]:.0f} | {per_min["find_root"]:.0f} | '
-        f'{per["find_root"] / per["closed_form"]:.0f}x | '
-        f'{vector["feasible_elements_unanswered"]["find_root"]} |',
-        f'| fixed point (numpy) | {per["fixed_point"]:.0f} | {per_min["fixed_point"]:.0f} | '
-        f'{per["fixed_point"] / per["closed_form"]:.0f}x | '
-        f'{vector["feasible_elements_unanswered"]["fixed_point"]} |',
-        f'| brentq, Python loop over {vector["elements_timed"]["brentq_loop"]} elements | '
-        f'{per["brentq_loop"]:.0f} | {per_min["brentq_loop"]:.0f} | '
-        f'{per["brentq_loop"] / per["closed_form"]:.0f}x | - |',
-        '',
-        f'## Failures over the extreme grid ({grid["grid"]}: {grid["points"]} points, '
-        f'{grid["feasible"]} with an equilibrium)',
-        '',
-        'Judged against an exact (rational) classification of the same floating-point coefficients: '
-        'an answer must be finite, >= 0, on the physical branch and solve the equation to relative '
-        f'residual <= {RESIDUAL_TARGET:g}; "no equilibrium" must mean no root >= 0. `missed`: no answer '
-        'where one exists; `wrong`: an answer that does not solve the equation; `false_answer`: a '
-        'number where none exists; `unphysical_root`: the other root.',
-        '',
-        '| solver | failures | by kind |',
-        '|---|---|---|',
-    ]
-    for name in solvers:
-        lines.append(f'| {name.replace("_", " ")} | {solvers[name]["failures"]} | {kinds(name)} |')
-    outcomes = solvers['fixed_point']['outcomes']
-    lines += [
-        '',
-        f'Fixed point over the grid: {outcomes.get("converged", 0)} converged, '
-        f'{outcomes.get("not_converged", 0)} did not converge in {FIXED_POINT_MAX_ITERATIONS} iterations, '
-        f'{outcomes.get("undefined", 0)} stopped on a negative radicand.',
-        '',
-        'Why the iterative solvers fail: where k c < 0 and |c| > P >= |c| / sqrt(1 + k^2), both roots '
-        'lie in (0, P], G has the same sign at both ends of the bracket and brentq (and find_root) '
-        'stops without an answer; where also |c| = P exactly, G(0) = 0 and brentq returns the end point, '
-        'the unphysical root 0. The fixed point diverges where |g\'| = k |k F + c| / F > 1 (about '
-        'mu^2 > 1), and its first step is undefined wherever |k P + c| > P.',
-        '',
-        'Grid axes: ' + '; '.join(axis_text(name, values) for name, values in grid['axes'].items()) + '.',
-        '',
-        *machine_section(machine),
-    ]
-    return '\n'.join(lines) + '\n'
-
-
 def run(args: argparse.Namespace) -> int:
+    if args.from_file is not None:
+        try:
+            summary = json.loads(args.from_file.read_text(encoding='utf-8'))
+        except (OSError, ValueError) as error:
+            raise UsageError(f'--from: cannot read a measured summary from {args.from_file}: {error}') from None
+        check_out_dir(args.out)
+        return report(summary, args)
     if args.n < 1:
         raise UsageError(f'--n must be a positive number of sweep elements; got {args.n}')
     if args.repeats < 1:
@@ -482,24 +380,25 @@ def run(args: argparse.Namespace) -> int:
     vectorized = measure_vectorized(args.n, args.repeats)
     grid = count_failures(args.grid, bench_progress)
 
-    closed_failures = (grid['solvers']['closed_form_array']['failures']
-                       + grid['solvers']['closed_form_scalar']['failures'])
-    targets = {
-        'scalar_speedup': scalar['speedup_vs_brentq'] >= SCALAR_SPEEDUP_TARGET,
-        'ns_per_element': vectorized['ns_per_element']['closed_form'] <= NS_PER_ELEMENT_TARGET,
-        'zero_failures': closed_failures == 0,
-    }
     summary = {
         'bench': NAME,
         'command': command_line(args),
         'machine': machine,
-        'targets': targets,
-        'targets_met': all(targets.values()),
+        'settings': {'residual_target': RESIDUAL_TARGET, 'fixed_point_max_iterations': FIXED_POINT_MAX_ITERATIONS,
+                     'fixed_point_step_tol': FIXED_POINT_STEP_TOL, 'sweep_thrust_max_N': SWEEP_THRUST_MAX},
         'scalar': scalar,
         'vectorized': vectorized,
         'grid': grid,
     }
-    markdown_path, json_path = write_report(NAME, markdown(summary), summary, args.out)
+    return report(summary, args)
+
+
+def report(summary: dict, args: argparse.Namespace) -> int:
+    """Judge a measured summary, write its markdown and JSON, and print the verdicts."""
+    summary['targets'] = targets = solver_report.judge(summary)
+    summary['targets_met'] = all(targets.values())
+    scalar, vectorized, grid = summary['scalar'], summary['vectorized'], summary['grid']
+    markdown_path, json_path = write_report(NAME, solver_report.markdown(summary), summary, args.out)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2, allow_nan=False) + '\n', encoding='utf-8')
@@ -507,10 +406,11 @@ def run(args: argparse.Namespace) -> int:
     failures = ', '.join(f'{name} {entry["failures"]}' for name, entry in grid['solvers'].items())
     print(f'scalar: closed form {scalar["median_ns"]["closed_form"]:.0f} ns, brentq '
           f'{scalar["median_ns"]["brentq"]:.0f} ns: {scalar["speedup_vs_brentq"]:.1f}x '
-          f'(target >= {SCALAR_SPEEDUP_TARGET:g}x)')
+          f'(target >= {solver_report.TARGETS["scalar_speedup"]["min"]:g}x)')
     per = vectorized['ns_per_element']
-    print(f'vectorized: {per["closed_form"]:.2f} ns/element over {args.n} '
-          f'(target <= {NS_PER_ELEMENT_TARGET:g}); find_root {per["find_root"]:.0f} ns/element')
+    print(f'vectorized: {per["closed_form"]:.2f} ns/element over {vectorized["n"]} '
+          f'(target <= {solver_report.TARGETS["ns_per_element"]["max"]:g}); '
+          f'find_root {per["find_root"]:.0f} ns/element')
     print(f'grid failures ({grid["points"]} points): {failures}')
     print(f'targets {"met" if summary["targets_met"] else "NOT met"}: '
           + ', '.join(f'{name} {"yes" if ok else "no"}' for name, ok in targets.items()))
