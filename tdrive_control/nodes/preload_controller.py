@@ -43,8 +43,9 @@ CONTROLLER_NEEDS = (('axial', 'position'), ('axial', 'velocity'), ('arm', 'posit
                     ('preload', 'effort'), ('wheel', 'velocity'))
 """The (joint, field) pairs of a `ControlInput`, in its field order after stamp and regime."""
 
-PENDING_PERIOD = 0.005
-"""Wall seconds between looks for samples that waited regime_wait for their regime."""
+PENDING_LOOKS = 4
+"""Looks per regime_wait for samples that waited that long for their regime (each a wake-up of the
+executor): a sample waits between regime_wait and 1.25 regime_wait before the fallback."""
 ESTIMATE_PERIOD = 0.1
 """Sample-time seconds between estimate messages at most; one goes out at once when the belief changes."""
 
@@ -124,12 +125,13 @@ class PreloadControllerNode(ControlNode):
     def _make_pending_timer(self) -> None:
         """The look for samples that waited too long, only while samples may wait: an idle timer still
         costs the executor a wake-up per period."""
-        waits = self.controller.params.regime_wait > 0.0
-        if waits and self._pending_timer is None:
-            self._pending_timer = self.create_timer(PENDING_PERIOD, self._flush_pending, clock=self._steady)
-        elif not waits and self._pending_timer is not None:
+        wait = self.controller.params.regime_wait
+        if self._pending_timer is not None:
             self.destroy_timer(self._pending_timer)
             self._pending_timer = None
+        if wait > 0.0:
+            self._pending_timer = self.create_timer(wait / PENDING_LOOKS, self._flush_pending, clock=self._steady)
+        else:
             self._flush_pending()
 
     # --- regimes ----------------------------------------------------------------------------------
