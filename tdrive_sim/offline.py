@@ -33,6 +33,8 @@ TRUTH_COLUMNS = ('t', 'position', 'velocity', 'preload', 'embedment', 'thrust_co
 """What the record keeps of each tick: the per-sample columns, then the four per-sample labels."""
 CONTROL_COLUMNS = ('preload_target', 'friction_ratio', 'demand_ratio', 'contact_modulus')
 """The controller's per-sample columns (zero in open loop)."""
+TICK_PARTS = ('plant_step', 'truth', 'sensors', 'detector', 'controller', 'loop')
+"""The parts of a tick the summary's `tick_us` times (wall microseconds a tick, `loop`: the record)."""
 
 
 def simulator_for(scene: Scene) -> PlantSimulator:
@@ -77,16 +79,23 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
     closed_loop, open_loop, from_detector = mode == 'closed-loop', mode == 'open-loop', regime_source == 'detector'
     started = time.perf_counter()
     report_every = max(n // 20, 1)
+    clock = time.perf_counter
+    spent = dict.fromkeys(TICK_PARTS, 0.0)  # seconds in each part of the tick, for tick_us
     for k in range(n):
+        t0 = clock()
         if open_loop:
             command = scene.run.open_loop_thrust(sim.time)
         sim.step(command)
         if sim.failure:
             break
+        t1 = clock()
         truth = sim.truth()
+        t2 = clock()
         sample = sim.sensors()
+        t3 = clock()
         detection = detector.update(Reading(sample.stamp, sample.axial_velocity, sample.wheel_velocity,
                                             sample.arm_angle, sample.embedment, sample.preload))
+        t4 = clock()
         if closed_loop:
             out = controller.update(ControlInput(sample.stamp, detection.regime if from_detector else truth.regime,
                                                  sample.axial_position, sample.axial_velocity, sample.arm_angle,
@@ -96,12 +105,19 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
             held += out.status.held
             control_rows.append((out.preload_target, out.estimate.friction_ratio, out.estimate.demand_ratio,
                                  out.contact_modulus))
+        t5 = clock()
         truth_rows.append((truth.stamp, truth.position, truth.velocity, truth.preload, truth.embedment, command,
                            truth.normal_force, truth.traction, truth.mu, sample.wheel_velocity, sample.preload,
                            sim.observation().contact.step_fraction,  # the truth's step share
                            truth.regime.index, detection.regime.index, truth.stage, truth.torque_saturated))
         if progress is not None and k % report_every == 0:
             progress(k / n)
+        spent['plant_step'] += t1 - t0
+        spent['truth'] += t2 - t1
+        spent['sensors'] += t3 - t2
+        spent['detector'] += t4 - t3
+        spent['controller'] += t5 - t4
+        spent['loop'] += clock() - t5
     count = len(truth_rows)
     table = np.array(truth_rows, dtype=float).reshape(count, len(TRUTH_COLUMNS))
     columns = {name: table[:, j].copy() for j, name in enumerate(TRUTH_COLUMNS[:-4])}
@@ -121,7 +137,9 @@ def run_scene(scene: Scene, progress: Callable[[float], None] | None = None, *, 
                        extra={'mode': mode if constant_preload is None else f'constant preload {constant_preload:g} N',
                               'regime_source': regime_source, 'integrator': scene.run.integrator,
                               'rate_hz': scene.run.rate, 'rhs_calls': sim.rhs_calls, 'jacobians': sim.stepper.jacobians,
-                              'step_splits': sim.stepper.splits, 'held_commands': held})
+                              'step_splits': sim.stepper.splits, 'held_commands': held,
+                              'tick_us': {part: round(seconds / max(count, 1) * 1e6, 2)
+                                          for part, seconds in spent.items()}})
     record.columns = columns
     return summarize(record, scene.name, wall), record
 
