@@ -52,7 +52,19 @@ class DetectorParams:
     slip_off: float = param(0.8, '1', 0.0, 1.0, 'share of q_sat below which it holds again')
     slip_ratio_on: float = param(0.35, '1', 0.0, 100.0, 'threshold classifier: slip ratio of a slide')
     step_share_on: float = param(0.03, '1', 0.0, 1.0, 'step approach: share of the force off the flat wall')
-    step_share_off: float = param(0.01, '1', 0.0, 1.0, 'share back below this: the approach may be abandoned')
+    step_share_off: float = param(0.01, '1', 0.0, 1.0,
+                                  'share back below this (at least noise_band times its measured noise): the '
+                                  'approach may be abandoned')
+    step_entry_noise: float = param(4.0, '1', 0.0, 100.0,
+                                    'the approach starts at step_share_on, or at this many of the share\'s '
+                                    'measured noise if that is higher (a noise spike at a low rate or on soft '
+                                    'rubber is no step: 3e-5 of the samples)')
+    noise_band: float = param(3.0, '1', 0.0, 100.0,
+                              'the share\'s noise bands (abandon share, ratio learning band) are at least '
+                              'this many of its measured noise')
+    noise_time: float = param(1.0, 's', 1e-3, 100.0,
+                              'the features\' noise is averaged over this much steady rolling (spread about '
+                              'their mean over a tenth of it)')
     step_leave_ratio: float = param(1.03, '1', 1.0, 10.0,
                                     'embedment ratio of the edge under the wheel (20 times the ratio\'s noise '
                                     'above 1; the edge lifts it to 1.15 at a 2 mm step, 1.5 at 6 mm)')
@@ -67,7 +79,9 @@ class DetectorParams:
                                          'no step approach while the damping correction exceeds this share')
     step_abort_travel: float = param(0.001, 'm', 0.0, 1.0, 'travel near flat after which an approach is abandoned')
     step_enter: float = param(0.045, '1', 0.0, 1.0, 'threshold classifier: |residual| above step_enter d_flat')
-    learn_band: float = param(0.006, '1', 0.0, 1.0, 'ratio learning after calibration: only within this of 1')
+    learn_band: float = param(0.006, '1', 0.0, 1.0,
+                              'ratio learning after calibration: only within this of 1 (at least noise_band '
+                              'times the ratio\'s measured noise)')
     identification_depth: float = param(0.5, '1', 0.0, 1.0,
                                         'loading fit used once its depths span this share of the deepest')
     calibration_time: float = param(1.0, 's', 1e-3, 100.0,
@@ -115,6 +129,32 @@ def _margin(value: float, threshold: float, scale: float | None = None) -> float
     return 0.5 + 0.5 * math.tanh(abs(value - threshold) / scale)
 
 
+class NoiseLevel:
+    """The running noise of one feature: its spread about its own mean (over a tenth of `time`), as a
+    root mean square over `time` (weighted from the first update on, so it holds from the start). Zero
+    until the second update; the caller decides when it updates (steady rolling, where the features
+    sit still)."""
+
+    def __init__(self, time: float):
+        self.time = time
+        self._mean: float | None = None
+        self._square = 0.0
+        self._weight = 0.0
+
+    def update(self, value: float, dt: float) -> None:
+        if self._mean is None:
+            self._mean = value
+            return
+        self._mean += (value - self._mean) * (1.0 - math.exp(-10.0 * dt / self.time))
+        gain = 1.0 - math.exp(-dt / self.time)
+        self._square += ((value - self._mean) ** 2 - self._square) * gain
+        self._weight += (1.0 - self._weight) * gain
+
+    @property
+    def sigma(self) -> float:
+        return math.sqrt(self._square / self._weight) if self._weight > 0.0 else 0.0
+
+
 class StageDetector:
     """The regime classifier; `update(reading)` once per sample, in stamp order."""
 
@@ -156,6 +196,13 @@ class StageDetector:
         self._peak = (1.0, 0.0, 0.0)
         """While leaving a step: the highest embedment ratio, the travel since it (m), the depth at it."""
         self.steps_crossed = 0
+        self.share_noise = NoiseLevel(self.params.noise_time)
+        """The measured noise of the step share, from steady rolling: the sensors' noise after the filters
+        grows as the rate falls (twice at 250 Hz what it is at 1 kHz) and with softer rubber."""
+
+    def band(self, floor: float, noise: NoiseLevel, scale: float = 1.0) -> float:
+        """A noise band: `floor`, or `noise_band` times the measured noise (times `scale`) if larger."""
+        return max(floor, self.params.noise_band * noise.sigma * scale)
 
     # --- features ----------------------------------------------------------------------------
     def _filter(self, name: str, value: float, dt: float, tau: float | None = None) -> float:
@@ -293,8 +340,10 @@ class StageDetector:
             return
         learning = self.rolling_time < p.calibration_time
         self.rolling_time += dt
+        self.share_noise.update(f['step_share'], dt)
         measured = f['smoothed_embedment'] / f['flat_depth']
-        if learning or abs(measured / self.ratio - 1.0) < p.learn_band:
+        # rho's noise is the share's over 1.5 (share = 1 - rho^1.5)
+        if learning or abs(measured / self.ratio - 1.0) < self.band(p.learn_band, self.share_noise, 1.0 / 1.5):
             tau = 0.2 * p.calibration_time if learning else 2.0 * p.calibration_time
             self.ratio += (measured - self.ratio) * (1.0 - math.exp(-dt / tau))
 
@@ -303,10 +352,12 @@ class StageDetector:
         """Advance the step state machine (module docstring); True while a step is being crossed."""
         p = self.params
         rho, share = f['embedment_ratio'], f['step_share']
-        if not self.step_armed and abs(share) < p.step_share_off:
+        share_off = self.band(p.step_share_off, self.share_noise)
+        if not self.step_armed and abs(share) < share_off:
             self.step_armed = True
         if self.step_phase is None:
-            if (self.step_armed and self.rolling_time >= p.calibration_time and share > p.step_share_on
+            share_on = max(p.step_share_on, p.step_entry_noise * self.share_noise.sigma)
+            if (self.step_armed and self.rolling_time >= p.calibration_time and share > share_on
                     and abs(f['damping_correction']) < p.step_correction_limit):
                 self.step_phase, self._abort_travel, self._approach_low = self.APPROACH, 0.0, rho
         elif self.step_phase == self.APPROACH:
@@ -314,7 +365,7 @@ class StageDetector:
             if rho > p.step_leave_ratio:
                 self.step_phase = self.LEAVING
                 self._peak = (rho, 0.0, f['smoothed_embedment'])
-            elif abs(share) < p.step_share_off:
+            elif abs(share) < share_off:
                 self._abort_travel += abs(f['axial_speed']) * dt
                 if self._abort_travel > p.step_abort_travel:
                     self.step_phase = None

@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from tdrive_control.detector import (MODEL_DAMPING_TIME, DetectorParams, Reading, StageDetector, ThresholdClassifier)
+from tdrive_control.detector import (MODEL_DAMPING_TIME, DetectorParams, NoiseLevel, Reading, StageDetector,
+                                     ThresholdClassifier)
 from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.friction import TABLE1_E_STAR
 from tdrive_control.model.regimes import Regime
@@ -29,11 +30,12 @@ ROLL_SPEED, SURFACE_SPEED = 5.5e-3, 6.0e-3  # carriage and wheel surface speed r
 class Device:
     """Readings of a wheel pressed on a flat wall: F = k d^1.5 (1 + 1.5 tau d_dot / d) (Kelvin-Voigt)."""
 
-    def __init__(self, modulus_factor=1.0, damping_time=MODEL_DAMPING_TIME, seed=0, noise=True):
+    def __init__(self, modulus_factor=1.0, damping_time=MODEL_DAMPING_TIME, seed=0, noise=True, noise_scale=1.0):
         self.k = K_MODEL * modulus_factor
         self.tau = damping_time
         self.rng = np.random.default_rng(seed)
         self.noise = noise
+        self.noise_scale = noise_scale
 
     def depth(self, force: float) -> float:
         return (force / self.k) ** (2.0 / 3.0)
@@ -47,7 +49,7 @@ class Device:
         else:
             elastic = self.k * depth ** 1.5 if elastic is None else elastic
             force = elastic * (1.0 + 1.5 * self.tau * depth_rate / depth) / (1.0 - share)
-        n = self.rng.standard_normal(4) if self.noise else np.zeros(4)
+        n = self.noise_scale * self.rng.standard_normal(4) if self.noise else np.zeros(4)
         return Reading(t, axial + NOISE['axial_velocity'] * n[0], surface / R + NOISE['wheel_velocity'] * n[1], 0.5,
                        depth + NOISE['embedment'] * n[2], force + NOISE['preload'] * n[3])
 
@@ -239,6 +241,34 @@ def test_a_step_crossing_is_reported_from_the_approach_to_the_exit():
     assert detector.steps_crossed == 1
     assert detections[-1].stage == 6 and next(d.stage for d in detections if d.stamp > 2.0) == 4
     assert next(d for d in detections if d.stamp > 4.0).stage == 5
+
+
+def test_the_noise_level_is_the_spread_about_a_moving_mean():
+    """White noise of 0.01 on a slow ramp: the spread, not the ramp, to 5 %."""
+    rng = np.random.default_rng(3)
+    level = NoiseLevel(1.0)
+    for k in range(5000):
+        level.update(5.0 + 0.02 * k * DT + 0.01 * rng.standard_normal(), DT)
+    assert level.sigma == pytest.approx(0.01, rel=0.05)
+
+
+def test_noisy_readings_start_no_step_approach():
+    """Six times the sensors' noise (a low rate, soft rubber): the share's noise crosses the truth's 3 %,
+    so a fixed threshold starts approaches on a flat wall again and again; with the measured noise
+    the detector spends under a tenth of that time in them (4 sigma: about one sample in 30,000)."""
+    device = Device(seed=21, noise_scale=6.0)
+    readings = list(loading(device)) + list(rolling(device, 0.8, 12.0))
+
+    def time_in_steps(params):
+        detector = StageDetector(params)
+        detections = run(detector, readings)
+        return detector, DT * sum(d.regime is Regime.TRANSITIONAL_ROLLING for d in detections)
+    fixed, fooled = time_in_steps(build(DetectorParams, {'step_entry_noise': 0.0, 'noise_band': 0.0}))
+    measured, spurious = time_in_steps(DetectorParams())
+    assert measured.share_noise.sigma == pytest.approx(fixed.share_noise.sigma, rel=0.05)
+    assert measured.share_noise.sigma > 0.03 / 4.0  # noise that crosses 3 % at 4 sigma
+    assert fooled > 1.0
+    assert spurious < 0.1 * fooled
 
 
 def test_an_approach_without_an_edge_is_abandoned():
