@@ -76,6 +76,11 @@ class ControllerParams:
     backslide_speed: float = param(2e-3, 'm/s', 1e-5, 1.0,
                                    'the carriage running back faster than this is a slip too (the wheel may roll '
                                    'back with it, not slide)')
+    stall_slip_travel: float = param(1.5e-3, 'm', 1e-6, 1.0,
+                                     'the wheel\'s surface travelling this much further than a standing carriage '
+                                     'is a slip too (the drive stalled on a grip short of the model\'s: twice the '
+                                     '0.73 mm the prototype\'s start takes before the carriage moves)')
+    stall_speed: float = param(5e-4, 'm/s', 1e-6, 1.0, 'carriage speed below which it counts as standing')
     feedback_gain: float = param(0.5, '1', 0.0, 100.0, 'proportional gain on the preload error (N/N)')
     integral_time: float = param(0.2, 's', 1e-3, 100.0, 'integral time of the preload correction')
     thrust_rate_max: float = param(400.0, 'N/s', 1.0, 1e6, 'largest rate of change of the command')
@@ -243,6 +248,8 @@ class PreloadController:
         self.boost = 1.0
         self._rolled = False
         self._slipping = False
+        self._stall_travel = 0.0
+        """How much further the wheel's surface has travelled than the carriage since it last moved (m)."""
         self._last_regime: Regime | None = None
         self._transition_start: tuple[float, float] | None = None
         self._last_target = 0.0
@@ -420,8 +427,14 @@ class PreloadController:
             if (last is Regime.TRANSITIONAL_ROLLING and self._transition_start is not None
                     and sample.axial_position - self._transition_start[0] >= 0.5 * p.step_transit):
                 self.stage_index += 1
-        slipping = regime is Regime.SLIDING or sample.axial_velocity < -p.backslide_speed
-        if slipping and self._rolled:
+        surface = sample.wheel_velocity * p.wheel_radius
+        if abs(sample.axial_velocity) < p.stall_speed and math.isfinite(surface) and regime is not Regime.UNLOADED:
+            self._stall_travel += max(surface - sample.axial_velocity, 0.0) * dt
+        else:
+            self._stall_travel = 0.0
+        stalled = self._stall_travel > p.stall_slip_travel
+        slipping = regime is Regime.SLIDING or sample.axial_velocity < -p.backslide_speed or stalled
+        if slipping and (self._rolled or stalled):
             if not self._slipping:
                 self.boost = min(self.boost * p.slip_boost, p.slip_boost_max)
                 if p.adapt:

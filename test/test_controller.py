@@ -223,3 +223,25 @@ def test_the_controllers_scalar_coefficient_is_the_models_law(regime, preload, s
     expected = float(friction_coefficient_at_preload(regime, preload=max(preload, 1e-3), contact=c.contact,
                                                      rubber=c.rubber, speed=speed, slip_speed=speed))
     assert c.model_mu(regime, preload, speed) == pytest.approx(expected, rel=1e-12, abs=1e-300)
+
+
+def test_a_wheel_turning_under_a_standing_carriage_is_a_slip_past_the_stall_travel():
+    """The drive turns the wheel (2 mm/s at its surface) while the carriage stands: the contact's creep
+    takes the first stall_slip_travel, beyond it the grip is short and the preload goes up."""
+    params = ControllerParams()
+    c = PreloadController(params)
+    surface = 2e-3
+    dt = 1e-3
+    stall_time = params.stall_slip_travel / surface
+    boosts = []
+    for k in range(int(1.5 * stall_time / dt)):
+        t = k * dt
+        wheel = surface / params.wheel_radius
+        c.update(ControlInput(t, Regime.STEADY_ROLLING, 0.0, 0.0, NOMINAL_ARM, 3e-3, 30.0, wheel))
+        boosts.append((t, c.boost))
+    assert all(b == 1.0 for t, b in boosts if t < 0.95 * stall_time)
+    assert boosts[-1][1] > params.slip_boost  # counted, and raised on while it lasts
+    standing = PreloadController(params)  # the same time with the wheel still: no slip
+    for k in range(int(1.5 * stall_time / dt)):
+        standing.update(ControlInput(k * dt, Regime.STATIC, 0.0, 0.0, NOMINAL_ARM, 3e-3, 30.0, 0.0))
+    assert standing.boost == 1.0
