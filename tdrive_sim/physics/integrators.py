@@ -38,17 +38,20 @@ class Ros2:
     which a step is retried with a fresh Jacobian, then split.
     zero_columns: indices of state components the right-hand side does not read (the plant's wheel
     angle): their Jacobian columns are zero, so the difference quotients skip them.
+    list_rhs: the right-hand side takes the state as a list of plain floats (the plant's does), not
+    only as an array: the step then makes no array of it but for the solves.
     """
 
     def __init__(self, scales: Sequence[float], jacobian_interval: int = 10,
                  jacobian_key: Callable[[], object] | None = None, guard_tolerance: float = 0.05,
-                 max_split_depth: int = 8, zero_columns: Sequence[int] = ()):
+                 max_split_depth: int = 8, zero_columns: Sequence[int] = (), list_rhs: bool = False):
         if jacobian_interval < 1:
             raise ValueError(f'jacobian_interval must be >= 1, got {jacobian_interval!r}')
         self.scales = np.asarray(scales, dtype=float)
         self.zero_columns = frozenset(int(j) for j in zero_columns)
         self.jacobian_interval = jacobian_interval
         self.jacobian_key = jacobian_key
+        self.list_rhs = list_rhs
         self._key = None
         self.rhs_calls = 0
         self.jacobians = 0
@@ -102,7 +105,8 @@ class Ros2:
         if inverse is None:
             inverse = self._inverse(h)
         k1 = (inverse @ f0).tolist()
-        f1 = _as_list(fun(t + h, np.array([yi + h * ki for yi, ki in zip(y, k1)])))
+        stage = [yi + h * ki for yi, ki in zip(y, k1)]
+        f1 = _as_list(fun(t + h, stage if self.list_rhs else np.array(stage)))
         self.rhs_calls += 1
         k2 = (inverse @ np.array([a - 2.0 * b for a, b in zip(f1, k1)])).tolist()
         y_new = [yi + h * (1.5 * a + 0.5 * b) for yi, a, b in zip(y, k1, k2)]
@@ -110,9 +114,10 @@ class Ros2:
         if self._guard_floor is None or self._guard_floor[0] != guard:
             self._guard_floor = (guard, (self.scales * guard).tolist())
         half = 0.5 * h
-        passed = all(abs(half * (a + b)) / (floor + guard * abs(yi)) <= 1.0
-                     for a, b, yi, floor in zip(k1, k2, y_new, self._guard_floor[1]))
-        return y_new, passed
+        for a, b, yi, floor in zip(k1, k2, y_new, self._guard_floor[1]):
+            if not abs(half * (a + b)) / (floor + guard * abs(yi)) <= 1.0:
+                return y_new, False
+        return y_new, True
 
     def step(self, fun: Rhs, t: float, y, h: float) -> np.ndarray:
         """Advance y from t by h.
@@ -128,7 +133,7 @@ class Ros2:
     def step_values(self, fun: Rhs, t: float, y: list, h: float, depth: int = 0) -> list:
         """`step` on a list of plain floats, giving one: the same numbers without the array."""
         y_array = np.array(y)
-        f0 = np.asarray(fun(t, y_array), dtype=float)
+        f0 = np.asarray(fun(t, y if self.list_rhs else y_array), dtype=float)
         self.rhs_calls += 1
         key = self.jacobian_key() if self.jacobian_key is not None else None
         fresh = self._jac is None or self._age >= self.jacobian_interval or key != self._key

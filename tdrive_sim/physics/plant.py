@@ -46,6 +46,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
+
 from tdrive_control.model.friction import FrictionLaw, RubberModel
 from tdrive_control.model.regimes import Regime
 from tdrive_sim.physics.contact import ContactForce, FlatWallContact, SteppedWallContact
@@ -71,6 +73,8 @@ _SLIP_RATIO_SLIDING_2 = SLIP_RATIO_SLIDING ** 2
 def _floats(s) -> list:
     """A state as a list of plain floats: the right-hand side's scalar arithmetic is several times
     faster on them than on numpy scalars, with the same results."""
+    if type(s) is list:
+        return s
     tolist = getattr(s, 'tolist', None)
     return tolist() if tolist is not None else [float(value) for value in s]
 
@@ -193,9 +197,9 @@ class PlantModel:
         try:
             value = self._compute_forces(t, values)
         except (ZeroDivisionError, OverflowError):
-            # Plain floats raise where numpy scalars give inf or nan: compute on the caller's own
-            # numbers, which behave as they always did (raise again if they are plain floats).
-            value = self._compute_forces(t, s)
+            # Plain floats raise where numpy scalars give inf or nan: compute on numpy scalars, as an
+            # array state always was (the integrator's guard then sees the inf and splits the step).
+            value = self._compute_forces(t, np.asarray(s, dtype=float))
         self._cache_key, self._cache_value = key, value
         return value
 

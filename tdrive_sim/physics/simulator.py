@@ -62,7 +62,7 @@ class PlantSimulator:
         # the plant's right-hand side never reads the wheel angle: its Jacobian column is zero
         self.stepper = STEPPERS[integrator](StepperOptions(
             STATE_SCALES, rtol, atol, jacobian_interval, jacobian_key=lambda: self.model.jacobian_key,
-            zero_columns=(THETA,)))
+            zero_columns=(THETA,), list_rhs=True))
         self.time = 0.0
         self.ticks = 0
         self.state = self.model.initial_state()
@@ -123,7 +123,7 @@ class PlantSimulator:
         if new_state is None or not all(map(math.isfinite, new_state)):
             self.failure = reason
             return
-        self.state = new_state
+        self._values, self._state = new_state, np.array(new_state)
         self.ticks += 1
         self.time = self.ticks * self.period
         self._observation = None

@@ -36,6 +36,8 @@ class StepperOptions:
     jacobian_interval: int = 20
     jacobian_key: Callable[[], object] | None = None
     zero_columns: Sequence[int] = ()
+    list_rhs: bool = False
+    """The rhs takes the state as a list of plain floats (see `integrators.Ros2`)."""
 
     @property
     def absolute(self) -> np.ndarray:
@@ -47,7 +49,7 @@ class Ros2Stepper(Ros2):
 
     def __init__(self, options: StepperOptions):
         super().__init__(options.scales, options.jacobian_interval, jacobian_key=options.jacobian_key,
-                         zero_columns=options.zero_columns)
+                         zero_columns=options.zero_columns, list_rhs=options.list_rhs)
 
     def advance(self, fun: Rhs, t: float, y: list, h: float) -> list:
         return self.step_values(fun, t, y, h)
