@@ -36,12 +36,15 @@ class RunParams:
     """How a scene runs: its length, rate, integrator and (without a controller) its thrust."""
 
     duration: float = param(30.0, 's', 1e-3, 86400.0, 'sim time the scene runs for')
-    rate: float = param(1000.0, 'Hz', 1.0, 20000.0, 'sensor sample and control rate')
+    rate: float = param(250.0, 'Hz', 1.0, 20000.0,
+                        'sensor sample and control rate (the default argued in docs/control-rate.md)')
     integrator: str = param('ros2', '', doc='plant integrator', choices=INTEGRATORS)
     control: str = param('closed-loop', '', doc='closed-loop: the stage detector and the preload controller drive '
                          'the thrust; open-loop: the thrust profile below does, the detector only watches',
                          choices=('closed-loop', 'open-loop'))
-    substeps: int = param(1, '1', 1, 1000, 'integrator steps per control period')
+    integration_step: float = param(1e-3, 's', 1e-6, 1.0,
+                                    "the plant integrator's largest step: a control period is cut into as few "
+                                    "equal steps as keep each within it (ROS2 at 1 ms: docs/bench/integrators.md)")
     thrust_times: tuple = param((), 's', 0.0, 86400.0,
                                 'open-loop thrust profile: times (used when no controller runs)')
     thrust_values: tuple = param((), 'N', 0.0, 1e5, 'open-loop thrust profile: thrust at thrust_times')
@@ -83,6 +86,11 @@ class RunParams:
     def period(self) -> float:
         """The control period 1 / rate (s)."""
         return 1.0 / self.rate
+
+    @property
+    def substeps(self) -> int:
+        """Integrator steps per control period: the fewest that keep each within `integration_step`."""
+        return max(1, math.ceil(self.period / self.integration_step - 1e-9))
 
     def open_loop_thrust(self, t: float) -> float:
         """The open-loop thrust at a time.
