@@ -6,9 +6,8 @@ device's model (the Hertz law, the friction laws, the relaxation length, the rub
 constants), never where the steps are, and learns online what differs: the contact's stiffness
 and damping while the preload comes up at rest (`device_modulus`, `damping_time`), the embedment
 ratio while rolling. Decisions in the truth's order (unloaded, sliding, static, then the step state
-machine or steady rolling), each with hysteresis and a dwell. `ThresholdClassifier` is the plain
-alternative it is benchmarked against. The features, the calibration, the step machine and each
-threshold's reason: docs/detector.md.
+machine or steady rolling), each with hysteresis and a dwell. The features, the calibration, the
+step machine and each threshold's reason: docs/detector.md.
 """
 from __future__ import annotations
 
@@ -50,7 +49,6 @@ class DetectorParams:
     slip_deadband: float = param(6e-5, 'm/s', 0.0, 1.0, 'slip speed taken as noise (3 sigma of the filtered slip)')
     slip_on: float = param(0.9, '1', 0.0, 1.0, 'share of q_sat at which the contact slides')
     slip_off: float = param(0.8, '1', 0.0, 1.0, 'share of q_sat below which it holds again')
-    slip_ratio_on: float = param(0.35, '1', 0.0, 100.0, 'threshold classifier: slip ratio of a slide')
     step_share_on: float = param(0.03, '1', 0.0, 1.0, 'step approach: share of the force off the flat wall')
     step_share_off: float = param(0.01, '1', 0.0, 1.0,
                                   'share back below this (at least noise_band times its measured noise): the '
@@ -78,7 +76,6 @@ class DetectorParams:
     step_correction_limit: float = param(0.3, '1', 0.0, 10.0,
                                          'no step approach while the damping correction exceeds this share')
     step_abort_travel: float = param(0.001, 'm', 0.0, 1.0, 'travel near flat after which an approach is abandoned')
-    step_enter: float = param(0.045, '1', 0.0, 1.0, 'threshold classifier: |residual| above step_enter d_flat')
     learn_band: float = param(0.006, '1', 0.0, 1.0,
                               'ratio learning after calibration: only within this of 1 (at least noise_band '
                               'times the ratio\'s measured noise)')
@@ -117,7 +114,8 @@ class Detection:
     features: dict = field(default_factory=dict)
 
 
-def _stage(regime: Regime, steps_crossed: int) -> int:
+def paper_stage(regime: Regime, steps_crossed: int) -> int:
+    """The paper's stage of a regime: steady rolling is stage 4 before the first step crossed, 6 after."""
     stages = PAPER_STAGES[regime]
     return stages[-1] if (regime is Regime.STEADY_ROLLING and steps_crossed) else stages[0]
 
@@ -135,18 +133,17 @@ class NoiseLevel:
     until the second update; the caller decides when it updates (steady rolling, where the features
     sit still)."""
 
-    def __init__(self, time: float):
-        self.time = time
+    def __init__(self):
         self._mean: float | None = None
         self._square = 0.0
         self._weight = 0.0
 
-    def update(self, value: float, dt: float) -> None:
+    def update(self, value: float, dt: float, time: float) -> None:
         if self._mean is None:
             self._mean = value
             return
-        self._mean += (value - self._mean) * (1.0 - math.exp(-10.0 * dt / self.time))
-        gain = 1.0 - math.exp(-dt / self.time)
+        self._mean += (value - self._mean) * (1.0 - math.exp(-10.0 * dt / time))
+        gain = 1.0 - math.exp(-dt / time)
         self._square += ((value - self._mean) ** 2 - self._square) * gain
         self._weight += (1.0 - self._weight) * gain
 
@@ -196,7 +193,7 @@ class StageDetector:
         self._peak = (1.0, 0.0, 0.0)
         """While leaving a step: the highest embedment ratio, the travel since it (m), the depth at it."""
         self.steps_crossed = 0
-        self.share_noise = NoiseLevel(self.params.noise_time)
+        self.share_noise = NoiseLevel()
         """The measured noise of the step share, from steady rolling: the sensors' noise after the filters
         grows as the rate falls (twice at 250 Hz what it is at 1 kHz) and with softer rubber."""
 
@@ -340,7 +337,7 @@ class StageDetector:
             return
         learning = self.rolling_time < p.calibration_time
         self.rolling_time += dt
-        self.share_noise.update(f['step_share'], dt)
+        self.share_noise.update(f['step_share'], dt, p.noise_time)
         measured = f['smoothed_embedment'] / f['flat_depth']
         # rho's noise is the share's over 1.5 (share = 1 - rho^1.5)
         if learning or abs(measured / self.ratio - 1.0) < self.band(p.learn_band, self.share_noise, 1.0 / 1.5):
@@ -437,41 +434,8 @@ class StageDetector:
             confidence = 0.5
         f['ratio'] = self.ratio
         f['device_modulus'] = self.device_modulus()
-        return Detection(reading.stamp, self.regime, _stage(self.regime, self.steps_crossed), confidence, f)
+        return Detection(reading.stamp, self.regime, paper_stage(self.regime, self.steps_crossed), confidence, f)
 
 
 DECISION_FEATURES = ('preload', 'creep_used', 'rolling_speed', 'axial_speed', 'step_share', 'embedment_ratio')
 """The features the regime is decided on (`StageDetector._classify`), in the order it tests them."""
-
-
-class ThresholdClassifier:
-    """The plain alternative: raw readings, on-thresholds only, no hysteresis, dwell or learning."""
-
-    def __init__(self, params: DetectorParams | None = None):
-        self.params = params or DetectorParams()
-        self.contact = HertzContact(e_star=self.params.contact_modulus, radius=self.params.wheel_radius)
-        self.steps_crossed = 0
-        self._in_step = False
-
-    def update(self, reading: Reading) -> Detection:
-        p = self.params
-        surface = reading.wheel_velocity * p.wheel_radius
-        rolling = 0.5 * (abs(surface) + abs(reading.axial_velocity))
-        flat = float(self.contact.depth(reading.preload))
-        residual = reading.embedment - flat
-        if reading.preload < p.contact_on:
-            regime = Regime.UNLOADED
-        elif rolling < p.moving_on:
-            regime = Regime.STATIC
-        elif abs(surface - reading.axial_velocity) / max(rolling, 1e-4) > p.slip_ratio_on:
-            regime = Regime.SLIDING
-        elif abs(residual) > p.step_enter * flat:
-            regime = Regime.TRANSITIONAL_ROLLING
-        else:
-            regime = Regime.STEADY_ROLLING
-        if regime is Regime.TRANSITIONAL_ROLLING:
-            self._in_step = True
-        elif self._in_step and regime is Regime.STEADY_ROLLING:
-            self._in_step = False
-            self.steps_crossed += 1
-        return Detection(reading.stamp, regime, _stage(regime, self.steps_crossed), 1.0)

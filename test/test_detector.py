@@ -12,12 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from tdrive_control.detector import (MODEL_DAMPING_TIME, DetectorParams, NoiseLevel, Reading, StageDetector,
-                                     ThresholdClassifier)
+from tdrive_control.detector import MODEL_DAMPING_TIME, DetectorParams, NoiseLevel, Reading, StageDetector
 from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.friction import TABLE1_E_STAR
 from tdrive_control.model.regimes import Regime
 from tdrive_control.parameters import ParameterError, build
+from tdrive_sim.baselines import ThresholdClassifier
 
 R = 0.025
 DT = 1e-3
@@ -246,9 +246,9 @@ def test_a_step_crossing_is_reported_from_the_approach_to_the_exit():
 def test_the_noise_level_is_the_spread_about_a_moving_mean():
     """White noise of 0.01 on a slow ramp: the spread, not the ramp, to 5 %."""
     rng = np.random.default_rng(3)
-    level = NoiseLevel(1.0)
+    level = NoiseLevel()
     for k in range(5000):
-        level.update(5.0 + 0.02 * k * DT + 0.01 * rng.standard_normal(), DT)
+        level.update(5.0 + 0.02 * k * DT + 0.01 * rng.standard_normal(), DT, 1.0)
     assert level.sigma == pytest.approx(0.01, rel=0.05)
 
 
@@ -320,7 +320,7 @@ def test_the_breakaway_scene_slides_by_design_and_the_detector_sees_it():
     summary, record = run_scene(load_scene('breakaway'))
     assert summary['mode'] == 'open-loop'
     sliding = record.true_regime == Regime.SLIDING.index
-    assert sliding.sum() * 1e-3 > 0.5  # over half a second of true sliding
+    assert sliding.sum() / load_scene('breakaway').run.rate > 0.5  # over half a second of true sliding
     assert summary['regime_accuracy'] >= 0.97
     assert np.mean(record.detected_regime[sliding] == Regime.SLIDING.index) >= 0.9
     assert summary['status'] == 'deployed'  # the wheel grips again and rolls off

@@ -361,7 +361,7 @@ def evaluate(spec: dict, check_feasibility: bool = False, keep_arrays: bool = Fa
     """One run: the loop and the detectors scored on its readings (the learned one when `model_path`
     names the fitted peer's pickle); with `keep_arrays`, its readings, truth and step shares too. The
     feasibility comes from `feasibility_table` when it has the case, else from constant-preload runs."""
-    from tdrive_control.detector import ThresholdClassifier
+    from tdrive_sim.baselines import ThresholdClassifier, ThresholdParams
     from tdrive_sim.offline import detector_params
     from tdrive_sim.scene import load_scene
     started = time.perf_counter()
@@ -374,7 +374,9 @@ def evaluate(spec: dict, check_feasibility: bool = False, keep_arrays: bool = Fa
            'relabel_matches_truth': bool(np.array_equal(relabel(true, share, 0.03), true))}
     params = detector_params(scene)
     out['stage_detector'] = {**score(true, record.detected_regime, t, share), 'us_per_sample': per_sample * 1e6}
-    regimes, per_sample = classify(ThresholdClassifier(params), readings)
+    shared = ('wheel_radius', 'contact_modulus', 'contact_on', 'moving_on')
+    plain = ThresholdParams(**{name: getattr(params, name) for name in shared})
+    regimes, per_sample = classify(ThresholdClassifier(plain), readings)
     out['threshold'] = {**score(true, regimes, t, share), 'us_per_sample': per_sample * 1e6}
     rows = np.array([(r.stamp, r.axial_velocity, r.wheel_velocity, r.arm_angle, r.embedment, r.preload)
                      for r in readings]).reshape(n, 6)
