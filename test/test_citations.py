@@ -30,6 +30,7 @@ PENDING = {
     ('tdrive_sim/summary.py', 'DESIGN.md'),
     ('tdrive_sim/physics/plant.py', 'MODEL.md'),
     ('tdrive_sim/bench/solver.py', 'MODEL.md'),
+    ('tdrive_sim/bench/solver_report.py', 'MODEL.md'),
     ('test/test_sim_command.py', 'DESIGN.md'),
     ('test/test_sim_command.py', 'MODEL.md'),
 }
