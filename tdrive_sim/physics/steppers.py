@@ -7,7 +7,8 @@ control period with the thrust held, and counts its work.
   between calls; each tick is a critical time (LSODA's itask 4, tcrit = the tick's end, as scipy's own
   `LSODA` solver sets it), so no evaluation reaches past the tick with the old thrust.
 - ``BDF-carried``, ``Radau-carried``: one solve_ivp `OdeSolver` stepped across the ticks, its
-  `t_bound` moved to each tick's end (the solvers clip their steps to it), history and Jacobian kept.
+  `t_bound` moved to each tick's end (the solvers clip their steps to it), history and Jacobian kept;
+  Radau's derivative at the tick's start evaluated again with the tick's input.
 
 `reset` is for a discontinuity the caller knows of (the drive's set point jumping): ROS2 forgets its
 Jacobian, the carried solvers start again from the current state. docs/numerics.md has the figures.
@@ -136,6 +137,9 @@ class CarriedIvp(_Counted):
             self.reset()
             solver = self._solver = self.solver_class(self._call, t, np.array(y), t + h, rtol=self.rtol,
                                                       atol=self.atol)
+        elif hasattr(solver, 'f'):
+            # Radau keeps the derivative at its step's start: evaluated again with this tick's input
+            solver.f = solver.fun(t, solver.y)
         solver.t_bound, solver.status = t + h, 'running'
         while solver.t < t + h:
             message = solver.step()
