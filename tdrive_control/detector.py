@@ -158,14 +158,16 @@ class StageDetector:
     APPROACH, LEAVING = 'approach', 'leaving'
 
     def __init__(self, params: DetectorParams | None = None):
-        # Only these three are derived from the parameters (the ROS node rebuilds them on a parameter
-        # change and carries every other attribute over as state).
-        self.params = params or DetectorParams()
-        self.contact = HertzContact(e_star=self.params.contact_modulus, radius=self.params.wheel_radius)
-        self.rubber = RubberModel(e_star=self.params.contact_modulus)
+        self.set_params(params or DetectorParams())
+        self.reset()
+
+    def set_params(self, params: DetectorParams) -> None:
+        """New parameters at run time, keeping what was learned and the state (as the controller's)."""
+        self.params = params
+        self.contact = HertzContact(e_star=params.contact_modulus, radius=params.wheel_radius)
+        self.rubber = RubberModel(e_star=params.contact_modulus)
         self._law_key: tuple | None = None
         self._law_value: FrictionLaw | None = None
-        self.reset()
 
     def reset(self) -> None:
         self._last_stamp: float | None = None

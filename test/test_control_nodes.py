@@ -36,10 +36,9 @@ from tdrive_control.model.regimes import Regime
 from tdrive_control.nodes import preload_controller, stage_detector
 from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
-from tdrive_control.nodes.control_node import with_params
 from tdrive_control.nodes.stamps import stamp_ns, stamp_seconds, time_from_ns
 from tdrive_control.nodes.ros_executor import make_executor
-from tdrive_control.nodes.stage_detector import DETECTOR_DERIVED, DetectorNodeParams, StageDetectorNode
+from tdrive_control.nodes.stage_detector import DetectorNodeParams, StageDetectorNode
 from tdrive_control.parameters import ParameterError, declarations
 from ros_graph import RosGraph
 from ros_messages import level, values_of
@@ -545,18 +544,6 @@ def test_a_threshold_change_takes_effect_in_the_detector_at_run_time(graph):
     afresh = StageDetector(reference.params)
     restarted = [afresh.update(s.reading()).features['preload'] for s in after]
     assert [float(values_of(m.status[0])['preload']) for m in graph.regimes[len(before):]] != restarted
-
-
-def test_with_params_rebuilds_only_what_the_detector_derives():
-    blank = object.__new__(StageDetector)
-    blank.reset()
-    assert set(vars(StageDetector())) - set(vars(blank)) == DETECTOR_DERIVED
-    old = StageDetector()
-    for i in range(5):
-        old.update(Reading(i * 1e-3, 0.01, 0.4, 0.5, 0.003, 30.0))
-    new = with_params(old, DetectorParams(wheel_radius=0.03), DETECTOR_DERIVED)
-    assert new.contact.radius == 0.03 and new.params.wheel_radius == 0.03
-    assert all(getattr(new, k) is v for k, v in vars(old).items() if k not in DETECTOR_DERIVED)
 
 
 # --- the executables ----------------------------------------------------------------------------------

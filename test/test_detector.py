@@ -289,6 +289,20 @@ def test_an_approach_without_an_edge_is_abandoned():
     assert detector.steps_crossed == 0 and detections[-1].stage == 4
 
 
+def test_new_parameters_at_run_time_keep_what_was_learned():
+    """set_params (the node's run-time change) rebuilds the model's contact for the new wheel and keeps
+    the identification, the regime and the step count."""
+    device = Device(modulus_factor=1.3, seed=5)
+    detector = StageDetector()
+    run(detector, list(loading(device)) + list(rolling(device, 0.8, 1.5)))
+    learned = (detector.ratio, detector.damping, detector.regime, detector.steps_crossed, detector.share_noise.sigma)
+    assert detector.identified and detector.regime is Regime.STEADY_ROLLING
+    detector.set_params(build(DetectorParams, {'wheel_radius': 0.03}))
+    assert detector.contact.radius == 0.03 and detector.params.wheel_radius == 0.03
+    assert (detector.ratio, detector.damping, detector.regime, detector.steps_crossed,
+            detector.share_noise.sigma) == learned
+
+
 def test_parameters_reject_an_off_threshold_above_its_on_threshold():
     with pytest.raises(ParameterError, match='step_share_off'):
         build(DetectorParams, {'step_share_off': 0.05, 'step_share_on': 0.03})

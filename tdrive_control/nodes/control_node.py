@@ -4,14 +4,14 @@
 a steady-clock stale watchdog, and reports through one `Diagnostics`. A subclass sets
 `stale_timeout` (s) before `_start_watchdog`, and implements `_statuses()` (`_input_status` makes
 the shared one), `_on_parameters` and, if it counts per window, `_reset_window`. `read_joints`
-reads a JointState by joint name; `with_params` rebuilds a pure object for new parameters and keeps
-its state; `run_node` is a control node's main().
+reads a JointState by joint name; `run_node` is a control node's main(). New parameters reach the
+pure objects through their own `set_params`, which keeps their state.
 """
 from __future__ import annotations
 
 import argparse
 import math
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
@@ -89,17 +89,6 @@ def fmt(value: Any) -> str:
         return repr(float(value))  # numpy scalars
     except (TypeError, ValueError):
         return str(value)
-
-
-def with_params(old, params, derived: Iterable[str]):
-    """A new pure object (detector or controller) built for `params` that carries on with `old`'s
-    state: every attribute of `old` except the ones its constructor derives from its parameters."""
-    derived = frozenset(derived)
-    fresh = type(old)(params)
-    for name, value in vars(old).items():
-        if name not in derived:
-            setattr(fresh, name, value)
-    return fresh
 
 
 class ControlNode(Node):

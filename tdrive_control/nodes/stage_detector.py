@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams, Reading, StageDetector
 from tdrive_control.health import WARN
 from tdrive_control.interfaces import HARDWARE_ID, IDENTIFICATION_KEYS, REGIME_STATUS, REGIME_TOPIC, SENSORS_TOPIC
-from tdrive_control.nodes.control_node import ControlNode, fmt, read_joints, run_node, with_params
+from tdrive_control.nodes.control_node import ControlNode, fmt, read_joints, run_node
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
 from tdrive_control.nodes.stamps import stamp_seconds
 from tdrive_control.parameters import param
@@ -35,10 +35,6 @@ LOW_CONFIDENCE = 0.6
 DETECTOR_NEEDS = (('axial', 'velocity'), ('wheel', 'velocity'), ('arm', 'position'), ('embedment', 'position'),
                   ('preload', 'effort'))
 """The (joint, field) pairs a `Reading` is made of, in its field order after the stamp."""
-
-DETECTOR_DERIVED = frozenset({'params', 'contact', 'rubber', '_law_key', '_law_value'})
-"""What `StageDetector.__init__` derives from its parameters (its friction law's cache among them);
-everything else is state (`reset`)."""
 
 
 @dataclass(frozen=True)
@@ -86,7 +82,7 @@ class StageDetectorNode(ControlNode):
     def _on_parameters(self, objects: dict, changed: set) -> None:
         new = objects[DetectorParams]
         if new != self.detector.params:
-            self.detector = with_params(self.detector, new, DETECTOR_DERIVED)
+            self.detector.set_params(new)  # the pure detector's run-time change: keeps what it learned
         self.node_params = objects[DetectorNodeParams]
         if self.node_params.stale_timeout != self.stale_timeout:
             self.stale_timeout = self.node_params.stale_timeout
