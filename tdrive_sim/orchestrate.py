@@ -37,6 +37,10 @@ STOP_ORDER = ('plant', 'preload_controller', COMPOSED, 'stage_detector', 'record
 DOMAIN_IDS = range(1, 102)
 """Domain ids whose DDS ports stay clear of ephemeral ports on Linux (ROS 2 docs: 0-101)."""
 _PR_SET_PDEATHSIG = 1
+LOOP_NICE = -10
+"""Scheduling priority (nice value) of the stack's processes: above the rest of the machine, as a
+device runs its control, so that other work on the cores delays the loop less (docs/loop.md). A
+process that may not raise its priority (not root, no CAP_SYS_NICE) keeps its own; 0 leaves it."""
 
 
 def executable(name: str) -> Path:
@@ -91,6 +95,24 @@ def _die_with_parent() -> None:
         ctypes.CDLL('libc.so.6', use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+def child_setup(nice: int = 0):
+    """The preexec function of a child: `_die_with_parent`, and its nice value changed by `nice` if allowed."""
+    def setup() -> None:
+        _die_with_parent()
+        if nice:
+            with contextlib.suppress(OSError):
+                os.nice(nice)
+    return setup
+
+
+def nice_of(pid: int) -> int | None:
+    """The nice value of a live process (None when it is gone)."""
+    try:
+        return os.getpriority(os.PRIO_PROCESS, pid)
+    except OSError:
+        return None
+
+
 @dataclass
 class Child:
     name: str
@@ -112,9 +134,10 @@ class Child:
 class Stack:
     """The stack's processes: start them, watch them, stop them in order."""
 
-    def __init__(self, domain_id: int, log_dir: Path):
+    def __init__(self, domain_id: int, log_dir: Path, nice: int = 0):
         self.domain_id = domain_id
         self.log_dir = log_dir
+        self.nice = nice
         self.children: dict[str, Child] = {}
 
     def start(self, name: str, ros_args: list[str]) -> Child:
@@ -125,7 +148,7 @@ class Stack:
         try:
             process = subprocess.Popen([str(executable(name)), '--ros-args', *ros_args], stdin=subprocess.DEVNULL,
                                        stdout=log, stderr=subprocess.STDOUT, env=ros_environment(self.domain_id),
-                                       preexec_fn=_die_with_parent)
+                                       preexec_fn=child_setup(self.nice))
         finally:
             log.close()
         child = self.children[name] = Child(name, process, log_path)

@@ -176,7 +176,7 @@ def stop_process(process: subprocess.Popen, grace: float = 5.0) -> int | None:
 
 
 def start_anchor(role: str, domain: int, rate: float, duration: float, mode: str, run_dir: Path) -> subprocess.Popen:
-    from tdrive_sim.orchestrate import _die_with_parent, ros_environment
+    from tdrive_sim.orchestrate import LOOP_NICE, child_setup, ros_environment
 
     log = open(run_dir / 'logs' / f'anchor_{role}.log', 'wb')
     try:
@@ -184,7 +184,7 @@ def start_anchor(role: str, domain: int, rate: float, duration: float, mode: str
             [sys.executable, '-m', 'tdrive_sim.nodes.loop_anchor', role, '--rate', repr(rate), '--duration',
              repr(duration), '--mode', mode, '--metrics', str(run_dir / f'anchor_{role}.json')],
             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=ros_environment(domain),
-            preexec_fn=_die_with_parent)
+            preexec_fn=child_setup(LOOP_NICE))  # the stack's priority: a fair anchor
     finally:
         log.close()
 
@@ -242,7 +242,7 @@ def run_stack(label: str, work: Path, *, rate: float, duration: float, lockstep:
               sample_period: float = SAMPLE_PERIOD_S) -> dict:
     """Run the stack once (`mode` separate or composed); everything measured, as a dict. With `anchor`
     the ping/echo pair follows at the same rate (`result['anchor']`)."""
-    from tdrive_sim.orchestrate import Stack, reserved_domain_id, start_order, wait_for
+    from tdrive_sim.orchestrate import LOOP_NICE, Stack, nice_of, reserved_domain_id, start_order, wait_for
 
     run_dir = work / label
     (run_dir / 'logs').mkdir(parents=True, exist_ok=True)
@@ -260,11 +260,12 @@ def run_stack(label: str, work: Path, *, rate: float, duration: float, lockstep:
     started = time.monotonic()
     with contextlib.ExitStack() as exits:
         domain = exits.enter_context(reserved_domain_id())
-        stack = exits.enter_context(Stack(domain, run_dir / 'logs'))
+        stack = exits.enter_context(Stack(domain, run_dir / 'logs', LOOP_NICE))
         try:
             for name in names:
                 child = stack.start(name, ['--params-file', str(params_file)])
                 sampler.add(name, child.process.pid)
+                result.setdefault('nice', {})[name] = nice_of(child.process.pid)
             sampler.start()
             plant = stack.children['plant']
             wait_for(lambda: plant.returncode is not None or bool(stack.failed()), wall_limit, poll=0.05)

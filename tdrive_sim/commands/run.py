@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--composed', action='store_true',
                         help='the stage detector and the preload controller as two nodes of one process '
                              '(tdrive_control_stack), as the device would run them')
+    parser.add_argument('--nice', type=int, default=None, metavar='N',
+                        help='change every process\'s nice value by N (default -10: the loop above the rest of '
+                             'the machine, where allowed; 0 leaves it)')
     parser.add_argument('--domain-id', type=int, help='ROS domain id (default: a free one, reserved)')
     parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
 
@@ -37,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
 
     from tdrive_control.parameters import ParameterError
     from tdrive_sim.cli import UsageError
-    from tdrive_sim.orchestrate import DOMAIN_IDS, Stack, reserved_domain_id, start_order, wait_for, write_stack_params
+    from tdrive_sim.orchestrate import (DOMAIN_IDS, LOOP_NICE, Stack, nice_of, reserved_domain_id, start_order,
+                                        wait_for, write_stack_params)
     from tdrive_sim.scene import load_scene
 
     overrides = list(args.set)
@@ -51,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
         scene = load_scene(args.scene, overrides)
     except ParameterError as error:
         raise UsageError(str(error)) from None
+    nice = LOOP_NICE if args.nice is None else args.nice
+    if not -20 <= nice <= 19:
+        raise UsageError(f'--nice: must be in [-20, 19], got {nice}')
     if args.domain_id is not None and args.domain_id not in DOMAIN_IDS:
         raise UsageError(f'--domain-id: must be in [{DOMAIN_IDS.start}, {DOMAIN_IDS.stop - 1}], got {args.domain_id}')
     stamp = time.strftime('%Y%m%d-%H%M%S')
@@ -67,10 +74,11 @@ def run(args: argparse.Namespace) -> int:
         scene.run.duration * 50 + 60
     interrupted = False
     started = time.monotonic()
-    with reserved_domain_id(args.domain_id) as domain, Stack(domain, run_dir / 'logs') as stack:
+    niceness = {}
+    with reserved_domain_id(args.domain_id) as domain, Stack(domain, run_dir / 'logs', nice) as stack:
         try:
             for name in start_order(scene, args.composed):
-                stack.start(name, ['--params-file', str(params_file)])
+                niceness[name] = nice_of(stack.start(name, ['--params-file', str(params_file)]).process.pid)
             plant_child = stack.children['plant']
             if not args.quiet:
                 print(f'tdrive run {scene.name}: domain {domain}, logs in {run_dir / "logs"}', file=sys.stderr)
@@ -83,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
     wall = time.monotonic() - started
     report = _report(bag, run_dir, scene, wall)
     report['process_exit_codes'] = codes
+    report['process_nice'] = niceness
     if metrics.exists():
         import json
         loop = json.loads(metrics.read_text())
