@@ -37,6 +37,10 @@ STOP_ORDER = ('plant', 'preload_controller', COMPOSED, 'stage_detector', 'record
 DOMAIN_IDS = range(1, 102)
 """Domain ids whose DDS ports stay clear of ephemeral ports on Linux (ROS 2 docs: 0-101)."""
 _PR_SET_PDEATHSIG = 1
+LOCKSTEP_PATIENCE = 2.0
+"""Wall seconds a lockstep run's plant waits for each answer (its command_timeout, at least this) and
+half of it the controller for a regime (regime_wait): a process stalled by a loaded machine for
+longer than the scene's 0.1 s would otherwise be stepped past, and the run would not be deterministic."""
 LOOP_NICE = -10
 """Scheduling priority (nice value) of the stack's processes: above the rest of the machine, as a
 device runs its control, so that other work on the cores delays the loop less (docs/loop.md). A
@@ -212,7 +216,8 @@ def write_stack_params(scene, bag: Path, metrics: Path, path: Path) -> Path:
     waiting for the whole loop in the graph and exiting when done with its loop figures in `metrics`,
     sim time for the other nodes when the plant publishes /clock, the recorder's `bag`, and for
     lockstep the controller's regime_wait with regime_pairing previous (every command from the regime of
-    the sample before its own, deterministically, without waiting for the detector's hop)."""
+    the sample before its own, deterministically, without waiting for the detector's hop) and the
+    plant's command_timeout at least `LOCKSTEP_PATIENCE`."""
     import yaml
 
     document = scene.params_document()
@@ -229,7 +234,8 @@ def write_stack_params(scene, bag: Path, metrics: Path, path: Path) -> Path:
     document['recorder']['ros__parameters']['bag'] = str(bag.resolve())
     if scene.run.lockstep and closed:
         controller = document['preload_controller']['ros__parameters']
-        controller.setdefault('regime_wait', 0.1)
+        controller.setdefault('regime_wait', LOCKSTEP_PATIENCE / 2)
         controller.setdefault('regime_pairing', 'previous')
+        plant['command_timeout'] = max(scene.run.command_timeout, LOCKSTEP_PATIENCE)
     path.write_text(yaml.safe_dump(document, sort_keys=False))
     return path
