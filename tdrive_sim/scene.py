@@ -239,13 +239,15 @@ def config_dirs(kind: str) -> list[Path]:
     return [d for d in dirs if d.is_dir()]
 
 
-def resolve_scene(name_or_path: str) -> Path:
-    """A scene file from a path, or from a bare name among the shipped scenes.
+def resolve_config(kind: str, name_or_path: str) -> Path:
+    """A configuration file from a path, or from a bare name among the shipped ones of its kind.
 
     Parameters
     ----------
+    kind : str
+        The configuration's kind and folder under config/: 'scenes' or 'sweeps'.
     name_or_path : str
-        A file's path, or a shipped scene's name.
+        A file's path, or a shipped file's name (without .yaml).
 
     Returns
     -------
@@ -255,18 +257,25 @@ def resolve_scene(name_or_path: str) -> Path:
     Raises
     ------
     ParameterError
-        Neither a file nor a shipped scene; the message lists the shipped ones.
+        Neither a file nor a shipped one; the message lists the shipped ones.
 
     """
     path = Path(name_or_path)
     if path.is_file():
         return path
-    for directory in config_dirs('scenes'):
+    for directory in config_dirs(kind):
         candidate = directory / f'{name_or_path}.yaml'
         if candidate.is_file():
             return candidate
-    raise ParameterError(f'scene: no file {name_or_path!r} and no shipped scene of that name '
-                         f'(shipped: {", ".join(available_scenes()) or "none"})')
+    shipped = sorted({p.stem for d in config_dirs(kind) for p in d.glob('*.yaml')})
+    singular = kind.rstrip('s')
+    raise ParameterError(f'{singular}: no file {name_or_path!r} and no shipped {singular} of that name '
+                         f'(shipped: {", ".join(shipped) or "none"})')
+
+
+def resolve_scene(name_or_path: str) -> Path:
+    """`resolve_config('scenes', name_or_path)`: a scene file from a path or a shipped scene's name."""
+    return resolve_config('scenes', name_or_path)
 
 
 def _number(value: Any) -> Any:

@@ -68,22 +68,6 @@ class SweepSpec:
 
 # ---- the sweep file -------------------------------------------------------------------------------
 
-def resolve_sweep(name_or_path: str) -> Path:
-    """A sweep file from a path, or from a shipped sweep's name (config/sweeps/), as `scene.resolve_scene`
-    finds scenes; ParameterError, listing the shipped sweeps, when it is neither."""
-    from tdrive_sim.scene import config_dirs
-
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    for directory in config_dirs('sweeps'):
-        if (directory / f'{name_or_path}.yaml').is_file():
-            return directory / f'{name_or_path}.yaml'
-    shipped = sorted({p.stem for d in config_dirs('sweeps') for p in d.glob('*.yaml')})
-    raise ParameterError(f'sweep: no file {name_or_path!r} and no shipped sweep of that name '
-                         f'(shipped: {", ".join(shipped) or "none"})')
-
-
 def load_sweep(name_or_path: str) -> SweepSpec:
     """Read and validate a sweep file.
 
@@ -100,7 +84,9 @@ def load_sweep(name_or_path: str) -> SweepSpec:
     """
     import yaml
 
-    path = resolve_sweep(name_or_path)
+    from tdrive_sim.scene import resolve_config
+
+    path = resolve_config('sweeps', name_or_path)
     try:
         document = yaml.safe_load(path.read_text(encoding='utf-8'))
     except yaml.YAMLError as error:
