@@ -23,8 +23,10 @@ def test_bench_integrators_writes_its_report_and_summary(tmp_path, capsys):
     scene = summary['scenes']['prototype']
     # the reference and its check agree far below the errors they judge
     difference = scene['check']['difference']['headline']
-    errors = [run['error']['headline'] for run in scene['runs'] if run['status'] == 'ok']
+    errors = [run['error']['headline'] for run in scene['runs'] if run['status'] == 'ok' and run['family'] != 'held']
     assert errors and difference < 0.1 * min(errors)
+    held_errors = [run['error']['headline'] for run in scene['runs'] if run['family'] == 'held']
+    assert scene['held_check']['difference']['headline'] < 0.1 * min(held_errors)
     families = {run['family'] for run in scene['runs']}
     assert {'ros2', 'ros2_unguarded', 'simulator', 'whole', 'restarted', 'held'} <= families
     ros2 = next(run for run in scene['runs'] if run['label'] == 'ROS2 h=1 ms J=20')
@@ -34,8 +36,8 @@ def test_bench_integrators_writes_its_report_and_summary(tmp_path, capsys):
     assert ros2['status'] == 'ok' and ros2['error']['headline'] == pytest.approx(1.41e-3, rel=0.05)
     # the held-thrust runs, against the held reference: the plant as shipped, the carried LSODA peer
     held = {run['label']: run for run in scene['runs'] if run['family'] == 'held'}
-    assert held['held ros2 h=1 ms']['error']['headline'] == pytest.approx(8.1e-4, rel=0.05)
-    assert held['held LSODA-carried rtol=0.001']['error']['headline'] == pytest.approx(2.2e-4, rel=0.05)
+    assert held['held ros2 h=1 ms']['error']['headline'] == pytest.approx(8.4e-4, rel=0.05)
+    assert held['held LSODA-carried rtol=0.001']['error']['headline'] == pytest.approx(2.3e-4, rel=0.05)
     assert held['held LSODA-carried rtol=0.001']['rhs_calls'] > 4 * held['held ros2 h=1 ms']['rhs_calls']
     assert ros2['rhs_calls'] > 2 * 500 and ros2['jacobians'] >= 500 // 20 and ros2['real_time_factor'] > 0
     assert set(ros2['error']) == {'embedment', 'preload', 'x', 'headline', 'final_state'}
