@@ -38,7 +38,7 @@ from ros_graph import WAIT_S, RosGraph
 from ros_messages import level, overrides, values_of
 
 REPO = Path(__file__).resolve().parents[1]
-PERIOD_NS = 1_000_000  # rate 1000 Hz in every scene here
+PERIOD_NS = 1_000_000  # rate 1000 Hz in every scene here (set: the shipped scenes run at 250 Hz)
 NOMINAL_ARM = math.radians(30.0)
 
 pytestmark = pytest.mark.timeout(60)
@@ -48,10 +48,12 @@ pytestmark = pytest.mark.timeout(60)
 # speed, this one (proportional gain 2, integral time 50 ms) a tenth of a second.
 QUICK_DRIVE = dict(speed_gain=2.0, speed_integral_time=0.05)
 # The prototype scene, free-running and noise-free.
-PROTOTYPE = dict(real_time_factor=0.0, sensors__noise=False, thrust_times=[0.05, 0.25], thrust_values=[0.0, 85.0],
+PROTOTYPE = dict(rate=1000.0, real_time_factor=0.0, sensors__noise=False, thrust_times=[0.05, 0.25],
+                 thrust_values=[0.0, 85.0],
                  **QUICK_DRIVE)
 # No open-loop profile: zero thrust and the drive held until the first command; the drive starts early.
-COMMANDED = dict(real_time_factor=0.0, sensors__noise=False, thrust_times=[], thrust_values=[], drive_start=0.05,
+COMMANDED = dict(rate=1000.0, real_time_factor=0.0, sensors__noise=False, thrust_times=[], thrust_values=[],
+                 drive_start=0.05,
                  drive_ramp=0.05, **QUICK_DRIVE)
 
 

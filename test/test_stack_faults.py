@@ -59,6 +59,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
 START_S = 90.0          # bound for processes to start and discover each other on a loaded machine
 WAIT_S = 60.0           # bound of any other wait
+RATE_HZ = 1000.0
+"""The rate of every run here (the shipped scenes run at 250 Hz; these timings are sized for 1 kHz)."""
 PERIOD_NS = 1_000_000
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
@@ -100,7 +102,7 @@ def probe(reserved_domain, ros_graphs) -> RosGraph:
 def write_params(path: Path, plant: dict, **sections) -> Path:
     """The prototype scene with `plant` overrides and other nodes' sections, as a ROS params file."""
     document = yaml.safe_load(resolve_scene('prototype').read_text())
-    document['plant']['ros__parameters'].update(plant)
+    document['plant']['ros__parameters'].update({'rate': RATE_HZ, **plant})
     for node, values in sections.items():
         document[node] = {'ros__parameters': values}
     path.write_text(yaml.safe_dump(document, sort_keys=False))
@@ -367,7 +369,8 @@ def test_bad_thrust_commands_rejected_or_clamped_nothing_non_finite(probe):
     rejected = sum(1 for values in answers.values() for v in values if not math.isfinite(v))
     clamped = 3
     plant = probe.add(PlantNode(namespace=ns, context=probe.context, parameter_overrides=overrides(
-        duration=0.25, thrust_times=[], thrust_values=[], drive_start=0.05, drive_ramp=0.05, lockstep=True,
+        rate=RATE_HZ, duration=0.25, thrust_times=[], thrust_values=[], drive_start=0.05, drive_ramp=0.05,
+        lockstep=True,
         real_time_factor=0.0, command_timeout=timeout, wait_for_subscribers=1)))
     thrust_max = plant.plant.thrust_max
     applied: dict[int, float] = {}   # the thrust the plant held over the step that produced sample k

@@ -46,7 +46,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
 WAIT_S = 120.0          # bound of a whole scene's run (a loaded 2-core machine takes ~5 ms per lockstep step)
 GRAPH_WAIT_S = 30.0     # bound of any other wait
-PERIOD_NS = 1_000_000   # 1 kHz in every scene here
+PERIOD_NS = 1_000_000   # 1 kHz in every scene here (set: the shipped scenes run at 250 Hz)
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 """The probe keeps 1000 per topic (as the recorder): it never loses what the nodes publish."""
@@ -56,11 +56,12 @@ PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=
 QUICK_DRIVE = ['speed_gain=2.0', 'speed_integral_time=0.05']
 # The prototype (gravity, 60 N load, 4 mm steps), short: the drive starts at 0.6 s, the first step is
 # met at about 1.95 s and the travel (12 mm) is reached on the step's face at about 3.08 s.
-PROTOTYPE_SHORT = ['duration=3.2', 'drive_start=0.6', 'drive_ramp=0.1', 'first_step=0.02', 'travel=0.012',
+PROTOTYPE_SHORT = ['rate=1000.0', 'duration=3.2', 'drive_start=0.6', 'drive_ramp=0.1', 'first_step=0.02',
+                   'travel=0.012',
                    'lockstep=true', 'real_time_factor=0.0', 'command_timeout=2.0', 'wait_for_subscribers=3',
                    *QUICK_DRIVE]
 # One continuous tube, short travel: deployed at about 1.45 s.
-CONTINUOUS_SHORT = ['duration=1.6', 'drive_start=0.5', 'drive_ramp=0.1', 'travel=0.004', 'lockstep=true',
+CONTINUOUS_SHORT = ['rate=1000.0', 'duration=1.6', 'drive_start=0.5', 'drive_ramp=0.1', 'travel=0.004', 'lockstep=true',
                     'real_time_factor=0.0', 'command_timeout=2.0', 'wait_for_subscribers=3', 'exit_when_done=true',
                     *QUICK_DRIVE]
 ORDER = (Regime.UNLOADED, Regime.STATIC, Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING)

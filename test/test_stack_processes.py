@@ -167,7 +167,7 @@ def write_params(path: Path, bag: Path, metrics: Path) -> Path:
     document = yaml.safe_load(resolve_scene('prototype').read_text())
     plant = document['plant']['ros__parameters']
     plant.update({
-        'duration': DURATION_S, 'drive_start': 0.3, 'drive_ramp': 0.1,
+        'rate': 1000.0, 'duration': DURATION_S, 'drive_start': 0.3, 'drive_ramp': 0.1,
         'thrust_times': [], 'thrust_values': [],      # no open-loop profile: the controller's thrust from the start
         'lockstep': True, 'real_time_factor': 0.0, 'command_timeout': 2.0,
         'wait_for_subscribers': 4,                   # recorder, detector, controller and the probe
@@ -415,7 +415,8 @@ def proc_children(pid: int) -> dict[int, str]:
 
 def test_tdrive_run_json_and_no_process_left(tmp_path):
     summary_path, bag_path = tmp_path / 'summary.json', tmp_path / 'run' / 'bag'
-    command = [sys.executable, '-m', 'tdrive_sim.cli', 'run', 'prototype', '--duration', '3', '--lockstep',
+    command = [sys.executable, '-m', 'tdrive_sim.cli', 'run', 'prototype', '--set', 'rate=1000', '--duration', '3',
+               '--lockstep',
                '--json', str(summary_path), '--bag', str(bag_path), '--quiet']
     process = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                text=True, start_new_session=True)
