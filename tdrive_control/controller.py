@@ -232,6 +232,8 @@ class PreloadController:
     def _use_contact(self, e_star: float) -> None:
         """Compute with a contact of modulus `e_star` (the model's, or the device's identified one)."""
         p = self.params
+        self._coefficients_key: tuple | None = None
+        self._coefficients: tuple = ()
         self.contact = HertzContact(e_star=e_star, radius=p.wheel_radius)
         self.rubber = RubberModel(e_star=e_star, relaxation_time=p.relaxation_time)
         self.law = FrictionLaw(self.rubber, p.wheel_radius)
@@ -285,9 +287,14 @@ class PreloadController:
         """The model's combined coefficient on the contact in use (eq. 44-47 at its mean pressure)."""
         if regime is Regime.UNLOADED:
             return 0.0
-        contact = self.contact
-        pressure = 4.0 / (3.0 * math.pi) * contact.e_star * math.sqrt(self.depth(max(preload, 1e-3)) / contact.radius)
-        return self.law.coefficients(pressure, speed, speed)[LAW_INDEX[regime]]
+        key = (preload, speed)  # reset with the contact (`_use_contact`)
+        if key != self._coefficients_key:  # a sample asks for the same point three to four times
+            contact = self.contact
+            pressure = (4.0 / (3.0 * math.pi) * contact.e_star
+                        * math.sqrt(self.depth(max(preload, 1e-3)) / contact.radius))
+            self._coefficients_key = key
+            self._coefficients = self.law.coefficients(pressure, speed, speed)
+        return self._coefficients[LAW_INDEX[regime]]
 
     def mu(self, regime: Regime, preload: float, speed: float) -> float:
         """The coefficient the controller counts on: the model's times the estimated friction ratio."""

@@ -24,6 +24,8 @@ from tdrive_control.parameters import param
 _RUBBER = RubberModel()
 MODEL_DAMPING_TIME = (_RUBBER.modulus_ratio - 1.0) * _RUBBER.relaxation_time
 """The model rubber's Kelvin-Voigt time (s): the Zener model's (G_0 - G_inf) tau / G_inf."""
+LAW_GRID = 0.005
+"""Relative step of the grid the detector's friction law is rebuilt on (E*, relaxation time)."""
 SHARE_SCALE = 0.01
 """Confidence scale of the step share: 1 % of the force (about five times its noise after the filters)."""
 
@@ -172,6 +174,8 @@ class StageDetector:
     def reset(self) -> None:
         self._last_stamp: float | None = None
         self._filtered: dict[str, float] = {}
+        self._gains: dict[float, tuple[float, float]] = {}
+        """The filter gain last used for each time constant, with its period."""
         self._previous_embedment: float | None = None
         self.embedment_rate = 0.0
         self.ratio = 1.0
@@ -210,7 +214,13 @@ class StageDetector:
         if previous is None or tau <= 0.0:
             self._filtered[name] = value
         else:
-            self._filtered[name] = previous + (value - previous) * (1.0 - math.exp(-dt / tau))
+            last = self._gains.get(tau)
+            if last is not None and last[0] == dt:
+                gain = last[1]  # the period repeats: one exp per time constant and period, not per channel
+            else:
+                gain = 1.0 - math.exp(-dt / tau)
+                self._gains[tau] = (dt, gain)
+            self._filtered[name] = previous + (value - previous) * gain
         return self._filtered[name]
 
     @property
@@ -287,12 +297,14 @@ class StageDetector:
         return abs(q) / q_sat, q_sat
 
     def _law(self, e_star: float, relaxation_time: float) -> FrictionLaw:
-        """The model's friction law with the device's identified E* and relaxation time."""
-        key = (e_star, relaxation_time)
+        """The model's friction law with the device's identified E* and relaxation time, each on a grid
+        of 0.5 % steps (as the controller rounds its beliefs): the identification moves E* a little
+        every sample, and a new law every sample would cost more than the rest of the detector."""
+        key = (round(math.log(e_star) / LAW_GRID), round(math.log(max(relaxation_time, 1e-12)) / LAW_GRID))
         if key != self._law_key:
             self._law_key = key
-            self._law_value = FrictionLaw(dataclasses.replace(self.rubber, e_star=e_star,
-                                                              relaxation_time=relaxation_time),
+            self._law_value = FrictionLaw(dataclasses.replace(self.rubber, e_star=math.exp(key[0] * LAW_GRID),
+                                                              relaxation_time=math.exp(key[1] * LAW_GRID)),
                                           self.params.wheel_radius)
         return self._law_value
 
