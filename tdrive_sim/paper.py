@@ -143,6 +143,8 @@ def plant_order(points: dict, rolling_speed: float) -> dict | None:
     forces = {}
     for number, (p, f) in rolling.items():
         near = (p >= low) & (p <= high)
+        if not np.any(near):  # its points skip the common range (a gap in its preloads): no reading at it
+            continue
         slope, offset = np.polyfit(p[near], f[near], 1) if np.ptp(p[near]) > 0.0 else (0.0, float(np.mean(f[near])))
         forces[str(number)] = float(slope * preload + offset)
     ranked = sorted(forces, key=forces.get, reverse=True)

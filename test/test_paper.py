@@ -213,3 +213,15 @@ def test_the_truths_own_step_share_gives_back_the_truths_stages(prototype_run):
     wider = paper.relabel_stages(*args, 0.10)
     assert 0 < np.count_nonzero(wider == 5) < np.count_nonzero(record.true_stage == 5)
     assert np.array_equal(wider[record.true_stage < 4], record.true_stage[record.true_stage < 4])
+
+
+def test_a_stage_whose_preloads_skip_the_common_range_gives_no_reading_there():
+    """Stage 4 rolled at 10 N and 25 N only, stage 6 at 14-20 N: the common range is 14-20 N, where
+    stage 4 has no point; it is left out of the order instead of failing the run's summary."""
+    from tdrive_sim.paper import plant_order
+    fast = np.ones(4)
+    points = {4: (np.array([10.0, 10.5, 25.0, 25.5]), np.array([5.0, 5.2, 12.0, 12.2]), None, fast),
+              6: (np.array([14.0, 15.0, 16.0, 20.0]), np.array([7.0, 7.5, 8.0, 10.0]), None, fast)}
+    order = plant_order(points, 0.5)
+    assert order['range_N'] == [14.0, 20.0]
+    assert list(order['force_N']) == ['6'] and order['order'] == '6'
