@@ -73,6 +73,35 @@ def check_out_dir(out: Path | None) -> None:
         raise UsageError(f'--out must be a directory; {out} is a file')
 
 
+def read_measured(path: Path, out: Path | None) -> dict:
+    """A bench's `--from FILE`: the measured summary it kept, and `--out` checked, for a report again.
+
+    Parameters
+    ----------
+    path : Path
+        The kept JSON summary.
+    out : Path or None
+        The report directory asked for.
+
+    Returns
+    -------
+    dict
+        The summary.
+
+    Raises
+    ------
+    UsageError
+        The file cannot be read as JSON, or `out` is a file.
+
+    """
+    try:
+        summary = json.loads(path.read_text(encoding='utf-8'))
+    except (OSError, ValueError) as error:
+        raise UsageError(f'--from: cannot read a measured summary from {path}: {error}') from None
+    check_out_dir(out)
+    return summary
+
+
 def machine_section(machine: dict) -> list[str]:
     """The report's closing section: `machine_info()` as a two-column table."""
     return ['## Machine', '', '| | |', '|---|---|', *(f'| {key} | {value} |' for key, value in machine.items())]

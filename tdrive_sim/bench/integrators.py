@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from tdrive_sim.bench import integrators_report
-from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, write_report
+from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, read_measured, write_report
 from tdrive_sim.cli import UsageError
 
 NAME = 'integrators'
@@ -672,12 +672,7 @@ def command_line(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.from_file is not None:
-        try:
-            summary = json.loads(args.from_file.read_text(encoding='utf-8'))
-        except (OSError, ValueError) as error:
-            raise UsageError(f'--from: cannot read a measured summary from {args.from_file}: {error}') from None
-        check_out_dir(args.out)
-        return report(summary, args)
+        return report(read_measured(args.from_file, args.out), args)
     settings = QUICK if args.quick else FULL
     window = args.window if args.window is not None else (QUICK_WINDOW if args.quick else DEFAULT_WINDOW)
     if not (math.isfinite(window) and window > 0.0):

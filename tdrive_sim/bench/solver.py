@@ -42,7 +42,7 @@ import numpy as np
 from tdrive_control.model.equilibrium import InfeasibleEquilibrium, radial_preload
 from tdrive_sim.bench import solver_report
 from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, time_call, time_calls, \
-    write_report
+    read_measured, write_report
 from tdrive_sim.cli import UsageError
 
 NAME = 'solver'
@@ -358,12 +358,7 @@ def command_line(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.from_file is not None:
-        try:
-            summary = json.loads(args.from_file.read_text(encoding='utf-8'))
-        except (OSError, ValueError) as error:
-            raise UsageError(f'--from: cannot read a measured summary from {args.from_file}: {error}') from None
-        check_out_dir(args.out)
-        return report(summary, args)
+        return report(read_measured(args.from_file, args.out), args)
     if args.n < 1:
         raise UsageError(f'--n must be a positive number of sweep elements; got {args.n}')
     if args.repeats < 1:
