@@ -216,8 +216,10 @@ class PlantNode(Node):
     def _publish_sample(self) -> None:
         sim, messages = self.sim, self.messages
         sample = sim.sensors()
-        messages.write(sample, sim.truth())
+        stamp = messages.write_sensors(sample)
+        # the sample first: the controller answers it while the truth is made and sent
         self._sensors_pub.publish(messages.joint)
+        messages.write_truth(sim.truth(), stamp)
         self._truth_pub.publish(messages.truth)
         if self._clock_pub is not None and (sim.ticks % self._clock_every == 0 or sim.ticks >= self._end_tick):
             self._clock_pub.publish(messages.clock)

@@ -35,8 +35,8 @@ class PlantMessages:
         self.truth = DiagnosticArray(status=[self._truth_status])
         self.clock = Clock()
 
-    def write(self, sample, truth) -> Time:
-        """Write one sensor sample and its truth (the same stamp) into the messages; their stamp."""
+    def write_sensors(self, sample) -> Time:
+        """Write one sensor sample (and the /clock message) in place; their stamp."""
         stamp = time_from_seconds(sample.stamp)
         joint = self.joint
         joint.header.stamp = stamp
@@ -45,9 +45,12 @@ class PlantMessages:
                                                               sample.arm_angle, sample.embedment)
         velocity[0], velocity[1] = sample.axial_velocity, sample.wheel_velocity
         joint.effort[4] = sample.preload
+        self.clock.clock = stamp
+        return stamp
+
+    def write_truth(self, truth, stamp: Time) -> None:
+        """Write the truth of the sample stamped `stamp` in place."""
         self.truth.header.stamp = stamp
         self._truth_status.message = truth.regime.value
         for item, value in zip(self._truth_values, truth_values(truth)):
             item.value = value
-        self.clock.clock = stamp
-        return stamp
