@@ -23,9 +23,6 @@ NODE_MODULES = sorted(path for package in ('tdrive_control', 'tdrive_sim')
 EVERY_NODE = 'diagnostics'
 """The module whose publisher every node has."""
 
-ROWS_TO_ADD = {interfaces.ESTIMATE_TOPIC}
-"""Written topics the table still lacks; each must still lack its row, so the set only shrinks."""
-
 RELIABILITY = {ReliabilityPolicy.RELIABLE: 'reliable', ReliabilityPolicy.BEST_EFFORT: 'best-effort'}
 DURABILITY = {DurabilityPolicy.VOLATILE: 'volatile', DurabilityPolicy.TRANSIENT_LOCAL: 'transient-local'}
 
@@ -96,10 +93,10 @@ def test_the_sources_are_read():
 
 
 def test_every_written_topic_has_a_row_and_every_row_a_writer():
-    assert set(table_rows()) == {topic for _, topic, _ in WRITERS} - ROWS_TO_ADD
+    assert set(table_rows()) == {topic for _, topic, _ in WRITERS}
 
 
-@pytest.mark.parametrize('module, topic, profile_name', sorted(w for w in WRITERS if w[1] not in ROWS_TO_ADD),
+@pytest.mark.parametrize('module, topic, profile_name', sorted(WRITERS),
                          ids=lambda value: str(value))
 def test_the_row_states_the_writers_profile(module, topic, profile_name):
     row = table_rows().get(topic)
