@@ -23,9 +23,6 @@ TEST_NAME = re.compile(r'`(test_\w+)`')
 # Citations of documents outside the repository still to be replaced in code that is not the model's.
 # Each entry must still be present, so the list only shrinks: remove an entry once its citation goes.
 PENDING = {
-    ('tdrive_control/nodes/ros_parameters.py', 'ROS-NOTES'),
-    ('tdrive_control/nodes/ros_executor.py', 'ROS-NOTES'),
-    ('tdrive_control/nodes/stage_detector.py', 'MODEL.md'),
     ('tdrive_sim/report.py', 'DESIGN.md'),
     ('tdrive_sim/summary.py', 'DESIGN.md'),
     ('tdrive_sim/physics/plant.py', 'MODEL.md'),

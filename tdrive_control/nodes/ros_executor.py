@@ -1,8 +1,9 @@
 """The process shell of every tdrive node: how it starts (`node_main`), the executor it spins and
 how it spins it.
 
-`rclpy.experimental.EventsExecutor` was measured far cheaper than the SingleThreadedExecutor here
-(ROS-NOTES: 86k against 7.2k messages/s); the latter is the fall-back if the former cannot be made.
+`rclpy.experimental.EventsExecutor` was measured far cheaper than the SingleThreadedExecutor
+(docs/design.md, "Executor": 86k against 7.2k messages/s); the latter is the fall-back if the
+former cannot be made.
 rclpy 7.1.6's EventsExecutor, spun without a timeout (`spin()`, or `spin_until_future_complete`
 without one), fires a periodic timer once and then not again unless some other event wakes it; spun
 with a timeout it keeps time. So every node spins on a future in short slices.

@@ -85,7 +85,7 @@ class ParameterBinding:
         self._declaring = True
         self._last_rejection: str | None = None
         self._pending_rejections: dict[str, str] = {}
-        # Before declaring: declare_parameter runs the on-set callbacks on the override (ROS-NOTES).
+        # Before declaring: declare_parameter runs the on-set callbacks on the override (docs/design.md, "Parameters").
         node.add_on_set_parameters_callback(self._on_set)
         self.values = self._declare()
         self.objects = self.build(self.values)

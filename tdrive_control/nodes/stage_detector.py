@@ -158,7 +158,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
         usage=f'{NODE_NAME} [-h] [--ros-args [--params-file FILE] [-p NAME:=VALUE ...]]',
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description='The tdrive stage detector: classifies every tdrive/sensors sample into a friction\n'
-                    'regime (MODEL.md section 2) and publishes it on tdrive/regime, with /diagnostics.',
+                    'regime (docs/model.md, "Regimes and stages") and publishes it on tdrive/regime,\n'
+                    'with /diagnostics.',
         epilog='Examples:\n'
                f'  ros2 run tdrive {NODE_NAME} --ros-args -p use_sim_time:=true\n'
                f'  ros2 run tdrive {NODE_NAME} --ros-args -p dwell_time:=0.005 -p stale_timeout:=0.5\n'
