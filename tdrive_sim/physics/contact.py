@@ -1,21 +1,15 @@
 """The wheel on the tube wall: a radial-spring rubber wheel against a polygonal wall profile.
 
-The rubber is a bed of springs along the wheel's radii (the radial-spring tyre model used for
-tyres enveloping steps and cleats). A ray from the wheel centre at angle psi (from the outward
-radial direction, positive towards +x) whose undeformed length R reaches past the wall is
-compressed by ``delta = R - rho(psi)``, rho the distance to the wall along the ray, and pushes the
-wheel back towards its centre with ``k_r delta dpsi``.
+`FlatWallContact` (one continuous wall) and `SteppedWallContact` (flat stretches joined by faces at
+`step_angle`) give, for a wheel centre at (x, y), the elastic `ContactForce`: its magnitude and
+direction, the rubber's largest compression (what the embedment sensor reads) and the share of the
+force off one flat stretch (the step share). The rubber is a bed of springs along the wheel's radii
+with the density k_r = E* R / sqrt(2), so a flat wall gives the paper's Hertz law (eq. 8); each
+straight segment's integral has a closed form, so the force is exact for the polygon, with no ray
+sampling and no ripple as the wheel rolls.
 
-Why this model: on a flat wall it gives the Hertz law of the paper (``F = 4/3 k_r sqrt(2/R) d^1.5``
-for small d, so ``k_r = E* R / sqrt(2)`` reproduces eq. 8 with the E* fitted to Table 1; at the
-Table 1 depth of 3.6 mm it differs from eq. 8 by 0.6 %), and on a step it gives - with no extra
-assumption - the force's inclination beta and its growth as the wheel envelops the edge, for any
-edge shape from a gentle chamfer to a sharp 90 degree step.
-
-The integral over each straight wall segment has a closed form, so the force is exact for the
-polygonal wall (no ray sampling, no ripple as the wheel rolls). With phi = psi - beta_n (beta_n the
-segment normal's angle) and h the centre's distance to the segment's line:
-``int delta cos(phi) dphi = R sin(phi) - h phi`` and ``int delta sin(phi) dphi = -R cos(phi) + h ln cos(phi)``.
+The model, why it was chosen, its closed forms and how close it is to eq. 8: docs/model.md,
+"The radial-spring contact".
 """
 from __future__ import annotations
 
@@ -105,11 +99,12 @@ class SteppedWallContact:
         return segments
 
     def evaluate(self, x: float, y: float) -> ContactForce:
-        # Each segment in reach adds the closed-form integral over the rays that hit it first (module
-        # docstring). The profile is ordered along x and its heights fall step by step, so the rays'
-        # angles grow along it - except across a face seen from behind (the centre past the face's
-        # line, below the next stretch): such a face is hidden, and the stretch before it is cut at
-        # the angle of the face's lower corner, beyond which the rays meet the next stretch first.
+        # Each segment in reach adds the closed-form integral over the rays that hit it first
+        # (docs/model.md, "The radial-spring contact"). The profile is ordered along x and its heights
+        # fall step by step, so the rays' angles grow along it - except across a face seen from behind
+        # (the centre past the face's line, below the next stretch): such a face is hidden, and the
+        # stretch before it is cut at the angle of the face's lower corner, beyond which the rays meet
+        # the next stretch first.
         # A centre past a flat stretch's line would be a wheel crushed flat: the window is kept below
         # 90 degrees there so the force stays finite and the state can recover. This is the plant's
         # hottest code, written out: `b if b > a else a` is max(a, b), `b if b < a else a` min(a, b).

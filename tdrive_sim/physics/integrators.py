@@ -1,21 +1,12 @@
 """Fixed-step integration of the plant at the control period.
 
 `Ros2` is the two-stage, second-order, L-stable Rosenbrock-W method of Verwer, Spee, Blom and
-Hundsdorfer (SIAM J. Sci. Comput. 20, 1999), gamma = 1 + 1/sqrt(2):
-
-    (I - gamma h A) k1 = f(t, y)
-    (I - gamma h A) k2 = f(t + h, y + h k1) - 2 k1
-    y_next = y + h (3/2 k1 + 1/2 k2)
-
-Why this method: the rubber contact makes the plant stiff (its fastest modes are thousands per
-second, the motion of interest seconds long), so an explicit method is held to tiny steps by
-stability; an implicit one needs Newton iterations. A Rosenbrock method is linearly implicit (one LU
-factorisation and two solves a step, no iteration), and as a W-method it keeps its order for any
-matrix A, not only the exact Jacobian: A is a finite-difference Jacobian refreshed every
-`jacobian_interval` steps, and at once when the model's `jacobian_key` changes - a cheap label of
-the state's stiff structure (contacts made or lost, stops touched, the contact sliding, the normal
-force grown or shrunk by a fifth), since a stale Jacobian across such a change no longer damps the
-stiff modes and the step would blow up.
+Hundsdorfer (SIAM J. Sci. Comput. 20, 1999): linearly implicit (one factorisation and two solves a
+step, no Newton iteration) and of second order with any matrix in place of the Jacobian, so a lagged
+finite-difference Jacobian serves, refreshed every `jacobian_interval` steps and whenever the
+model's `jacobian_key` changes. A step guard retries a step whose error estimate is too large with a
+fresh Jacobian, then splits it. The method's equations and why it suits the stiff rubber contact:
+docs/numerics.md, "The ROS2 step".
 """
 from __future__ import annotations
 

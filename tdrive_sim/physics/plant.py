@@ -1,45 +1,16 @@
 """Equations of motion of one drive component: the plant's truth.
 
-State (SI units), in this order:
+`PlantModel.rhs(t, s, thrust_command)` is ds/dt of the nine-component state named by `STATE_NAMES`
+(SI units): the carriage's axial position and speed (x, v), the wheel's angle and spin (theta,
+omega), the hub's radial height and speed (y, u), the preload motor's lagged thrust, the contact's
+tangential deflection q and the speed loop's integral e. The command is held over the step and
+clipped to [0, thrust_max]. `observe` gives a state's forces, sensor quantities and true regime
+(boundaries in `TruthThresholds`).
 
-====  ==========  ===============================================================================
- 0    x           axial position of the carriage (m), positive in the deployment direction
- 1    v           axial velocity (m/s)
- 2    theta       wheel angle (rad)
- 3    omega       wheel spin (rad/s), positive rolling the carriage forward
- 4    y           radial height of the hub (m), see `params`; embedment is a result, not a state
- 5    u           radial velocity of the hub (m/s)
- 6    thrust      preload-motor thrust F_p (N): first-order lag to the command, limited
- 7    q           tangential deflection of the contact (m): the relaxation-length state
- 8    e           integral of the speed-loop error (rad)
-====  ==========  ===============================================================================
-
-Forces (the wheel's contact from `contact`; n = (sin b, cos b) points from the wheel centre to
-the wall, t = (cos b, -sin b) along it):
-
-- Normal: the radial-spring force F_el plus Kelvin-Voigt damping ``tau_c K(F) v_n`` (K the contact
-  stiffness, v_n the closing speed along n, tau_c from the rubber's Zener model), never tensile.
-- Tangential: the traction-creep law of eq. 31-32 (`tdrive_control.model.friction`) with the creep
-  read from the relaxation state, ``s = -q / sigma``, and
-  ``dq/dt = v_slip - v_roll q / sigma - |v_slip| q (|q| / q_sat)^4 / q_sat`` (q_sat = sigma s_sat, the
-  deflection at full sliding): at rest (v_roll = 0) the contact is an elastic spring (static
-  friction) that saturates at q_sat (break-away); rolling, q relaxes to the steady creep
-  ``sigma v_slip / v_roll`` (the saturation term is negligible until |q| nears q_sat); spinning in
-  place it holds at q_sat (sliding). No switch at zero slip, no division by the speed: start from rest
-  is regular. The rubber's damping acts on dq/dt with the local tangential stiffness, so it vanishes
-  at saturation; the total never exceeds mu F_N.
-- The friction coefficient available to the creep law is the model's law of the regime the contact is
-  in (eq. 44-47), blended smoothly by the rolling speed (static -> rolling), the share of the force on
-  the step (steady -> transitional) and the slip ratio (-> sliding); scaled by `friction_scale`.
-- Rolling resistance, eq. 40, as a torque on the wheel: ``3/4 tau F_N R omega``.
-- Preload: the shoe's force ``P = cos(alpha) F_p`` carries both the radial push on the hub and the
-  contact's axial reaction F_q (plus the arm's weight F_gz), as in eq. 48: the radial push is
-  ``sqrt(P^2 - F_q^2)``. The arm's return spring (F_t) pulls the hub in; the rod's stroke ends are
-  stiff, damped stops.
-- Drive: a PI speed loop with a torque limit and back-calculation anti-windup.
-- Axial: load share (falling by `stage_load_ratio` at each step) and gravity (only where the scene
-  has gravity) against the contact's axial force; a stiff stop at x = 0 (the stowed position) holds
-  the carriage before the wheel bears.
+The friction coefficients are the model's `FrictionLaw`, the one law the detector also uses. Each
+force (normal contact with Kelvin-Voigt damping, traction from the relaxation state, the friction
+blend, rolling resistance, preload through the shoe, the PI drive, the axial load and stops) is
+derived in docs/model.md, "The plant's forces", the state in docs/model.md, "The plant's state".
 """
 from __future__ import annotations
 
@@ -145,7 +116,7 @@ class PlantModel:
         self._contact_keys = [None, None]
         self._contact_values = [None, None]
         self.jacobian_key = None
-        """Label of the stiff structure of the state of the last `rhs` call (see integrators.Ros2)."""
+        """Label of the stiff structure of the state of the last `rhs` call (docs/numerics.md, "The ROS2 step")."""
         self.drive_enabled = True
         """Cleared when the deployment completes: the speed set point then returns to zero."""
         self.drive_held = False
@@ -353,7 +324,7 @@ class PlantModel:
 
     def true_regime(self, contact: ContactForce, normal_force: float, creep: float, saturation: float,
                     rolling_speed: float, s) -> Regime:
-        """Ground truth (MODEL.md section 2) from the plant's state; thresholds in `TruthThresholds`."""
+        """Ground truth (docs/model.md, "The plant's ground truth") of a state; thresholds in `TruthThresholds`."""
         if normal_force < TruthThresholds.contact_force:
             return Regime.UNLOADED
         if abs(creep) >= TruthThresholds.saturated_creep * saturation:

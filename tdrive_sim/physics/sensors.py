@@ -1,25 +1,11 @@
 """The prototype's sensors (paper section 4, Fig. 18): what the control nodes see of the plant.
 
-Each channel has a white-noise standard deviation and a resolution (the reading is rounded to a
-multiple of it after the noise is added, as a converter does). Noise is drawn from a seeded numpy
-Generator, so a run is reproducible; where every noise level is zero no generator is built at all.
-The normals are drawn a block of samples at a time (`NormalStream`): the same numbers, in the same
-order, as one draw a sample.
-The sample rate is the plant's publish rate (one sample per control tick).
-
-Default levels, per channel (documented figures of typical parts for such a rig):
-
-=============  ===========================  =========  ==========
-channel        instrument                   noise      resolution
-=============  ===========================  =========  ==========
-axial          linear encoder, 1 um         0.5 um     1 um
-axial speed    encoder, differentiated      20 um/s    1 um/s
-wheel          motor encoder at the wheel   0          0.1 mrad
-wheel speed    motor encoder, filtered      2 mrad/s   0.1 mrad/s
-arm            14-bit absolute encoder      0.2 mrad   0.38 mrad
-embedment      displacement sensor          2 um       1 um
-preload        load cell                    0.2 N      0.01 N
-=============  ===========================  =========  ==========
+`SensorModel.read` turns the true channel values (in `CHANNELS` order) into one `SensorSample`:
+white noise of each channel's standard deviation, then rounding to its resolution, as a converter
+does. The noise comes from a seeded Generator, so a run is reproducible; with the noise off or every
+level zero no generator is made. `SensorParams` holds the levels; the default of each channel, the
+instrument it stands for, and why the noise is drawn a block at a time (`NormalStream`):
+docs/model.md, "The sensors".
 """
 from __future__ import annotations
 
@@ -75,7 +61,7 @@ class NormalStream:
     """Standard normals of a seeded Generator, `width` a row, drawn `block` rows at a time.
 
     A Generator's normals do not depend on how they are asked for, so the rows are those of one
-    ``standard_normal(width)`` draw a sample; one draw a block costs a hundredth as much a sample.
+    ``standard_normal(width)`` draw a sample, at a fifth of the cost (docs/model.md, "The sensors").
     """
 
     def __init__(self, seed: int, width: int, block: int = 1024):
