@@ -1,40 +1,14 @@
 """The report of a recorded run: tables, plots and the summary (`tdrive report BAG`).
 
-From any rosbag2 bag of the stack (`tdrive_sim.bag.read_bag`) this builds a `RunRecord` - one entry
-per ground-truth sample - and scores it with `tdrive_sim.summary` exactly as `tdrive sim` scores an
-offline run; then it adds what only a recorded run has: the detector matched by stamp, the loop
-latency, the message counts and what was dropped.
+`build` makes a `RunRecord` of any rosbag2 bag of the stack (`tdrive_sim.bag.read_bag`), one entry
+per ground-truth sample, and scores it with `tdrive_sim.summary` exactly as `tdrive sim` scores an
+offline run; then it adds what only a recorded run has: the detector matched by stamp (`detector`),
+the loop latency (`latency`, and `plant_latency` as the plant measured it), the message counts and
+what was lost (`dropped`). `write_report` also writes the plots and report.md; `report_bag` returns
+the summary and writes it as JSON.
 
-Building the record from the bag
---------------------------------
-* the timeline is tdrive/sim/truth (its header stamps, sim time): position, velocity, preload,
-  embedment, regime, stage and torque saturation are the plant's true values, as offline;
-* the thrust command of a sample is the tdrive/thrust_cmd whose stamp equals the sample's (the
-  command answering it); a sample without an answer holds the previous command (zero before the
-  first). Without tdrive/thrust_cmd the applied thrust from the truth is used, and the report says so;
-* the detected regime of a sample is the tdrive/regime message with the same stamp; the accuracy and
-  the confusion matrix count only the samples that have both (``regime_matched`` says how many);
-* the scene's travel, drive speed and drive start are not in a bag: with ``--scene`` they come from
-  the scene; without it, "deployed" is taken from the plant's /diagnostics (``deployed: true``) and
-  jam events are not counted (they need the drive speed) - the report notes it.
-
-Loop latency: for each thrust command, the bag's log time (the recorder's receive time) minus the
-stamp of the sensor sample it answers, when the log times are on the same clock as the stamps (the
-recorder ran with ``use_sim_time``: the sensor samples' log times then lie within a second of their
-stamps). Otherwise (system-time log times against sim-time stamps) the stamps cannot be compared to
-receive times, and the latency is taken between the receive times of the sensor sample and of the
-thrust command answering it, both on the recorder's clock (``latency_ms.basis`` says which).
-Sim-time log times advance in steps of the /clock period (1 ms at 1 kHz), so with them the figures
-have that resolution (``latency_ms.resolution_ms``, and a note). Where the plant reports the latency
-it measured itself (sample published to command received, steady clock: DESIGN.md's loop latency)
-in its /diagnostics, the report adds it as ``latency_plant_ms``.
-
-Outputs in the output directory: ``timeseries.png`` (speed, preload, embedment and thrust against
-sim time, two bands along the top of each panel: the detected and the true regime), ``friction.png``
-(traction and friction coefficient from the truth against the preload, by true stage),
-``paper.png`` (the paper's Fig. 22/23 over the deployment: `tdrive_sim.paper`), ``latency.png``
-(histogram), ``report.md``; and the summary (DESIGN.md keys) as a dict, which
-`tdrive report --json FILE` writes.
+How the record, the latency's basis and the losses are read from a bag: docs/design.md, "The report
+of a recorded run"; the summary's keys: docs/design.md, "Summary keys".
 """
 from __future__ import annotations
 
@@ -127,7 +101,7 @@ def detector(bag: Bag) -> dict | None:
 
 
 def latency(bag: Bag) -> tuple[dict | None, np.ndarray]:
-    """Loop latency per thrust command (ms) and its summary; see the module's doc for the basis."""
+    """Loop latency per thrust command (ms) and its summary; its basis: docs/design.md, "The report"."""
     sensors, thrust = bag.sensors, bag.thrust
     if thrust is None or not len(thrust):
         return None, np.zeros(0)

@@ -1,21 +1,10 @@
-"""Scoring a run from its record: status, events, transitions, Table 1 - the summary keys of DESIGN.md.
+"""Scoring a run from its record: status, events, transitions, Table 1 (docs/design.md, "Summary keys").
 
 The same functions score an offline run (`tdrive sim`) and a bag (`tdrive report`): both produce a
-`RunRecord` of per-sample arrays.
-
-Definitions (from the plant's ground truth):
-
-- slip event: a stretch of at least `SLIP_MIN_DURATION`, before the deployment completes, in the
-  `sliding` regime after the wheel first rolled (the break-away before it is stage 3 of the paper,
-  not a slip), or with the carriage running backwards faster than `BACKSLIDE_SPEED`;
-- jam event: a stretch of at least `JAM_MIN_DURATION`, while the drive is on and the deployment not
-  complete, with the carriage slower than `JAM_SPEED_SHARE` of the drive speed and the drive motor at
-  its torque limit;
-- status: `error` if the plant failed; `deployed` if the carriage reached the travel; otherwise
-  `jammed` if a jam lasts to the end, `slipped` if the run ends sliding or running back or had slip
-  events, else `incomplete` (the time ran out before the travel was done, with no jam and no slip).
-- Table 1 and the paper comparison (`tdrive_sim.paper`) are read over the deployment only: after the
-  travel is complete the device is `parked`, no paper stage, with extremes of its own (`parked`).
+`RunRecord` of per-sample arrays from the plant's ground truth. `summarize` gives the summary's
+common keys; `slip_events`, `jam_events` and `status` follow the definitions in docs/design.md,
+"Summary keys", with the thresholds below; `table1` and `paper_comparison` read the deployment only
+(`deploying`), `parked` the time after it.
 """
 from __future__ import annotations
 
@@ -29,10 +18,15 @@ from tdrive_control.model.regimes import REGIMES, Regime
 from tdrive_sim import paper
 
 SLIP_MIN_DURATION = 0.01
+"""s: the shortest stretch of sliding or running back that counts as a slip event."""
 BACKSLIDE_SPEED = 2e-3
+"""m/s: the carriage running back faster than this is slipping, whatever the regime."""
 JAM_MIN_DURATION = 0.2
+"""s: the shortest stretch of a stalled carriage at the torque limit that counts as a jam event."""
 JAM_SPEED_SHARE = 0.1
+"""Share of the drive speed below which the carriage counts as stalled."""
 TRANSITION_MERGE_GAP = 0.2
+"""s: stretches of stage 5 at most this far apart are one transition."""
 ROLLING_SHARE = 0.5
 """Share of the drive speed above which the paper comparison reads the plant's rolling friction."""
 

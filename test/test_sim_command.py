@@ -1,4 +1,4 @@
-"""`tdrive sim`: the summary it writes with --json (DESIGN.md "Summary keys"), its errors and
+"""`tdrive sim`: the summary it writes with --json (docs/design.md, "Summary keys"), its errors and
 --list-parameters. Called through `tdrive_sim.commands.sim` (its own parser and `run`), through
 `tdrive_sim.cli.main`, and as the installed console script.
 """
@@ -22,7 +22,7 @@ from tdrive_sim.physics.params import PlantParams
 from tdrive_sim.physics.sensors import SensorParams
 from tdrive_sim.scene import RunParams, load_scene
 
-# Table 1 of the paper (MODEL.md section 6): speed mm/s, preload N, embedment mm
+# Table 1 of the paper (docs/model.md, "Reference data"): speed mm/s, preload N, embedment mm
 PAPER_TABLE1 = {'2': (4.8206, 38.6421, 3.5557), '3': (4.0791, 34.6373, 3.2844), '4': (5.8134, 32.0228, 3.1646),
                 '5': (6.6029, 43.2857, 4.3584), '6': (7.8109, 39.6113, 3.5859)}
 TABLE1_KEYS = ('speed_mm_s', 'preload_N', 'embedment_mm')
