@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
+import math
 import os
 import platform
 import statistics
@@ -102,11 +103,6 @@ def read_measured(path: Path, out: Path | None) -> dict:
     return summary
 
 
-def machine_section(machine: dict) -> list[str]:
-    """The report's closing section: `machine_info()` as a two-column table."""
-    return ['## Machine', '', '| | |', '|---|---|', *(f'| {key} | {value} |' for key, value in machine.items())]
-
-
 @dataclasses.dataclass(frozen=True)
 class Timing:
     """Per-call times (s) of `repeats` runs of `number` calls each."""
@@ -188,8 +184,20 @@ def progress(bench: str, message: str) -> None:
     print(f'tdrive bench {bench}: {message}', file=sys.stderr, flush=True)
 
 
-def write_report(name: str, markdown_text: str, data_dict: dict,
-                 out_dir: str | os.PathLike | None = None) -> tuple[Path, Path]:
+def rounded(value, digits: int = 6):
+    """Floats to `digits` significant digits and NaN or infinity to None, in nested dicts and lists
+    too (the JSON is strict and compact; no timing is that precise)."""
+    if isinstance(value, float):
+        return float(f'{value:.{digits}g}') if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [rounded(v, digits) for v in value]
+    return value
+
+
+def write_report(name: str, markdown_text: str, data_dict: dict, out_dir: str | os.PathLike | None = None, *,
+                 json_copy: Path | None = None, json_text: str | None = None) -> tuple[Path, Path]:
     """Write a benchmark's report, <out_dir>/<name>.md and <out_dir>/<name>.json.
 
     Parameters
@@ -202,6 +210,10 @@ def write_report(name: str, markdown_text: str, data_dict: dict,
         The figures, written as strict JSON (no NaN or infinity) so that any reader can load them.
     out_dir : path-like, optional
         Default: `default_out_dir()`.
+    json_copy : Path, optional
+        A second file of the same JSON (the bench's `--json FILE`).
+    json_text : str, optional
+        The JSON as written, when the bench lays it out itself; default `data_dict` indented by 2.
 
     Returns
     -------
@@ -214,5 +226,8 @@ def write_report(name: str, markdown_text: str, data_dict: dict,
     markdown_path, json_path = out / f'{name}.md', out / f'{name}.json'
     markdown_path.write_text(markdown_text if markdown_text.endswith('\n') else markdown_text + '\n',
                              encoding='utf-8')
-    json_path.write_text(json.dumps(data_dict, indent=2, allow_nan=False) + '\n', encoding='utf-8')
+    text = (json_text if json_text is not None else json.dumps(data_dict, indent=2, allow_nan=False)) + '\n'
+    for path in (json_path, json_copy) if json_copy is not None else (json_path,):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding='utf-8')
     return markdown_path, json_path

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tdrive_sim.bench.common import check_out_dir, default_out_dir, machine_info, machine_section, output_options, \
-    progress
+from tdrive_sim.bench.common import check_out_dir, default_out_dir, machine_info, output_options, progress
+from tdrive_sim.bench.report_common import machine_section
 from tdrive_sim.cli import UsageError
 
 NAME = 'detector'

@@ -15,9 +15,7 @@ figures mean and why the targets are these.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import statistics
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +24,8 @@ import numpy as np
 
 from tdrive_sim.bench import integrators_report
 from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, read_measured, write_report
+from tdrive_sim.bench.integrators_report import RunRecord
+from tdrive_sim.bench.report_common import finite_or_none
 from tdrive_sim.cli import UsageError
 
 NAME = 'integrators'
@@ -170,7 +170,7 @@ class Trajectory:
 
 
 @dataclass
-class Run:
+class Run(RunRecord):
     family: str
     method: str
     label: str
@@ -189,36 +189,17 @@ class Run:
     lower_bound: bool = False
     """rhs_calls is a lower bound (the run was stopped at the budget)."""
 
-    @property
-    def wall(self) -> float:
-        return statistics.median(self.wall_s) if self.wall_s else math.nan
-
-    @property
-    def cpu(self) -> float:
-        return statistics.median(self.cpu_s) if self.cpu_s else math.nan
-
-    @property
-    def headline(self) -> float:
-        return self.error['headline'] if self.error else math.inf
-
     def as_dict(self, window: float) -> dict:
         out = {key: getattr(self, key) for key in ('family', 'method', 'label', 'h_ms', 'jacobian_interval', 'rtol',
                                                    'status', 'note', 'steps', 'rhs_calls', 'jacobians', 'splits',
                                                    'lower_bound')}
-        out['wall_s'] = _finite(self.wall)
+        out['wall_s'] = finite_or_none(self.wall)
         out['wall_s_runs'] = [round(w, 6) for w in self.wall_s]
-        out['cpu_s'] = _finite(statistics.median(self.cpu_s)) if self.cpu_s else None
-        out['real_time_factor'] = _finite(window / self.wall) if self.wall_s and self.wall > 0 else None
-        out['real_time_factor_cpu'] = _finite(window / self.cpu) if self.cpu_s and self.cpu > 0 else None
-        out['error'] = {k: _finite(v) for k, v in self.error.items()} if self.error else None
+        out['cpu_s'] = finite_or_none(self.cpu) if self.cpu_s else None
+        out['real_time_factor'] = finite_or_none(window / self.wall) if self.wall_s and self.wall > 0 else None
+        out['real_time_factor_cpu'] = finite_or_none(window / self.cpu) if self.cpu_s and self.cpu > 0 else None
+        out['error'] = {k: finite_or_none(v) for k, v in self.error.items()} if self.error else None
         return out
-
-
-def _finite(value):
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
 
 
 def _timed(function):
@@ -744,10 +725,8 @@ def report(summary: dict, args: argparse.Namespace) -> int:
         directory.mkdir(parents=True, exist_ok=True)
         integrators_report.plot(summary, directory / f'{NAME}.png')
         figure = f'{NAME}.png'
-    markdown_path, json_path = write_report(NAME, integrators_report.markdown(summary, figure), summary, args.out)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2, allow_nan=False) + '\n', encoding='utf-8')
+    markdown_path, json_path = write_report(NAME, integrators_report.markdown(summary, figure), summary, args.out,
+                                            json_copy=args.json)
     for name, scene in summary['scenes'].items():
         print(f'{name}: reference {scene["reference"]["method"]} {scene["reference"]["wall_s"]:.1f} s; check '
               f'{scene["check"]["method"]} differs by {scene["check"]["difference"]["headline"]:.1e}')
@@ -769,7 +748,7 @@ def _clean(value):
     if isinstance(value, (list, tuple)):
         return [_clean(v) for v in value]
     if isinstance(value, (np.floating, float)):
-        return _finite(value)
+        return finite_or_none(value)
     if isinstance(value, np.integer):
         return int(value)
     if isinstance(value, np.bool_):

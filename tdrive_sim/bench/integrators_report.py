@@ -10,6 +10,8 @@ import math
 import statistics
 from pathlib import Path
 
+from tdrive_sim.bench.report_common import finite_or_none
+
 TARGETS = {
     'error': 1e-3,  # 1: the prototype's headline error at most this ...
     'real_time': 50.0,  # ... at this real-time factor or more, with the fixed-step method
@@ -30,14 +32,13 @@ FAMILIES = {
 }
 
 
-class RunView:
-    """One run of the measured JSON, with the attributes the report reads (as `integrators.Run` has them)."""
+class RunRecord:
+    """A run's wall and CPU time (medians of its `wall_s` and `cpu_s` lists) and headline error (of its
+    `error` dict; infinity without one): what the targets read, of a run measured or read back."""
 
-    def __init__(self, data: dict):
-        self.__dict__.update(data)
-        self.wall_s = data['wall_s_runs']
-        self.cpu_s = [data['cpu_s']] if data['cpu_s'] is not None else []
-        self.error = data['error']
+    wall_s: list
+    cpu_s: list
+    error: dict | None
 
     @property
     def wall(self) -> float:
@@ -53,18 +54,21 @@ class RunView:
         return math.inf if headline is None else headline
 
 
+class RunView(RunRecord):
+    """One run of the measured JSON, with the attributes the report reads (as `integrators.Run` has them)."""
+
+    def __init__(self, data: dict):
+        self.__dict__.update(data)
+        self.wall_s = data['wall_s_runs']
+        self.cpu_s = [data['cpu_s']] if data['cpu_s'] is not None else []
+        self.error = data['error']
+
+
 def results_of(summary: dict) -> dict:
     """Each scene of a summary, its runs as `RunView`s."""
     return {name: {**scene, 'scene': name, 'grid_dt_s': summary['grid_dt_s'],
                    'runs': [RunView(run) for run in scene['runs']], 'check_difference': scene['check']['difference']}
             for name, scene in summary['scenes'].items()}
-
-
-def _finite(value):
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
 
 
 def _ros2_runs(result, family='ros2'):
@@ -153,7 +157,7 @@ def target_stiff(result) -> dict:
     guarded = [run for run in stable if run.family == 'ros2']
     out = {'scene': result['scene'], 'stable_error': TARGETS['stable_error'],
            'rhs_ratio_target': TARGETS['rk45_rhs_ratio'],
-           'ros2_at_1ms': [{'run': run.label, 'status': run.status, 'error': _finite(run.headline),
+           'ros2_at_1ms': [{'run': run.label, 'status': run.status, 'error': finite_or_none(run.headline),
                             'rhs_calls': run.rhs_calls, 'splits': run.splits} for run in ros2]}
     default = next((run for run in guarded if run.jacobian_interval == 20), guarded[0] if guarded else None)
     if default is None:

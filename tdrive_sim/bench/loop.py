@@ -27,8 +27,10 @@ from pathlib import Path
 from tdrive_control.interfaces import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, JOINT_NAMES, REGIME_TOPIC, SENSORS_TOPIC,
                                        THRUST_TOPIC, TRUTH_TOPIC, command_status, sensors_status)
 from tdrive_sim.bench import loop_report
-from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, write_report
-from tdrive_sim.bench.loop_report import COMPOSED_NODES, MODES, NODES, _f  # noqa: F401 - soak reads _f here
+from tdrive_sim.bench.common import (check_out_dir, machine_info, output_options, progress, read_measured, rounded,
+                                     write_report)
+from tdrive_sim.bench.loop_report import COMPOSED_NODES, MODES, NODES
+from tdrive_sim.bench.report_common import fmt, verdict_lines
 from tdrive_sim.cli import UsageError
 
 NAME = 'loop'
@@ -474,7 +476,7 @@ def measure(args: argparse.Namespace) -> dict:
                                     lockstep=True, mode=mode)
                     pm = run.get('plant_metrics')
                     run['speed'] = pm['sim_time_s'] / pm['wall_time_s'] if pm and pm['wall_time_s'] > 0 else None
-                    progress(NAME, f"  sim/wall {_f(run['speed'], '.2f')}x")
+                    progress(NAME, f"  sim/wall {fmt(run['speed'], '.2f')}x")
                     runs.append(run)
                 determinism = compare_thrust(runs[0].get('thrust_sequence'), runs[1].get('thrust_sequence'))
                 determinism['sensors_identical'] = (runs[0].get('sensor_digest') is not None
@@ -499,43 +501,20 @@ def measure(args: argparse.Namespace) -> dict:
     for run in summary['runs'] + [r for e in (summary.get('lockstep') or {}).values() for r in e['runs']]:
         if not keep:
             run.pop('run_dir', None)
-    return _clean(summary)
+    return rounded(summary)
 
 
 def run(args: argparse.Namespace) -> int:
     check_out_dir(args.out)
-    summary = json.loads(args.from_json.read_text()) if args.from_json is not None else measure(args)
+    summary = read_measured(args.from_json, args.out) if args.from_json is not None else measure(args)
     summary['targets'] = loop_report.judge(summary)
     summary['targets_met'] = all(t['pass'] for t in summary['targets'].values())
-    markdown_path, json_path = write_report(NAME, loop_report.markdown(summary), summary, args.out)
+    markdown_path, json_path = write_report(NAME, loop_report.markdown(summary), summary, args.out,
+                                            json_copy=args.json)
     loop_report.plot(summary, markdown_path.parent / loop_report.PLOT)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=1, allow_nan=False) + '\n', encoding='utf-8')
-    for name, target in summary['targets'].items():
-        print(f"{name}: {'PASS' if target['pass'] else 'FAIL'} ({_short(target['measured'])})")
+    print('\n'.join(verdict_lines(summary['targets'])))
     print(f'report: {markdown_path}, {json_path}')
     return 0 if summary['targets_met'] else 1
-
-
-def _clean(value):
-    """Infinity and NaN to None, floats to 6 significant digits, recursively (the JSON is strict and
-    compact; the timings are not that precise)."""
-    if isinstance(value, float):
-        return float(f'{value:.6g}') if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    return value
-
-
-def _short(value) -> str:
-    if isinstance(value, dict):
-        return ', '.join(f'{k} {_short(v)}' for k, v in value.items() if not isinstance(v, (dict, list)))
-    if isinstance(value, float):
-        return f'{value:.3g}'
-    return str(value)
 
 
 def _progress_run(r: dict) -> None:
@@ -543,7 +522,7 @@ def _progress_run(r: dict) -> None:
         progress(NAME, f"  failed: {r.get('error') or r.get('bag_error')}")
         return
     lat = r['plant_metrics']['latency_ms']
-    rates = ', '.join(f'{k} {_f(v, ".0f")}' for k, v in r['rates_hz'].items())
-    progress(NAME, f"  rates {rates}; e2e p50 {_f(lat['p50'], '.2f')} p99 {_f(lat['p99'], '.2f')} ms; dropped "
+    rates = ', '.join(f'{k} {fmt(v, ".0f")}' for k, v in r['rates_hz'].items())
+    progress(NAME, f"  rates {rates}; e2e p50 {fmt(lat['p50'], '.2f')} p99 {fmt(lat['p99'], '.2f')} ms; dropped "
                    f"{r['dropped']['total']}, unanswered {r['dropped']['samples_unanswered']}; load "
                    f"{r['load_start'][0]} -> {r['load_end'][0]}")

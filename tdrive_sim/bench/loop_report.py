@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 from tdrive_control.interfaces import CLOCK_TOPIC, REGIME_TOPIC, SENSORS_TOPIC, THRUST_TOPIC, TRUTH_TOPIC
+from tdrive_sim.bench.report_common import bound_text, fmt, machine_section, meets
 
 NODES = ('plant', 'stage_detector', 'preload_controller', 'recorder')
 COMPOSED_NODES = ('plant', 'tdrive_control_stack', 'recorder')
@@ -24,12 +25,6 @@ TARGETS = {
 }
 """The targets at the default rate (docs/loop.md); `rate_held` etc. are also shown at every rate."""
 PLOT = 'loop.png'
-
-
-def _f(value, fmt: str = '.1f', none: str = '-') -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return none
-    return format(value, fmt)
 
 
 def _ratio(a, b) -> float | None:
@@ -49,14 +44,8 @@ def run_figures(run: dict) -> dict:
 
 
 def passes(name: str, value) -> bool:
-    target = TARGETS[name]
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return False
-    if 'min' in target:
-        return value >= target['min']
-    if 'max' in target:
-        return value <= target['max']
-    return value == target['equals']
+    """Whether `value` meets the target `name` of `TARGETS`."""
+    return meets(TARGETS[name], value)
 
 
 def judge(summary: dict) -> dict:
@@ -109,10 +98,10 @@ def markdown(summary: dict) -> str:
     for key, verdict in summary['targets'].items():
         name, mode = key.split(':')
         value = verdict['measured']
-        text = _f(value, '.4g') if isinstance(value, float) else str(value)
+        text = fmt(value, '.4g') if isinstance(value, float) else str(value)
         bound = TARGETS[name]
-        limit = (f">= {bound['min']:g}" if 'min' in bound else f"<= {bound['max']:g}" if 'max' in bound else 'yes')
-        lines.append(f"| {bound['what']} ({limit}) | {mode} | {text} | {'PASS' if verdict['pass'] else 'FAIL'} |")
+        lines.append(f"| {bound['what']} ({bound_text(bound)}) | {mode} | {text} | "
+                     f"{'PASS' if verdict['pass'] else 'FAIL'} |")
     lines += ['', '## Rate held and latency, rate for rate', '', PLOT_LINE, '',
               '| rate Hz | mode | plant / detector / controller msg/s | held | sample -> command p50 / p99 / max ms '
               '| p99 in periods | dropped | stack / anchor p99 | CPU µs per sample (all processes) '
@@ -131,22 +120,23 @@ def markdown(summary: dict) -> str:
         pair = anchor.get('cpu_us_per_sample')
         lines.append(
             f"| {run['rate_hz']:g} | {run['mode']} | "
-            + ' / '.join(_f(run['rates_hz'][n]) for n in ('plant', 'stage_detector', 'preload_controller'))
-            + f" | {_f(100 * fig['rate_held'], '.2f')} % {'✓' if passes('rate_held', fig['rate_held']) else '✗'} | "
-            f"{_f(lat['p50'], '.2f')} / {_f(lat['p99'], '.2f')} / {_f(lat['max'], '.1f')} | "
-            f"{_f(fig['p99_periods'], '.2f')} {'✓' if passes('p99_periods', fig['p99_periods']) else '✗'} | "
+            + ' / '.join(fmt(run['rates_hz'][n], '.1f') for n in ('plant', 'stage_detector', 'preload_controller'))
+            + f" | {fmt(100 * fig['rate_held'], '.2f')} % {'✓' if passes('rate_held', fig['rate_held']) else '✗'} | "
+            f"{fmt(lat['p50'], '.2f')} / {fmt(lat['p99'], '.2f')} / {fmt(lat['max'], '.1f')} | "
+            f"{fmt(fig['p99_periods'], '.2f')} {'✓' if passes('p99_periods', fig['p99_periods']) else '✗'} | "
             f"{fig['dropped']} {'✓' if passes('dropped', fig['dropped']) else '✗'} | "
-            f"{_f(_ratio(lat['p99'], rtt.get('p99')), '.1f')}x | {_f(cpu, '.0f')} | "
-            f"{_f(_ratio(cpu, pair), '.1f')}x | {run['load_start'][0]} -> {run['load_end'][0]} |")
+            f"{fmt(_ratio(lat['p99'], rtt.get('p99')), '.1f')}x | {fmt(cpu, '.0f')} | "
+            f"{fmt(_ratio(cpu, pair), '.1f')}x | {run['load_start'][0]} -> {run['load_end'][0]} |")
     lines += ['', '## The anchor pair', '',
               '| rate Hz | pings/s | round trip p50 / p99 ms | one hop p50 / p99 ms | CPU µs per sample ping + echo '
               '| unanswered |', '|---|---|---|---|---|---|']
     for anchor in summary.get('anchors', []):
         ping, echo = anchor.get('ping') or {}, anchor.get('echo') or {}
         rtt, hop = ping.get('rtt_ms', {}), echo.get('hop_ms', {})
-        lines.append(f"| {anchor['rate_hz']:g} | {_f(ping.get('sample_rate_hz'))} | {_f(rtt.get('p50'), '.3f')} / "
-                     f"{_f(rtt.get('p99'), '.3f')} | {_f(hop.get('p50'), '.3f')} / {_f(hop.get('p99'), '.3f')} | "
-                     f"{_f(anchor.get('cpu_us_per_sample'), '.0f')} | "
+        lines.append(f"| {anchor['rate_hz']:g} | {fmt(ping.get('sample_rate_hz'), '.1f')} | "
+                     f"{fmt(rtt.get('p50'), '.3f')} / "
+                     f"{fmt(rtt.get('p99'), '.3f')} | {fmt(hop.get('p50'), '.3f')} / {fmt(hop.get('p99'), '.3f')} | "
+                     f"{fmt(anchor.get('cpu_us_per_sample'), '.0f')} | "
                      f"{ping.get('published', 0) - ping.get('answered', 0)} of {ping.get('published', 0)} |")
     lines += ['', '## Messages dropped', '',
               'Recorder: what a publisher says it published (its /diagnostics: plant, detector, controller) against '
@@ -169,12 +159,12 @@ def markdown(summary: dict) -> str:
         pair = run.get('controller_regime_pairing') or {}
         lines.append(
             f"| {run['label']} | "
-            + ' / '.join(_f(rec.get(t), 'd') for t in STREAMS)
-            + f" | {_f(tr['samples_not_received_by_detector'], 'd')} / "
-            f"{_f(tr['samples_not_received_by_controller'], 'd')} | "
-            f"{_f(tr['regimes_not_received_by_controller'], 'd')} "
-            f"| {_f(tr['commands_not_received_by_plant'], 'd')} | {d['samples_unanswered']} | {d['total']} | "
-            + ' / '.join(_f(pair.get(k), 'd') for k in ('regime_matched', 'regime_latest', 'regime_none')) + ' |')
+            + ' / '.join(fmt(rec.get(t), 'd') for t in STREAMS)
+            + f" | {fmt(tr['samples_not_received_by_detector'], 'd')} / "
+            f"{fmt(tr['samples_not_received_by_controller'], 'd')} | "
+            f"{fmt(tr['regimes_not_received_by_controller'], 'd')} "
+            f"| {fmt(tr['commands_not_received_by_plant'], 'd')} | {d['samples_unanswered']} | {d['total']} | "
+            + ' / '.join(fmt(pair.get(k), 'd') for k in ('regime_matched', 'regime_latest', 'regime_none')) + ' |')
     lines += ['', '## CPU per process (% of one core over the stepping window; µs per sample)', '',
               '| rate Hz | mode | per process | RSS MB |', '|---|---|---|---|']
     for run in summary['runs']:
@@ -182,8 +172,8 @@ def markdown(summary: dict) -> str:
             continue
         names = _nodes(run)
         lines.append(f"| {run['rate_hz']:g} | {run['mode']} | " + '; '.join(
-            f"{n} {_f(run['cpu_percent'][n], '.0f')} % ({_f(run['cpu_us_per_sample'][n], '.0f')} µs)" for n in names)
-            + ' | ' + ' / '.join(_f(run['rss_mb'][n], '.0f') for n in names) + ' |')
+            f"{n} {fmt(run['cpu_percent'][n], '.0f')} % ({fmt(run['cpu_us_per_sample'][n], '.0f')} µs)" for n in names)
+            + ' | ' + ' / '.join(fmt(run['rss_mb'][n], '.0f') for n in names) + ' |')
     lock = summary.get('lockstep')
     if lock:
         lines += ['', f"## Lockstep at {summary['lockstep_rate_hz']:g} Hz (`tdrive run --lockstep`)", '',
@@ -193,12 +183,12 @@ def markdown(summary: dict) -> str:
             for run in entry['runs']:
                 pm = run.get('plant_metrics') or {}
                 cpu = sum(v for v in (run.get('cpu_us_per_sample') or {}).values() if v is not None)
-                lines.append(f"| {mode} | {run['label']} | {_f(pm.get('sim_time_s'), '.2f')} | "
-                             f"{_f(pm.get('wall_time_s'), '.2f')} | {_f(run.get('speed'), '.2f')}x | "
-                             f"{pm.get('lockstep_timeouts', '-')} | {_f(cpu, '.0f')} |")
+                lines.append(f"| {mode} | {run['label']} | {fmt(pm.get('sim_time_s'), '.2f')} | "
+                             f"{fmt(pm.get('wall_time_s'), '.2f')} | {fmt(run.get('speed'), '.2f')}x | "
+                             f"{pm.get('lockstep_timeouts', '-')} | {fmt(cpu, '.0f')} |")
         anchor = summary.get('lockstep_anchor') or {}
         ping = anchor.get('ping') or {}
-        lines += ['', f"Anchor pair in lockstep: {_f(ping.get('sample_rate_hz'), '.0f')} exchanges/s (two hops "
+        lines += ['', f"Anchor pair in lockstep: {fmt(ping.get('sample_rate_hz'), '.0f')} exchanges/s (two hops "
                   'each); determinism: ' + '; '.join(
                       f"{mode} {'identical' if e['determinism'].get('identical') else 'NOT identical'} "
                       f"({e['determinism'].get('commands')} commands)" for mode, e in lock.items()) + '.']
@@ -209,24 +199,25 @@ def markdown(summary: dict) -> str:
                   'on the other core. Work from the in-process profile (medians), the two hops from the anchor '
                   'pair in lockstep (a ping-pong exchange: two hops and nothing else), the whole from the runs.',
                   '', '| part | µs |', '|---|---|']
-        lines += [f'| {name} | {_f(value, ".0f")} |' for name, value in hops.items()]
+        lines += [f'| {name} | {fmt(value, ".0f")} |' for name, value in hops.items()]
     prof = summary.get('profile')
     if prof:
         lines += ['', '## Per-sample work of each node (in-process, no DDS; `tdrive_sim/bench/loop_profile.py`)', '']
         if 'callbacks' in prof:
             lines += ['| step | median µs | mean µs | p99 µs |', '|---|---|---|---|']
             for name, s in prof['callbacks']['us_per_sample'].items():
-                lines.append(f"| {name} | {_f(s['median'], '.0f')} | {_f(s['mean'], '.0f')} | {_f(s['p99'], '.0f')} |")
+                lines.append(f"| {name} | {fmt(s['median'], '.0f')} | {fmt(s['mean'], '.0f')} | "
+                             f"{fmt(s['p99'], '.0f')} |")
         if 'pure' in prof:
             lines += ['', '| pure call | median µs | mean µs | p99 µs |', '|---|---|---|---|']
             for name, s in prof['pure'].items():
-                lines.append(f"| `{name}` | {_f(s['median'], '.0f')} | {_f(s['mean'], '.0f')} | "
-                             f"{_f(s['p99'], '.0f')} |")
+                lines.append(f"| `{name}` | {fmt(s['median'], '.0f')} | {fmt(s['mean'], '.0f')} | "
+                             f"{fmt(s['p99'], '.0f')} |")
         if 'serialization_us' in prof:
             lines += ['', '| message | bytes | serialize µs | deserialize µs |', '|---|---|---|---|']
             for name, s in prof['serialization_us'].items():
                 lines.append(f"| {name} | {s['bytes']} | {s['serialize']:.1f} | {s['deserialize']:.1f} |")
-    lines += ['', '## Machine', '', '| | |', '|---|---|'] + [f'| {k} | {v} |' for k, v in m.items()]
+    lines += ['', *machine_section(m)]
     return '\n'.join(lines) + '\n'
 
 

@@ -21,8 +21,8 @@ import tempfile
 from pathlib import Path
 
 from tdrive_sim.bench import loop
-from tdrive_sim.bench.common import (check_out_dir, machine_info, machine_section, output_options, progress,
-                                     write_report)
+from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, rounded, write_report
+from tdrive_sim.bench.report_common import fmt, machine_section, short
 from tdrive_sim.cli import UsageError
 
 NAME = 'soak'
@@ -135,16 +135,16 @@ def markdown(summary: dict) -> str:
     growth = a['rss_growth']['measured']
     worst = max((g for g in growth.values() if g is not None), default=None)
     lines.append(f"| RSS growth of every process < {100 * RSS_GROWTH_LIMIT:g} % (first minute to last) | "
-                 f"worst {loop._f(None if worst is None else 100 * worst, '.2f')} % | "
+                 f"worst {fmt(None if worst is None else 100 * worst, '.2f')} % | "
                  f"{'PASS' if a['rss_growth']['pass'] else 'FAIL'} |")
     lines += ['', '## Memory and CPU per process', '',
               '| process | RSS first minute MB | last minute MB | growth | max MB | CPU % of one core |',
               '|---|---|---|---|---|---|']
     for name in loop.NODES:
         g = summary['rss'].get(name, {})
-        lines.append(f"| {name} | {loop._f(g.get('first_mb'), '.1f')} | {loop._f(g.get('last_mb'), '.1f')} | "
-                     f"{loop._f(None if g.get('growth') is None else 100 * g['growth'], '+.2f')} % | "
-                     f"{loop._f(g.get('max_mb'), '.1f')} | {loop._f((r.get('cpu_percent') or {}).get(name), '.0f')} |")
+        lines.append(f"| {name} | {fmt(g.get('first_mb'), '.1f')} | {fmt(g.get('last_mb'), '.1f')} | "
+                     f"{fmt(None if g.get('growth') is None else 100 * g['growth'], '+.2f')} % | "
+                     f"{fmt(g.get('max_mb'), '.1f')} | {fmt((r.get('cpu_percent') or {}).get(name), '.0f')} |")
     per_minute = summary.get('rss_per_minute_mb') or {}
     if per_minute:
         n = max(len(v) for v in per_minute.values())
@@ -152,7 +152,7 @@ def markdown(summary: dict) -> str:
                   '| process | ' + ' | '.join(f'min {i + 1}' for i in range(n)) + ' |',
                   '|---|' + '---|' * n]
         for name, values in per_minute.items():
-            lines.append(f'| {name} | ' + ' | '.join(loop._f(v, '.1f') for v in values) + ' |')
+            lines.append(f'| {name} | ' + ' | '.join(fmt(v, '.1f') for v in values) + ' |')
     dr = r.get('dropped') or {}
     if dr:
         lines += ['', '## Drops', '', '```', json.dumps({k: dr[k] for k in ('recorder', 'transport',
@@ -160,8 +160,8 @@ def markdown(summary: dict) -> str:
                                                                             'samples_unanswered', 'total')},
                                                         indent=2), '```']
     lines += ['', f"Loop latency (sample -> command, plant's steady clock): p50 "
-              f"{loop._f((pm.get('latency_ms') or {}).get('p50'), '.2f')} ms, p99 "
-              f"{loop._f((pm.get('latency_ms') or {}).get('p99'), '.2f')} ms; plant lag events "
+              f"{fmt((pm.get('latency_ms') or {}).get('p50'), '.2f')} ms, p99 "
+              f"{fmt((pm.get('latency_ms') or {}).get('p99'), '.2f')} ms; plant lag events "
               f"{pm.get('lag_events')}."]
     if summary.get('note'):
         lines += ['', summary['note']]
@@ -214,12 +214,12 @@ def run(args: argparse.Namespace) -> int:
     if args.minutes < DEFAULT_MINUTES:
         summary['note'] = (f'A {args.minutes:g}-minute run (the soak is specified for {DEFAULT_MINUTES:g}): it checks '
                            'the soak itself; with only two minutes the first and the last minute are adjacent.')
-    summary = loop._clean(summary)
+    summary = rounded(summary)
     markdown_path, json_path = write_report(NAME, markdown(summary), summary, args.out)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2, allow_nan=False) + '\n', encoding='utf-8')
     for name, assertion in summary['assertions'].items():
-        print(f"{name}: {'PASS' if assertion['pass'] else 'FAIL'} ({loop._short(assertion['measured'])})")
+        print(f"{name}: {'PASS' if assertion['pass'] else 'FAIL'} ({short(assertion['measured'])})")
     print(f'report: {markdown_path}, {json_path}')
     return 0 if no_drops and rss_ok else 1

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import math
 from fractions import Fraction
 from pathlib import Path
@@ -393,10 +392,8 @@ def report(summary: dict, args: argparse.Namespace) -> int:
     summary['targets'] = targets = solver_report.judge(summary)
     summary['targets_met'] = all(targets.values())
     scalar, vectorized, grid = summary['scalar'], summary['vectorized'], summary['grid']
-    markdown_path, json_path = write_report(NAME, solver_report.markdown(summary), summary, args.out)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2, allow_nan=False) + '\n', encoding='utf-8')
+    markdown_path, json_path = write_report(NAME, solver_report.markdown(summary), summary, args.out,
+                                            json_copy=args.json)
 
     failures = ', '.join(f'{name} {entry["failures"]}' for name, entry in grid['solvers'].items())
     print(f'scalar: closed form {scalar["median_ns"]["closed_form"]:.0f} ns, brentq '

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-from tdrive_sim.bench.common import machine_section
+from tdrive_sim.bench.report_common import machine_section
 
 TARGETS = {
     'scalar_speedup': {'what': 'scalar call faster than brentq, ratio of medians', 'min': 10.0},

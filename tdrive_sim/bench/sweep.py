@@ -15,8 +15,9 @@ import json
 import time
 from pathlib import Path
 
-from tdrive_sim.bench.common import (check_out_dir, machine_info, machine_section, output_options, progress,
+from tdrive_sim.bench.common import (check_out_dir, machine_info, output_options, progress,
                                      write_report)
+from tdrive_sim.bench.report_common import machine_section
 from tdrive_sim.cli import UsageError
 
 NAME = 'sweep'
