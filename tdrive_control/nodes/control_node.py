@@ -4,14 +4,15 @@
 a steady-clock stale watchdog, and reports through one `Diagnostics`. A subclass sets
 `stale_timeout` (s) before `_start_watchdog`, and implements `_statuses()` (`_input_status` makes
 the shared one), `_on_parameters` and, if it counts per window, `_reset_window`. `read_joints`
-reads a JointState by joint name; `run_node` is a control node's main(). New parameters reach the
-pure objects through their own `set_params`, which keeps their state.
+reads a JointState by joint name, `fmt` (`tdrive_control.key_values`) writes a KeyValue, and
+`run_node` is a control node's main(). New parameters reach the pure objects through their own
+`set_params`, which keeps their state.
 """
 from __future__ import annotations
 
 import argparse
 import math
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
@@ -20,6 +21,7 @@ from sensor_msgs.msg import JointState
 
 from tdrive_control.health import input_health
 from tdrive_control.interfaces import HARDWARE_ID, sensors_status
+from tdrive_control.key_values import fmt
 from tdrive_control.nodes.diagnostics import Diagnostics, status
 from tdrive_control.nodes.ros_executor import node_main, steady_ns
 from tdrive_control.nodes.ros_parameters import ParameterBinding
@@ -75,20 +77,6 @@ def _read_one(msg: JointState, index: dict[str, int], twice: set[str], joint: st
         return math.nan, f"no {field} for joint '{joint}' ({len(array)} {field} values, {len(msg.name)} names)"
     value = float(array[i])
     return value, (None if math.isfinite(value) else f'{joint} {field} is {value!r}')
-
-
-def fmt(value: Any) -> str:
-    """A value for a KeyValue: floats with repr (they read back exactly), the rest with str."""
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, int):
-        return str(value)
-    try:
-        return repr(float(value))  # numpy scalars
-    except (TypeError, ValueError):
-        return str(value)
 
 
 class ControlNode(Node):
@@ -167,7 +155,7 @@ class ControlNode(Node):
             ('received', str(self.received)),
             ('input_rate_hz', f'{rate:.1f}'),
             ('input_age_s', f'{age:.6f}'),
-            ('stale', 'true' if self._stale else 'false'),
+            ('stale', fmt(self._stale)),
             ('stale_events', str(self._stale_events)),
             ('stale_timeout_s', f'{self.stale_timeout:g}'),
             ('lost', str(diagnostics.lost)),
