@@ -5,7 +5,7 @@ per ground-truth sample, and scores it with `tdrive_sim.summary` exactly as `tdr
 offline run; then it adds what only a recorded run has: the detector matched by stamp (`detector`),
 the loop latency (`latency`, and `plant_latency` as the plant measured it), the message counts and
 what was lost (`dropped`). `write_report` also writes the plots and report.md; `report_bag` returns
-the summary and writes it as JSON.
+the summary, and writes it as JSON when given a path.
 
 How the record, the latency's basis and the losses are read from a bag: docs/design.md, "The report
 of a recorded run"; the summary's keys: docs/design.md, "Summary keys".
