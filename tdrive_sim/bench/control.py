@@ -9,6 +9,9 @@ envelope of devices, and the friction-preload curves of the model and the closed
    docs/envelope.md on every feasible case.
 3. Curves: the model's combined coefficient of each regime against the preload, and the plant's
    coefficient and friction force against the preload in the closed-loop prototype run, by stage.
+
+The measured summary is the JSON; `control_report` counts the targets (as data) and renders the
+markdown; ``--from FILE`` reports a kept summary again.
 """
 from __future__ import annotations
 
@@ -16,18 +19,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from tdrive_sim.bench import control_report
 from tdrive_sim.envelope import FEASIBILITY_PRELOADS
 
+NAME = 'control'
 PAPER_MAX_PRELOAD_PER_WHEEL = 180.0 / 3.0
 """Fig. 13: the model's largest radial preload, 180 N for one layer of three wheels."""
-
-
-ACCURACY_TARGET = 0.97
-SHIPPED_ACCURACY_TARGET = 0.99
-SHIPPED_SAVING_TARGET = 0.40
-"""At least this much less mean thrust than a constant 60 N on the shipped scenes."""
-SAVING_SHARE_TARGET = 0.90
-"""Less mean thrust than a constant 60 N on at least this share of the cases that constant deploys."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,8 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scheduler', default=None, help='a running dask scheduler to run the cases on')
     parser.add_argument('--jobs', type=int, default=2, help='parallel processes of the baselines')
     parser.add_argument('--scenes', nargs='*', help='scenes for the baselines (default: every shipped one)')
-    parser.add_argument('--out', default=None, help='report directory (default docs/bench)')
-    parser.add_argument('--json', metavar='FILE', help='also write the summary to FILE')
+    parser.add_argument('--out', type=Path, default=None, help='report directory (default docs/bench)')
+    parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary to FILE')
+    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
+                        help='no runs: report the measured summary FILE (a control.json) again')
 
 
 def _run(job: tuple) -> dict:
@@ -118,23 +117,6 @@ def envelope(cases: list, workers: int | None, scheduler: str | None, results: P
     return [{**drawn[row['key']], **row} for row in rows]  # each row with what its case drew
 
 
-def targets(rows: list[dict]) -> dict:
-    """The envelope's targets, counted over the feasible cases (docs/envelope.md)."""
-    feasible = [r for r in rows if r.get('feasible_at_N')]
-    met = [r for r in feasible if r['model_status'] == 'deployed' and r['model_slip_events'] == 0
-           and r['model_jam_events'] == 0 and (r['model_regime_accuracy'] or 0.0) >= ACCURACY_TARGET]
-    at_60 = [r for r in feasible if r['feasible_at_N'] == 60.0]
-    saving = [r for r in at_60 if r['model_thrust_mean_N'] < r['constant_60_thrust_mean_N']]
-    return {'cases': len(rows), 'feasible': len(feasible), 'infeasible': len(rows) - len(feasible),
-            'all_targets_met': len(met),
-            'deployed': sum(r['model_status'] == 'deployed' for r in feasible),
-            'zero_slips': sum(r['model_slip_events'] == 0 for r in feasible),
-            'zero_jams': sum(r['model_jam_events'] == 0 for r in feasible),
-            'accuracy_met': sum((r['model_regime_accuracy'] or 0.0) >= ACCURACY_TARGET for r in feasible),
-            'feasible_at_60': len(at_60), 'less_thrust_than_60': len(saving),
-            'less_thrust_share': len(saving) / max(len(at_60), 1)}
-
-
 def curves(out_dir: Path) -> dict:
     """Fig. 11/23-like (mu against preload per regime) and Fig. 22-like (friction force per stage)."""
     import matplotlib
@@ -187,73 +169,53 @@ def curves(out_dir: Path) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tdrive_sim.bench.common import check_out_dir, default_out_dir, machine_info, write_report
+    from tdrive_sim.bench.common import check_out_dir, read_measured
     from tdrive_sim.cli import UsageError
+
+    if args.from_json is not None:
+        return report(read_measured(args.from_json, args.out), args)
+    if args.cases < 0 or args.jobs < 1 or (args.workers is not None and args.workers < 1):
+        raise UsageError('--cases must be >= 0, --jobs and --workers >= 1')
+    check_out_dir(args.out)
+    return report(measure(args), args)
+
+
+def measure(args: argparse.Namespace) -> dict:
+    """The baselines, the envelope's cases and the curves (drawn into the report's directory): the
+    measured summary (the envelope's counts are the report's)."""
+    from tdrive_sim.bench.common import machine_info
     from tdrive_sim.envelope import held_out_cases, tuning_cases
     from tdrive_sim.scene import available_scenes, load_scene
 
-    if args.cases < 0 or args.jobs < 1 or (args.workers is not None and args.workers < 1):
-        raise UsageError('--cases must be >= 0, --jobs and --workers >= 1')
-    out = Path(args.out) if args.out else None
-    check_out_dir(out)
     scenes = args.scenes or [name for name in available_scenes() if load_scene(name).run.control == 'closed-loop']
-    out_dir = out or default_out_dir()
-    out_dir.mkdir(parents=True, exist_ok=True)
     rows = baselines(scenes, args.jobs)
     split = 'tuning' if args.tuning else 'held-out'
     cases = tuning_cases(args.cases) if args.tuning else held_out_cases(args.cases)
     results = Path('out') / 'bench' / f'control_envelope_{split}.parquet'  # resumable; not a report
     results.parent.mkdir(parents=True, exist_ok=True)
     envelope_rows = envelope(cases, args.workers, args.scheduler, results)
-    counts = targets(envelope_rows)
-    figure = curves(out_dir)
-    lines = report_lines(args, rows, envelope_rows, counts, split, figure)
-    machine = machine_info()
-    lines += ['## Machine', '', *(f'- {key}: {value}' for key, value in machine.items()), '']
-    data = {'baselines': rows, 'envelope': {'split': split, 'targets': counts, 'cases': envelope_rows},
-            'curves': figure, 'machine': machine}
-    write_report('control', '\n'.join(lines), data, out_dir)
-    print('\n'.join(lines[:16 + 4 * len(rows)]))
-    if args.json:
-        import json
-        Path(args.json).write_text(json.dumps(data, indent=2))
+    figure = curves(out_dir(args))
+    return {'baselines': rows, 'envelope': {'split': split, 'cases': envelope_rows}, 'curves': figure,
+            'machine': machine_info()}
+
+
+def out_dir(args: argparse.Namespace) -> Path:
+    """The report's directory (made if missing)."""
+    from tdrive_sim.bench.common import default_out_dir
+
+    out = args.out if args.out is not None else default_out_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def report(summary: dict, args: argparse.Namespace) -> int:
+    """Count the envelope's targets, write the markdown and JSON, and print the report's head."""
+    from tdrive_sim.bench.common import write_report
+
+    envelope = summary['envelope']
+    summary['envelope'] = {'split': envelope['split'], 'targets': control_report.judge(envelope['cases']),
+                           'cases': envelope['cases']}
+    text = control_report.markdown(summary)
+    write_report(NAME, text, summary, out_dir(args), json_copy=args.json)
+    print('\n'.join(text.split('\n')[:16 + 4 * len(summary['baselines'])]))
     return 0
-
-
-def report_lines(args, rows: list[dict], envelope_rows: list[dict], counts: dict, split: str,
-                 figure: dict) -> list[str]:
-    lines = ['# The model controller against constant-preload baselines, and over the envelope', '',
-             f"Made by `tdrive bench control --cases {args.cases}{' --tuning' if args.tuning else ''}`.", '',
-             '## Baselines (every closed-loop shipped scene, detector in the loop)', '',
-             '| scene | controller | status | slips | jams | thrust mean (N) | thrust max (N) | preload mean (N) | '
-             'accuracy |', '|---|---|---|---|---|---|---|---|---|']
-    for row in rows:
-        mean_label = f"constant {row['constant_mean']['constant_preload']:g} N (model's mean)"
-        for label, key in (('model', 'model'), ('constant 60 N (paper max)', 'constant_max'),
-                           (mean_label, 'constant_mean')):
-            r = row[key]
-            lines.append(f"| {row['scene']} | {label} | {r['status']} | {r['slip_events']} | {r['jam_events']} | "
-                         f"{r['thrust_mean_N']:.1f} | {r['thrust_max_N']:.1f} | {r['preload_mean_N']:.1f} | "
-                         f"{r['regime_accuracy'] or 0:.4f} |")
-        lines.append(f"| {row['scene']} | thrust saved against a constant 60 N | | | | "
-                     f"{row['thrust_saving_vs_max']:.0%} (target {SHIPPED_SAVING_TARGET:.0%}) | | | |")
-    c = counts
-    lines += ['', f'## The envelope: {c["cases"]} {split} cases (docs/envelope.md)', '',
-              f'- feasible (a constant 60, 80 or 100 N deploys it): {c["feasible"]}; infeasible: {c["infeasible"]}',
-              f'- every target met (deployed, 0 slips, 0 jams, accuracy >= {ACCURACY_TARGET}): '
-              f'{c["all_targets_met"]} of {c["feasible"]}',
-              f'- deployed {c["deployed"]}, without a slip {c["zero_slips"]}, without a jam {c["zero_jams"]}, '
-              f'accuracy >= {ACCURACY_TARGET}: {c["accuracy_met"]}',
-              f'- less mean thrust than a constant 60 N, on the {c["feasible_at_60"]} cases it deploys: '
-              f'{c["less_thrust_than_60"]} ({c["less_thrust_share"]:.0%}; target {SAVING_SHARE_TARGET:.0%})', '',
-              '| case | scene | feasible at | controller | slips | jams | accuracy | thrust (N) | '
-              'constant 60 N thrust | drawn |', '|---|---|---|---|---|---|---|---|---|---|']
-    for r in envelope_rows:
-        drawn = ', '.join(f"{k[6:]}={v:.3g}" for k, v in r.items() if k.startswith('drawn_') and isinstance(v, float))
-        feasible = f"{r['feasible_at_N']:g} N" if r.get('feasible_at_N') else f"no ({r.get('infeasible_reason')})"
-        lines.append(f"| {r['key']} | {r['scene']} | {feasible} | {r.get('model_status')} | "
-                     f"{r.get('model_slip_events')} | {r.get('model_jam_events')} | "
-                     f"{r.get('model_regime_accuracy') or 0:.3f} | {r.get('model_thrust_mean_N') or 0:.1f} | "
-                     f"{r.get('constant_60_thrust_mean_N') or 0:.1f} | {drawn} |")
-    lines += ['', '## Friction against preload', '', f"![friction curves]({figure['plot']})", '']
-    return lines

@@ -25,26 +25,20 @@ from pathlib import Path
 
 import numpy as np
 
-from tdrive_sim.bench.common import check_out_dir, default_out_dir, machine_info, output_options, progress
-from tdrive_sim.bench.report_common import machine_section
+from tdrive_sim.bench import detector_report
+from tdrive_sim.bench.common import (check_out_dir, default_out_dir, machine_info, output_options, progress,
+                                     read_measured, rounded, write_report)
+from tdrive_sim.bench.detector_report import (DETECTORS, HELD_OUT_COUNT, STEP_SHARES, TARGETS, TRAINING_ROWS_PER_RUN,
+                                              meets_targets)
 from tdrive_sim.cli import UsageError
 
 NAME = 'detector'
-ACCURACY_TARGET = 0.97
-DELAY_TARGET_MS = 20.0
 TRAINING_SEEDS = (1, 2, 3)
 HELD_OUT_SEEDS = tuple(range(11, 21))
 OTHER_SCENE_SEEDS = (11,)
 SEED_SCENE = 'prototype'
-HELD_OUT_COUNT = 200
-STEP_SHARES = (0.01, 0.03, 0.05, 0.10)
-"""Truth step shares the accuracy is also scored at (the plant's own: 3 %)."""
 QUICK_DURATION = 8.0
 QUICK_CASES = 2
-DETECTORS = ('stage_detector', 'learned', 'threshold')
-TITLES = {'stage_detector': 'stage detector', 'learned': 'learned', 'threshold': 'threshold'}
-TRAINING_ROWS_PER_RUN = 2000
-"""Rows of each training run the learned peer is fitted on (evenly spaced: neighbours are alike)."""
 STREAM_SAMPLES = 100
 """Samples of each run the learned peer's streaming cost is measured on."""
 _STEADY, _TRANSITIONAL = 3, 4
@@ -64,6 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='directory of detector.md and detector.json (default docs/bench at the repo root)')
     parser.add_argument('--json', type=Path, default=None, metavar='FILE',
                         help='also write the summary dict to FILE')
+    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
+                        help='no runs: report the measured summary FILE (a detector.json) again')
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -174,12 +170,6 @@ def score(true, detected, t, step_fraction=None) -> dict:
         out['accuracy_by_share'] = {f'{share:g}': float(np.mean(relabel(true, step_fraction, share) == detected))
                                     if true.size else 0.0 for share in STEP_SHARES}
     return out
-
-
-def meets_targets(result: dict) -> bool:
-    """Accuracy and the median |change-time error| of one detector on one run within the targets."""
-    error = result['error_abs_median_ms']
-    return result['accuracy'] >= ACCURACY_TARGET and (error is None or error <= DELAY_TARGET_MS)
 
 
 def aggregate(results: list[dict], detector: str) -> dict:
@@ -449,213 +439,6 @@ def command_line(args: argparse.Namespace) -> str:
     return ' '.join(parts)
 
 
-def _f(value, spec: str = '.4f', none: str = '-') -> str:
-    return none if value is None else format(value, spec)
-
-
-def _pct(value) -> str:
-    return _f(None if value is None else 100.0 * value, '.0f') + (' %' if value is not None else '')
-
-
-SIDE_BY_SIDE = (
-    ('runs', lambda a: str(a['runs'])),
-    ('accuracy, min', lambda a: _f(a['accuracy_min'])),
-    ('accuracy, mean', lambda a: _f(a['accuracy_mean'])),
-    ('runs meeting both targets', lambda a: str(a['runs_meeting_targets'])),
-    *((f'recall {name}', (lambda a, name=name: _f(a['recall'][name], '.3f')))
-      for name in ('unloaded', 'static', 'sliding', 'steady_rolling', 'transitional_rolling')),
-    ('change-time error, median (ms, signed)', lambda a: _f(a['error_median_ms'], '.1f')),
-    ('change-time error, median of abs (ms)', lambda a: _f(a['error_abs_median_ms'], '.1f')),
-    ('change-time error, p90 of abs (ms)', lambda a: _f(a['error_abs_p90_ms'], '.0f')),
-    ('early / late share of changes', lambda a: f'{_pct(a["early_share"])} / {_pct(a["late_share"])}'),
-    ('changes missed / true', lambda a: f'{a["missed_changes"]} / {a["true_changes"]}'),
-    ('chatter: published / true changes',
-     lambda a: f'{a["published_changes"]} / {a["true_changes"]} ({_f(a["chatter"], ".2f")})'),
-    ('cost per sample (us, streaming)', lambda a: _f(a['us_per_sample'], '.1f')),
-)
-
-
-def _side_by_side(agg: dict, groups: tuple[str, ...]) -> list[str]:
-    head = ['| | ' + ' | '.join(f'{GROUP_TITLES[g]}: {TITLES[d]}' for g in groups for d in DETECTORS) + ' |',
-            '|---|' + '---|' * (len(groups) * len(DETECTORS))]
-
-    def row(name: str, cell) -> str:
-        cells = (cell(agg[g][d]) if agg[g].get(d) else '-' for g in groups for d in DETECTORS)
-        return f'| {name} | ' + ' | '.join(cells) + ' |'
-    return head + [row(name, cell) for name, cell in SIDE_BY_SIDE]
-
-
-GROUP_TITLES = {'training': 'training', 'held_out': 'held out, all', 'held_out_feasible': 'held out'}
-
-
-def _share_table(agg: dict, groups: tuple[str, ...]) -> list[str]:
-    lines = ['| truth step share | ' + ' | '.join(f'{GROUP_TITLES[g]}: {TITLES[d]} min / mean' for g in groups
-                                                  for d in DETECTORS) + ' |',
-             '|---|' + '---|' * (len(groups) * len(DETECTORS))]
-    for share in (f'{s:g}' for s in STEP_SHARES):
-        cells = []
-        for g in groups:
-            for d in DETECTORS:
-                a = agg[g].get(d, {}).get('accuracy_by_share', {}).get(share)
-                cells.append(f'{a["min"]:.4f} / {a["mean"]:.4f}' if a else '-')
-        lines.append(f'| {100 * float(share):g} %{" (the plant)" if share == "0.03" else ""} | '
-                     + ' | '.join(cells) + ' |')
-    return lines
-
-
-def _axis_table(runs: list[dict]) -> list[str]:
-    """Mean accuracy of each detector over the held-out envelope cases, split at each axis's median."""
-    from tdrive_sim.envelope import AXES
-    cases = [r for r in runs if r['kind'] == 'envelope' and 'learned' in r]
-    if not cases:
-        return []
-    lines = ['| axis | cases | ' + ' | '.join(TITLES[d] for d in DETECTORS) + ' | learned more accurate |',
-             '|---|---|' + '---|' * (len(DETECTORS) + 1)]
-
-    def row(name: str, members: list[dict]) -> str:
-        means = ' | '.join(f'{np.mean([m[d]["accuracy"] for m in members]):.4f}' for d in DETECTORS)
-        wins = sum(m['learned']['accuracy'] > m['stage_detector']['accuracy'] for m in members)
-        return f'| {name} | {len(members)} | {means} | {wins} |'
-
-    for scene in sorted({r['scene'] for r in cases}):
-        lines.append(row(f'scene {scene}', [r for r in cases if r['scene'] == scene]))
-    for rate in sorted({r['values']['rate'] for r in cases}):
-        lines.append(row(f'rate {rate:g} Hz', [r for r in cases if r['values']['rate'] == rate]))
-    for axis in AXES:
-        values = np.array([r['values'][axis.name] for r in cases])
-        middle = float(np.median(values))
-        unit = 'x' if axis.factor else ''
-        lines.append(row(f'{axis.name} <= {middle:.3g}{unit}', [r for r, v in zip(cases, values) if v <= middle]))
-        lines.append(row(f'{axis.name} > {middle:.3g}{unit}', [r for r, v in zip(cases, values) if v > middle]))
-    return lines
-
-
-def _run_row(r: dict) -> str:
-    cells = ' | '.join(_f(r[d]['accuracy']) if d in r else '-' for d in DETECTORS)
-    errors = ' / '.join(_f(r[d]['error_abs_median_ms'], '.0f') if d in r else '-' for d in DETECTORS[:2])
-    chatter = ' / '.join(f'{r[d]["published_changes"]}' if d in r else '-' for d in DETECTORS)
-    feasible = {True: 'yes', False: '**no**', None: 'open loop' if r['reason'].startswith('open') else '-'}[
-        r['feasible']]
-    return (f'| {r["label"]} | `{r["key"]}` | {r["status"]} | {feasible} | {cells} | {errors} | '
-            f'{chatter} / {r["stage_detector"]["true_changes"]} |')
-
-
-RUN_HEAD = ['| run | key | status | feasible | accuracy: stage detector | learned | threshold '
-            '| median abs error ms: stage / learned | changes published: stage / learned / threshold / true |',
-            '|---|---|---|---|---|---|---|---|---|']
-
-
-def _method(summary: dict) -> list[str]:
-    learned = summary['learned']
-    return [
-        'Each run is the closed loop of `run_scene` (plant, noisy sensors, `StageDetector`, the preload '
-        'controller on the detected regime). The readings the loop\'s detector was given are kept, and the '
-        '`ThresholdClassifier` and the learned peer classify the very same readings. Scores are per sample '
-        'against the plant\'s ground truth.',
-        '',
-        '- **Split.** Training: the shipped scenes at noise seeds 1-3 and the envelope\'s tuning draws '
-        f'(`tuning_cases()`, seed {summary["split"]["tuning_seed"]}); the stage detector\'s thresholds and the '
-        'learned peer (fit and hyperparameters) come from these alone. Held out: '
-        f'`held_out_cases({HELD_OUT_COUNT})` (seed {summary["split"]["held_out_seed"]}) and noise seeds 11-20 '
-        'of the prototype, 11 of every other scene. Both lists, with scene, overrides and key, are in '
-        'detector.json (`split`); no key is in both, and the learned peer was fitted on the training keys only.',
-        '- **Feasible.** A held-out case counts for the targets when a constant preload of 60, 80 or 100 N '
-        '(`run_scene(..., constant_preload=P)`, tried in that order; taken from `tdrive bench control`\'s '
-        'envelope results with `--feasibility` where they have the case) deploys it (an open-loop scene, whose '
-        'thrust is its own profile, counts as it is); the others are listed with the reason and scored, but '
-        'out of the targets ("held out, all" includes them).',
-        '- **Change-time error.** For each true regime change: the time of the detector\'s switch to the new '
-        'regime less the truth\'s. Negative when it had already switched (no earlier than the start of the '
-        'previous true stretch), positive when it switches later (before the next true change), *missed* '
-        'when it never does. Early and late shares are of the changes it reported; the rest were on the sample.',
-        '- **Chatter.** Regime changes published against true changes.',
-        '- **Truth step share.** The truth calls rolling transitional when more than 3 % of the contact '
-        'force is off one flat stretch of wall; the table re-labels the steady and transitional samples at '
-        '1, 5 and 10 % (from the recorded `step_fraction`) with no detector retuned or refitted.',
-        f'- **Learned peer** (`tdrive_sim/bench/learned.py`): scikit-learn\'s HistGradientBoostingClassifier '
-        f'on {len(learned["features"])} causal features of the detector\'s inputs (axial speed, wheel surface '
-        'speed, arm angle, embedment, preload and the slip speed: each raw, its exponential means over 5 and '
-        '20 ms and their changes over 10 and 20 ms; in seconds, so every rate shares them), labels the '
-        f'truth\'s regimes, {learned["rows"]} rows ({TRAINING_ROWS_PER_RUN} evenly spaced per training run), '
-        f'hyperparameters by {learned["folds"]}-fold GroupKFold over the training runs: '
-        + ', '.join(f'`{k}={v}`' for k, v in learned['params'].items() if k in learned['grid']) + '. '
-        'Its cost is one `predict` per sample as a node would run it (a batch over the run costs '
-        f'{_f(summary["learned_batch_us"], ".1f")} us per sample).',
-    ]
-
-
-def markdown(summary: dict) -> str:
-    machine, agg, runs = summary['machine'], summary['aggregate'], summary['runs']
-    held = [r for r in runs if r['group'] == 'held_out']
-    mark = {True: 'met', False: '**NOT met**'}
-    lines = ['# Stage detector against a learned peer and the threshold classifier', '',
-             f'Made by `{summary["command"]}` on {machine["date"]}'
-             + (f' (quick: {QUICK_DURATION:g} s per run, a few runs, feasibility not checked).'
-                if summary['quick'] else '.'), '', *_method(summary), '',
-             '## Side by side', '',
-             f'Training runs ({agg["training"]["stage_detector"]["runs"]}), the held-out runs in the targets '
-             f'({agg["held_out_feasible"].get("stage_detector", {}).get("runs", 0)}: feasible, or open loop) and '
-             f'every held-out run ({agg["held_out"]["stage_detector"]["runs"]}):', '',
-             *_side_by_side(agg, ('training', 'held_out_feasible', 'held_out')), '',
-             '## Accuracy against the truth\'s step share', '',
-             'Min / mean accuracy over the runs with the truth re-labelled; the detectors as they are.', '',
-             *_share_table(agg, ('training', 'held_out_feasible')), '',
-             '## Targets (stage detector, every feasible held-out run)', '',
-             '| target | worst run | |', '|---|---|---|']
-    worst = summary['worst']
-    lines += [f'| accuracy >= {ACCURACY_TARGET:g} | {_f(worst["accuracy"])} ({worst["accuracy_run"]}) '
-              f'| {mark[summary["targets"]["accuracy"]]} |',
-              f'| median abs change-time error <= {DELAY_TARGET_MS:g} ms | {_f(worst["error_ms"], ".1f")} ms '
-              f'({worst["error_run"]}) | {mark[summary["targets"]["delay"]]} |', '']
-    failing = [r for r in held if r['feasible'] is not False and not meets_targets(r['stage_detector'])]
-    if failing:
-        lines += ['Feasible held-out runs where the stage detector misses a target:', '', *RUN_HEAD,
-                  *(_run_row(r) for r in failing), '']
-    infeasible = [r for r in held if r['feasible'] is False]
-    lines += [f'Infeasible held-out cases ({len(infeasible)}), out of the targets:', '']
-    lines += ['| run | key | reason |', '|---|---|---|', *(f'| {r["label"]} | `{r["key"]}` | {r["reason"]} |'
-                                                           for r in infeasible)] if infeasible else ['none']
-    lines += ['', '## Where the learned peer wins and where it loses', '',
-              'Mean accuracy over the held-out envelope cases, split at the median of each drawn axis '
-              '(factors of the model\'s value marked x), and the cases where the learned peer is the more '
-              'accurate:', '', *_axis_table(held), '']
-    if summary.get('figure'):
-        lines += [f'![accuracy against the drawn axes]({summary["figure"]})', '']
-    lines += _extremes(held)
-    lines += ['## Learned peer: cross-validation on the training runs', '',
-              '| ' + ' | '.join(summary['learned']['grid']) + ' | accuracy, mean over folds | spread |',
-              '|' + '---|' * (len(summary['learned']['grid']) + 2)]
-    lines += [f'| {" | ".join(str(c["params"][k]) for k in summary["learned"]["grid"])} | '
-              f'{c["accuracy_mean"]:.4f} | {c["accuracy_std"]:.4f} |' for c in summary['learned']['cv']]
-    lines += ['', f'Fitted in {summary["learned"]["fit_time_s"]:.0f} s (the search and the refit).', '',
-              '## Training runs', '', *RUN_HEAD, *(_run_row(r) for r in runs if r['group'] == 'training'), '',
-              '## Held-out runs', '', *RUN_HEAD, *(_run_row(r) for r in held), '']
-    checks = [r['label'] for r in runs if not (r['readings_match_run'] and r['relabel_matches_truth'])]
-    lines += ['## Checks', '',
-              f'- Runs that raised (not scored): {len(summary["failed_runs"])}'
-              + ''.join(f'; {f["label"]} (`{f["key"]}`): {f["message"]}' for f in summary['failed_runs']) + '.',
-              '- Every sample of the loop reached its detector, and the re-labelling at 3 % equals the truth: '
-              + ('every run.' if not checks else 'NOT for ' + ', '.join(checks) + '.'),
-              f'- Training and held-out keys in common: {len(summary["split"]["overlap"])}; training keys the '
-              f'learned peer was fitted on that are held out: {len(summary["split"]["fitted_on_held_out"])}.',
-              f'- Wall time of the bench: {summary["wall_time_s"]:.0f} s, the runs on {summary["jobs"]} workers of '
-              'the sweep engine (`tdrive_sim.sweep.run_cases`, a dask LocalCluster).',
-              '', *machine_section(machine)]
-    return '\n'.join(lines) + '\n'
-
-
-def _extremes(held: list[dict], count: int = 5) -> list[str]:
-    both = [r for r in held if 'learned' in r and r['feasible'] is not False]
-    if not both:
-        return []
-    ranked = sorted(both, key=lambda r: r['learned']['accuracy'] - r['stage_detector']['accuracy'])
-    out = []
-    for title, members in (('learned peer ahead by most', ranked[::-1][:count]),
-                           ('stage detector ahead by most', ranked[:count])):
-        out += [f'Feasible held-out runs, {title}:', '', *RUN_HEAD, *(_run_row(r) for r in members), '']
-    return out
-
-
 def _compact_json(data: dict, depth: int = 0) -> str:
     """JSON of one line per key down to the third level of dicts, and one per element of a list of dicts."""
     items = []
@@ -671,17 +454,6 @@ def _compact_json(data: dict, depth: int = 0) -> str:
     return '{\n' + ',\n'.join(items) + '\n}'
 
 
-def _rounded(value, digits: int = 5):
-    """Floats to `digits` significant digits, in nested dicts and lists too."""
-    if isinstance(value, float):
-        return float(f'{value:.{digits}g}')
-    if isinstance(value, dict):
-        return {k: _rounded(v, digits) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_rounded(v, digits) for v in value]
-    return value
-
-
 def _public(result: dict) -> dict:
     """A run's record for the report: no arrays, per-change lists or matrices; the overrides are in
     the split's lists, by key."""
@@ -689,7 +461,7 @@ def _public(result: dict) -> dict:
     for d in DETECTORS:
         if d in out:
             out[d] = {k: v for k, v in out[d].items() if k not in ('errors_ms', 'confusion', 'samples')}
-    return _rounded(out)
+    return rounded(out, 5)
 
 
 def _jobs(jobs: int | None) -> int:
@@ -701,32 +473,28 @@ def _jobs(jobs: int | None) -> int:
     return jobs
 
 
-def summarize_runs(training: list[dict], held: list[dict]) -> dict:
-    """Aggregates per group and detector, the targets and the worst runs."""
-    groups = {'training': training, 'held_out': held,
-              'held_out_feasible': [r for r in held if r['feasible'] is not False]}
-    agg = {g: {d: aggregate(members, d) for d in DETECTORS} for g, members in groups.items()}
-    scored = groups['held_out_feasible']
-    worst_accuracy = min(scored, key=lambda r: r['stage_detector']['accuracy'])
-    worst_error = max(scored, key=lambda r: r['stage_detector']['error_abs_median_ms'] or 0.0)
-    return {
-        'aggregate': agg,
-        'targets': {'accuracy': worst_accuracy['stage_detector']['accuracy'] >= ACCURACY_TARGET,
-                    'delay': (worst_error['stage_detector']['error_abs_median_ms'] or 0.0) <= DELAY_TARGET_MS},
-        'worst': {'accuracy': worst_accuracy['stage_detector']['accuracy'], 'accuracy_run': worst_accuracy['label'],
-                  'error_ms': worst_error['stage_detector']['error_abs_median_ms'],
-                  'error_run': worst_error['label']},
-    }
-
-
 def _scored(rows: list[dict]) -> tuple[list[dict], list[dict]]:
     """The runs that were scored, and those that raised."""
     return [r for r in rows if 'stage_detector' in r], [r for r in rows if 'stage_detector' not in r]
 
 
+def summarize_runs(training: list[dict], held: list[dict]) -> dict:
+    """Each detector aggregated over each group of runs (held out: all, and the feasible ones)."""
+    groups = {'training': training, 'held_out': held,
+              'held_out_feasible': [r for r in held if r['feasible'] is not False]}
+    return {g: {d: aggregate(members, d) for d in DETECTORS} for g, members in groups.items()}
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.from_json is not None:
+        return report(read_measured(args.from_json, args.out), args)
     jobs = _jobs(args.jobs)
     check_out_dir(args.out)
+    return report(measure(args, jobs), args)
+
+
+def measure(args: argparse.Namespace, jobs: int) -> dict:
+    """The training runs, the learned peer's fit, the held-out runs: the measured summary (no verdicts)."""
     from tdrive_control.model.regimes import REGIMES
     from tdrive_sim.bench.learned import FEATURE_NAMES, FOLDS, GRID
     from tdrive_sim.envelope import HELD_OUT_SEED, TUNING_SEED
@@ -757,11 +525,13 @@ def run(args: argparse.Namespace) -> int:
                                             keep_arrays=False, model_path=model_path,
                                             feasibility_table=str(args.feasibility or '')))
     failed += failed_held
-    summary = {
-        'bench': NAME, 'command': command_line(args), 'quick': bool(args.quick), 'jobs': jobs, 'machine': machine,
+    return {
+        'bench': NAME, 'command': command_line(args), 'quick': bool(args.quick),
+        'quick_duration_s': QUICK_DURATION if args.quick else None, 'jobs': jobs, 'machine': machine,
         'labels': [regime.value for regime in REGIMES],
-        'target_values': {'accuracy_min': ACCURACY_TARGET, 'error_abs_median_ms_max': DELAY_TARGET_MS},
-        **summarize_runs(training, held),
+        'target_values': {'accuracy_min': TARGETS['accuracy']['min'],
+                          'error_abs_median_ms_max': TARGETS['delay']['max']},
+        'aggregate': summarize_runs(training, held),
         'learned': {'features': list(FEATURE_NAMES), 'grid': {k: list(v) for k, v in GRID.items()}, 'folds': FOLDS,
                     'params': fitted.params, 'cv': fitted.cv, 'rows': fitted.rows, 'fit_time_s': fitted.fit_time_s,
                     'fitted_on': fitted.groups},
@@ -771,68 +541,19 @@ def run(args: argparse.Namespace) -> int:
                   'training': [{k: c[k] for k in ('label', 'scene', 'overrides', 'key')} for c in training_plan],
                   'held_out': [{k: c[k] for k in ('label', 'scene', 'overrides', 'key')} for c in held_plan]},
         'wall_time_s': time.perf_counter() - started,
+        'failed_runs': [{k: r.get(k) for k in ('label', 'key', 'message')} for r in failed],
+        'runs': [_public(r) for r in training + held],
     }
-    summary['failed_runs'] = [{k: r.get(k) for k in ('label', 'key', 'message')} for r in failed]
-    summary['targets_met'] = all(summary['targets'].values()) and not failed
-    summary['runs'] = [_public(r) for r in training + held]
-    write(summary, args)
-    print_summary(summary)
-    return 0 if summary['targets_met'] else 1
 
 
-FIGURE_AXES = ('contact_modulus', 'friction_scale', 'load', 'relaxation_time', 'step_angle', 'rate')
-
-
-def figure(runs: list[dict], path: Path) -> bool:
-    """detector.png: each held-out envelope case's accuracy, stage detector and learned peer, against
-    the drawn axes; False (no figure) without such cases."""
-    cases = [r for r in runs if r['group'] == 'held_out' and r['kind'] == 'envelope' and 'learned' in r]
-    if not cases:
-        return False
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(2, 3, figsize=(12, 7), sharey=True)
-    for ax, name in zip(axes.flat, FIGURE_AXES):
-        x = [r['values'][name] for r in cases]
-        for d, marker in (('stage_detector', 'o'), ('learned', 'x')):
-            ax.scatter(x, [r[d]['accuracy'] for r in cases], s=12, marker=marker, label=TITLES[d], alpha=0.7)
-        ax.axhline(ACCURACY_TARGET, color='grey', lw=0.8, ls='--')
-        ax.set_xlabel(name + (' (factor of the model)' if name in ('contact_modulus', 'relaxation_time', 'load')
-                              else ' (rad)' if name == 'step_angle' else ' (Hz)' if name == 'rate' else ''))
-        ax.set_ylim(max(0.0, min(min(r[d]['accuracy'] for r in cases) for d in ('stage_detector', 'learned'))
-                        - 0.02), 1.005)
-    for ax in axes[:, 0]:
-        ax.set_ylabel('per-sample accuracy')
-    fig.suptitle('Held-out envelope cases: stage detector and learned peer (dashed: the 0.97 target)')
-    fig.tight_layout(rect=(0, 0, 0.88, 1))
-    fig.legend(*axes.flat[0].get_legend_handles_labels(), loc='center right')
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return True
-
-
-def write(summary: dict, args: argparse.Namespace) -> None:
-    """detector.md, the compact detector.json and detector.png under --out (and --json FILE)."""
+def report(summary: dict, args: argparse.Namespace) -> int:
+    """Judge a measured summary; write detector.md, the compact detector.json and detector.png under --out
+    (and the JSON to --json FILE); print the figures. 1 when a target is missed."""
+    summary.update(detector_report.judge(summary))
     out = args.out if args.out is not None else default_out_dir()
     out.mkdir(parents=True, exist_ok=True)
-    summary['figure'] = f'{NAME}.png' if figure(summary['runs'], out / f'{NAME}.png') else None
-    (out / f'{NAME}.md').write_text(markdown(summary), encoding='utf-8')
-    text = _compact_json(summary) + '\n'
-    (out / f'{NAME}.json').write_text(text, encoding='utf-8')
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text, encoding='utf-8')
-
-
-def print_summary(summary: dict) -> None:
-    for group in ('training', 'held_out_feasible'):
-        for d in DETECTORS:
-            a = summary['aggregate'][group].get(d)
-            if a:
-                print(f'{GROUP_TITLES[group]}, {TITLES[d]}: {a["runs"]} runs, accuracy min {a["accuracy_min"]:.4f} '
-                      f'mean {a["accuracy_mean"]:.4f}, sliding recall {_f(a["recall"]["sliding"], ".3f")}, '
-                      f'error median {_f(a["error_median_ms"], ".1f")} ms (abs {_f(a["error_abs_median_ms"], ".1f")}), '
-                      f'changes {a["published_changes"]}/{a["true_changes"]}, {a["us_per_sample"]:.1f} us/sample')
-    print(f'targets (accuracy >= {ACCURACY_TARGET:g}, median abs change-time error <= {DELAY_TARGET_MS:g} ms on '
-          f'every feasible held-out run): {"met" if summary["targets_met"] else "NOT met"}')
+    summary['figure'] = f'{NAME}.png' if detector_report.figure(summary['runs'], out / f'{NAME}.png') else None
+    write_report(NAME, detector_report.markdown(summary), summary, out, json_copy=args.json,
+                 json_text=_compact_json(summary))
+    detector_report.print_summary(summary)
+    return 0 if summary['targets_met'] else 1

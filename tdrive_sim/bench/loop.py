@@ -29,12 +29,11 @@ from tdrive_control.interfaces import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, JOINT_NAM
 from tdrive_sim.bench import loop_report
 from tdrive_sim.bench.common import (check_out_dir, machine_info, output_options, progress, read_measured, rounded,
                                      write_report)
-from tdrive_sim.bench.loop_report import COMPOSED_NODES, MODES, NODES
+from tdrive_sim.bench.loop_report import COMPOSED_NODES, MODES, NODES, SCENE
 from tdrive_sim.bench.report_common import fmt, verdict_lines
 from tdrive_sim.cli import UsageError
 
 NAME = 'loop'
-SCENE = 'prototype'
 DEFAULT_RATE = 250.0
 """The rate the targets are judged at: the default control rate (docs/loop.md)."""
 DEFAULT_RATES = (250.0, 333.0, 500.0, 1000.0)

@@ -12,6 +12,8 @@ from pathlib import Path
 from tdrive_control.interfaces import CLOCK_TOPIC, REGIME_TOPIC, SENSORS_TOPIC, THRUST_TOPIC, TRUTH_TOPIC
 from tdrive_sim.bench.report_common import bound_text, fmt, machine_section, meets
 
+SCENE = 'prototype'
+"""The scene of every run of the stack (the loop bench's and the soak's)."""
 NODES = ('plant', 'stage_detector', 'preload_controller', 'recorder')
 COMPOSED_NODES = ('plant', 'tdrive_control_stack', 'recorder')
 MODES = ('separate', 'composed')

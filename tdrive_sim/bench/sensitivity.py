@@ -6,7 +6,8 @@ with the controller's traction margin at -10 % and +10 %, and its preload releas
 run is scored with the truth's step share at 1, 3 (the plant's), 5 and 10 %, relabelled from the
 recorded step share (`tdrive_sim.paper.relabel_stages`; the controller never reads the truth, so the
 run is the same). The figures: each comparable cell's relative error and the peaks' fall ratios less
-ADAMS's. The baseline run also draws the paper's Fig. 22/23 (paper_friction.png).
+ADAMS's. The baseline run also draws the paper's Fig. 22/23 (paper_friction.png). The measured
+summary is the JSON; `sensitivity_report` renders the markdown, ``--from FILE`` again from a kept one.
 """
 from __future__ import annotations
 
@@ -15,20 +16,15 @@ import dataclasses
 import json
 from pathlib import Path
 
-from tdrive_sim.bench.common import (check_out_dir, default_out_dir, machine_info, output_options,
-                                     progress, write_report)
-from tdrive_sim.bench.report_common import machine_section
+from tdrive_sim.bench import sensitivity_report
+from tdrive_sim.bench.common import (check_out_dir, default_out_dir, machine_info, output_options, progress,
+                                     read_measured, write_report)
+from tdrive_sim.bench.sensitivity_report import SETTINGS, SHIPPED, STEP_SHARES
 from tdrive_sim.cli import UsageError
 
 NAME = 'sensitivity'
-MARGIN, RELEASE = 'preload_controller.traction_margin', 'preload_controller.preload_release_rate_max'
-SHIPPED = {MARGIN: 1.9, RELEASE: 7.5}
-"""The controller's shipped values of the two settings (`tdrive sim --list-parameters`)."""
-SETTINGS = (('as shipped', {}), ('traction margin -10 %', {MARGIN: 0.9}), ('traction margin +10 %', {MARGIN: 1.1}),
-            ('release rate -50 %', {RELEASE: 0.5}), ('release rate +50 %', {RELEASE: 1.5}))
-"""Each case of the sensitivity: its label and the factors on the shipped values."""
-STEP_SHARES = (0.01, 0.03, 0.05, 0.10)
-PLANT_SHARE = 0.03
+FIGURE = 'paper_friction.png'
+"""The paper's Fig. 22/23 from the baseline run, drawn by the run (not by `--from`)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=Path, default=None,
                         help='directory of sensitivity.md, .json and paper_friction.png (default docs/bench)')
     parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary dict to FILE')
+    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
+                        help='no runs: report the measured summary FILE (a sensitivity.json) again')
 
 
 def cases(seeds: list[int], rate: float) -> list[dict]:
@@ -99,57 +97,6 @@ def draw_baseline_figure(path: Path, rate: float) -> None:
     paper.plot_friction_trends(points, path)
 
 
-CELLS = ('2:preload_N', '2:embedment_mm', '4:speed_mm_s', '4:preload_N', '4:embedment_mm', '5:speed_mm_s',
-         '5:preload_N', '5:embedment_mm', '6:speed_mm_s', '6:preload_N', '6:embedment_mm')
-SHORT = {'speed_mm_s': 'v', 'preload_N': 'F', 'embedment_mm': 'd'}
-
-
-def _header() -> list[str]:
-    names = [f"{cell.split(':')[0]} {SHORT[cell.split(':')[1]]}" for cell in CELLS]
-    return ['| run | ' + ' | '.join(names) + ' | within 10 % | fall ratios (ADAMS 0.789, 0.813) |',
-            '|---|' + '---:|' * len(names) + '---:|---|']
-
-
-def _line(label: str, figures: dict) -> str:
-    errors = [figures['cells'].get(cell) for cell in CELLS]
-    within = sum(e is not None and abs(e) <= 0.10 for e in errors)
-    cells = ['-' if e is None else f'{e:+.1%}' for e in errors]
-    ratios = ', '.join(f'{r:.3f}' for r in figures['fall_ratios']) or '-'
-    return f'| {label} | ' + ' | '.join(cells) + f' | {within} of {len(CELLS)} | {ratios} |'
-
-
-def markdown(summary: dict) -> str:
-    rows = summary['rows']
-    lines = ['# Table 1 sensitivity: the comparable cells against the settings', '',
-             f"Made by `{summary['command']}` on {summary['machine']['date']}: the shipped prototype (26 s of sim "
-             f"time at {summary['rate_hz']:g} Hz, sensor noise on, the detector's regimes) through "
-             '`tdrive_sim.sweep.run_cases`, one sensor seed a case. Cells: relative error of our extreme per stage '
-             "over the deployment against Table 1's (v speed, F preload, d embedment); stage 2's speed and stage 3 "
-             'are not comparable (docs/paper.md). Fall ratios: of the three transition preload peaks.', '',
-             '## The controller\'s settings (seed 1, the truth\'s step share 3 %)', '',
-             f"Traction margin shipped {SHIPPED[MARGIN]:g}, release rate (`preload_release_rate_max`) shipped "
-             f"{SHIPPED[RELEASE]:g} N/s.", '', *_header()]
-    for row in rows[:len(SETTINGS)]:
-        lines.append(_line(row['label'], row['shares'][f'{PLANT_SHARE:g}']))
-    lines += ['', "## The truth's step share (seed 1, as shipped)", '',
-              'The share of the contact force off the flat wall above which the truth calls the rolling '
-              'transitional (stage 5); the run is the same, only its labels move.', '', *_header()]
-    for share in STEP_SHARES:
-        lines.append(_line(f'{share:.0%}' + (' (the plant)' if share == PLANT_SHARE else ''),
-                           rows[0]['shares'][f'{share:g}']))
-    lines += ['', '## Held-out noise seeds (as shipped, step share 3 %)', '',
-              'No setting was fitted on these seeds.', '', *_header()]
-    for row in rows[len(SETTINGS):]:
-        lines.append(_line(f"seed {row['sensors.seed']}", row['shares'][f'{PLANT_SHARE:g}']))
-    lines += ['', '## Runs', '', '| run | status | slips | jams | detector accuracy | thrust mean (N) | wall (s) |',
-              '|---|---|---:|---:|---:|---:|---:|']
-    for row in rows:
-        lines.append(f"| {row['label']} | {row['status']} | {row['slip_events']} | {row['jam_events']} | "
-                     f"{row['regime_accuracy']:.4f} | {row['thrust_mean_N']:.2f} | {row['wall_time_s']:.1f} |")
-    lines += ['', '![Fig. 22/23 analogue](paper_friction.png)', '', *machine_section(summary['machine'])]
-    return '\n'.join(lines)
-
-
 def parse_seeds(text: str) -> list[int]:
     try:
         seeds = [int(part) for part in text.split(',') if part.strip()]
@@ -161,12 +108,19 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.from_json is not None:
+        return report(read_measured(args.from_json, args.out), args)
     seeds = parse_seeds(args.seeds)
     if not 1.0 <= args.rate <= 20000.0:
         raise UsageError(f'--rate: must be in [1, 20000] Hz, got {args.rate!r}')
     if not 1 <= args.workers <= 64:
         raise UsageError(f'--workers: must be in [1, 64], got {args.workers}')
     check_out_dir(args.out)
+    return report(measure(args, seeds), args)
+
+
+def measure(args: argparse.Namespace, seeds: list[int]) -> dict:
+    """Every case's run and scores, and the figure drawn from the baseline: the measured summary."""
     from tdrive_sim.sweep import run_cases
 
     machine = machine_info()
@@ -178,17 +132,26 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"a case failed: {errors[0].get('message')}")
     for row in rows:
         row['shares'] = json.loads(row['shares'])
-    out = args.out if args.out is not None else default_out_dir()
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_dir(args)
     progress(NAME, 'the baseline once more for the figure')
-    draw_baseline_figure(out / 'paper_friction.png', args.rate)
+    draw_baseline_figure(out / FIGURE, args.rate)
     command = ' '.join(['tdrive bench sensitivity', f'--seeds {args.seeds}', f'--rate {args.rate:g}',
                         *output_options(args)])
-    summary = {'bench': NAME, 'command': command, 'machine': machine, 'rate_hz': args.rate, 'shipped': SHIPPED,
-               'step_shares': list(STEP_SHARES), 'rows': rows}
-    markdown_path, json_path = write_report(NAME, markdown(summary), summary, out)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2, allow_nan=False) + '\n', encoding='utf-8')
-    print(f'report: {markdown_path}, {json_path}, {out / "paper_friction.png"}')
+    return {'bench': NAME, 'command': command, 'machine': machine, 'rate_hz': args.rate, 'shipped': SHIPPED,
+            'step_shares': list(STEP_SHARES), 'rows': rows}
+
+
+def out_dir(args: argparse.Namespace) -> Path:
+    """The report's directory (made if missing)."""
+    out = args.out if args.out is not None else default_out_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def report(summary: dict, args: argparse.Namespace) -> int:
+    """Write a measured summary's markdown and JSON (the figure is the run's)."""
+    markdown_path, json_path = write_report(NAME, sensitivity_report.markdown(summary), summary, out_dir(args),
+                                            json_copy=args.json)
+    print(f'report: {markdown_path}, {json_path}, {markdown_path.parent / FIGURE}'
+          + ('' if (markdown_path.parent / FIGURE).is_file() else ' (not drawn: --from reports, the run draws it)'))
     return 0

@@ -5,23 +5,21 @@ in this process, one after the other (`run_cases(..., workers=1)`), and on a Loc
 --workers processes (`local_cluster`, then `run_cases(..., scheduler=...)`), in one run. The two
 take turns in --rounds rounds of the same cases, so that load from elsewhere on a shared machine
 falls on both alike. The cluster's time includes its start and stop. Cases per minute and their
-ratio are the figures; the target is a ratio of at least 1.7 with 2 workers. The rows of both must
-agree (status and figures per key: the same closed loop in another process).
+ratio are the figures; `sweep_report` holds the targets (a ratio of at least 1.7 with 2 workers, and
+the rows of both agreeing: the same closed loop in another process) and renders the markdown;
+``--from FILE`` reports a kept summary again.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
-from tdrive_sim.bench.common import (check_out_dir, machine_info, output_options, progress,
-                                     write_report)
-from tdrive_sim.bench.report_common import machine_section
+from tdrive_sim.bench import sweep_report
+from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, read_measured, write_report
 from tdrive_sim.cli import UsageError
 
 NAME = 'sweep'
-RATIO_TARGET = 1.7
 COMPARED = ('status', 'slip_events', 'jam_events', 'thrust_mean_N', 'thrust_max_N', 'regime_accuracy')
 
 
@@ -36,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', type=Path, default=None,
                         help='directory of sweep.md and sweep.json (default docs/bench at the repo root)')
     parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary dict to FILE')
+    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
+                        help='no runs: report the measured summary FILE (a sweep.json) again')
 
 
 def command_line(args: argparse.Namespace) -> str:
@@ -100,34 +100,9 @@ def disagreements(serial: list[dict], parallel: list[dict]) -> list[str]:
             if any(row.get(name) != by_key.get(row['key'], {}).get(name) for name in COMPARED)]
 
 
-def markdown(summary: dict) -> str:
-    serial, parallel = summary['serial'], summary['parallel']
-    met = 'met' if summary['targets_met'] else 'NOT met'
-    lines = ['# Sweep engine: serial against a LocalCluster', '',
-             f"Made by `{summary['command']}` on {summary['machine']['date']}.", '',
-             f"{summary['cases']} cases: the prototype at {summary['rate_hz']:g} Hz for {summary['sim_time_s']:g} s "
-             'of sim time, one sensor seed each, through `tdrive_sim.sweep.run_cases` with `run_case`: in this '
-             f"process, and on a LocalCluster of {parallel['workers']} worker processes (one thread each), taking "
-             f"turns in {summary['rounds']} rounds of {summary['cases'] // summary['rounds']} cases. The cluster's "
-             f"time includes its start ({summary['cluster_start_s']:.1f} s) and stop "
-             f"({summary['cluster_stop_s']:.1f} s).", '',
-             '## Target', '', '| target | measured | |', '|---|---|---|',
-             f"| {parallel['workers']} workers >= {RATIO_TARGET:g}x the serial cases per minute "
-             f"| {summary['ratio']:.2f}x | {met} |", '',
-             '## Runs', '',
-             '| run | processes | wall (s) | cases per minute | mean time per case (s) | errors |',
-             '|---|---|---|---|---|---|']
-    for run in (serial, parallel):
-        lines.append(f"| {run['run']} | {run['processes']} | {run['wall_s']:.1f} | {run['cases_per_min']:.1f} "
-                     f"| {run['case_time_mean_s']:.2f} | {run['errors']} |")
-    lines += ['', f"Rows that differ between the runs (status and figures per key): {len(summary['disagreements'])}.",
-              'The mean time per case is the closed loop\'s own time in its process: where it grows on the cluster, '
-              'the cores were shared (with the client, or with other work on the machine).', '',
-              *machine_section(summary['machine'])]
-    return '\n'.join(lines)
-
-
 def run(args: argparse.Namespace) -> int:
+    if args.from_json is not None:
+        return report(read_measured(args.from_json, args.out), args)
     if not 2 <= args.cases <= 10000:
         raise UsageError(f'--cases: must be in [2, 10000], got {args.cases}')
     if not 2 <= args.workers <= 1024:
@@ -135,6 +110,11 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.rounds <= args.cases or args.cases % args.rounds:
         raise UsageError(f'--rounds: must divide --cases ({args.cases}), got {args.rounds}')
     check_out_dir(args.out)
+    return report(measure(args), args)
+
+
+def measure(args: argparse.Namespace) -> dict:
+    """The two runs of the cases the options ask for: the measured summary (no verdicts)."""
     from tdrive_control.parameters import ParameterError
 
     try:
@@ -146,22 +126,25 @@ def run(args: argparse.Namespace) -> int:
     serial = run_figures('serial, in this process', 1, runs['serial_s'], runs['serial_rows'])
     parallel = run_figures(f'LocalCluster, {args.workers} workers', args.workers, runs['cluster_s'],
                            runs['cluster_rows'])
-    ratio = parallel['cases_per_min'] / serial['cases_per_min']
-    differing = disagreements(runs['serial_rows'], runs['cluster_rows'])
-    targets = {'ratio': ratio >= RATIO_TARGET if args.workers == 2 else None, 'rows_agree': not differing}
-    summary = {'bench': NAME, 'command': command_line(args), 'machine': machine, 'cases': len(cases),
-               'rounds': args.rounds, 'rate_hz': args.rate, 'sim_time_s': runs['serial_rows'][0]['sim_time_s'],
-               'serial': serial, 'parallel': parallel, 'cluster_start_s': round(runs['start_s'], 3),
-               'cluster_stop_s': round(runs['stop_s'], 3), 'ratio': round(ratio, 3), 'ratio_target': RATIO_TARGET,
-               'disagreements': differing, 'targets': targets,
-               'targets_met': all(ok is not False for ok in targets.values()),
-               'load_average_1min_after': machine_info().get('load_average_1min')}
-    markdown_path, json_path = write_report(NAME, markdown(summary), summary, args.out)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(summary, indent=2, allow_nan=False) + '\n', encoding='utf-8')
+    return {'bench': NAME, 'command': command_line(args), 'machine': machine, 'cases': len(cases),
+            'rounds': args.rounds, 'rate_hz': args.rate, 'sim_time_s': runs['serial_rows'][0]['sim_time_s'],
+            'serial': serial, 'parallel': parallel, 'cluster_start_s': round(runs['start_s'], 3),
+            'cluster_stop_s': round(runs['stop_s'], 3),
+            'ratio': round(parallel['cases_per_min'] / serial['cases_per_min'], 3),
+            'ratio_target': sweep_report.TARGETS['ratio']['min'],
+            'disagreements': disagreements(runs['serial_rows'], runs['cluster_rows']),
+            'load_average_1min_after': machine_info().get('load_average_1min')}
+
+
+def report(summary: dict, args: argparse.Namespace) -> int:
+    """Judge a measured summary, write its markdown and JSON, and print the figures; 1 when rows differ."""
+    summary['targets'] = sweep_report.judge(summary)
+    summary['targets_met'] = all(ok is not False for ok in summary['targets'].values())
+    markdown_path, json_path = write_report(NAME, sweep_report.markdown(summary), summary, args.out,
+                                            json_copy=args.json)
+    serial, parallel = summary['serial'], summary['parallel']
     print(f"serial {serial['cases_per_min']:.1f} cases/min, {parallel['workers']} workers "
-          f"{parallel['cases_per_min']:.1f} cases/min: {ratio:.2f}x (target >= {RATIO_TARGET:g}x); "
-          f"rows that differ: {len(differing)}")
+          f"{parallel['cases_per_min']:.1f} cases/min: {summary['ratio']:.2f}x "
+          f"(target >= {sweep_report.TARGETS['ratio']['min']:g}x); rows that differ: {len(summary['disagreements'])}")
     print(f'report: {markdown_path}, {json_path}')
-    return 0 if not differing else 1
+    return 0 if summary['targets']['rows_agree'] else 1
