@@ -19,6 +19,7 @@ from typing import Callable
 
 import rclpy
 import rclpy.executors
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
@@ -59,6 +60,16 @@ def drain_queued(executor, context, count: Callable[[], int]) -> None:
     while context.ok() and time.monotonic() < deadline and count() != before:
         before = count()
         executor.spin_until_future_complete(Future(), timeout_sec=DRAIN_SLICE_S)
+
+
+def wait_for_acks(publishers, timeout_s: float = 1.0) -> None:
+    """Before exiting: wait, at most `timeout_s` each, until the reliable readers of `publishers`
+    acknowledged what they published."""
+    for publisher in publishers:
+        try:
+            publisher.wait_for_all_acked(Duration(seconds=timeout_s))
+        except Exception:  # noqa: BLE001 - the context may be going down already: nothing to wait for
+            return
 
 
 def one_line(error: BaseException) -> str:
