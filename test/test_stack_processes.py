@@ -440,18 +440,29 @@ def test_tdrive_run_json_and_no_process_left(tmp_path):
     assert not left, f'processes left behind by tdrive run: {left}'
 
     summary = json.loads(summary_path.read_text())
-    # the documented exit status: 0 unless the run's status is error (1) or it was interrupted (130)
-    assert summary.get('status') in ('deployed', 'jammed', 'slipped', 'incomplete', 'infeasible'), \
-        (summary.get('status'), output)
+    # 3 s of the prototype's 26 s scene: the travel is not done, and under control it neither slips
+    # nor jams (a real run: progress 0.053, no slip or jam event), so the status is incomplete; the
+    # documented exit status of a run that is neither error nor interrupted is 0
+    assert summary['status'] == 'incomplete', (summary['status'], output)
+    assert summary['slip_events'] == 0 and summary['jam_events'] == 0 and summary['parked'] is None
+    assert 0.0 < summary['progress'] < 0.2, summary['progress']
     assert process.returncode == 0, output
     assert summary['scene'] == 'prototype' and summary['interrupted'] is False
     assert summary['process_exit_codes'] == {name: 0 for name in EXECUTABLES}, output
     assert summary['sim_time_s'] == pytest.approx(3.0, abs=2e-3)
+    assert summary['sample_rate_hz'] == pytest.approx(1000.0)   # sim time: one sample per 1 ms period
+    # steps per wall second depend on the machine and its load (a real run: 398), so no tighter bound
     assert isinstance(summary['rate_hz'], float) and 0.0 < summary['rate_hz'] <= 1e5
+    # every sample classified and matched with its own stamp's regime; the run gave 0.996
+    assert summary['regime_matched'] == summary['truth_samples'] == 3001
+    assert summary['regime_accuracy'] > 0.98, summary['regime_accuracy']
     latency = summary['latency_ms']
-    assert 0.0 < latency['p50'] <= latency['p99'] < 10_000.0, latency
+    # an answer later than command_timeout (0.1 s wall) is a lockstep timeout: 99 % come sooner
+    # (a real run: p99 4.6 ms on the shared machine)
+    assert 0.0 < latency['p50'] <= latency['p99'] < 100.0, latency
     assert isinstance(summary['dropped'], int) and summary['dropped'] == summary['dropped_detail']['total']
     assert summary['loop']['samples_published'] == 3001 and summary['loop']['lockstep'] is True
+    assert summary['loop']['clocks_published'] == 301   # every clock_period (10 ms) from tick 0, and the last
     # the summary's counts are the bag's, read both ways; every sample published is in the bag or
     # counted as dropped (what the recorder lost is reported, never silent). This fails when the plant,
     # exiting at once after its last publish (exit_when_done), takes both its last sample and its
