@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-from tdrive_control.controller import ControllerParams, PreloadController
+from tdrive_control.controller import Command, ControllerParams, PreloadController
 from tdrive_control.controller_loop import CONTROLLER_NEEDS, ControllerLoop, EstimateGate, SamplePairing, regime_reading
 from tdrive_control.interfaces import (ESTIMATE_KEYS, ESTIMATE_STATUS, ESTIMATE_TOPIC, HARDWARE_ID, REGIME_STATUS,
                                        REGIME_TOPIC, SENSORS_TOPIC, THRUST_FRAME_ID, THRUST_TOPIC, command_status)
@@ -82,8 +82,9 @@ class PreloadControllerNode(ControlNode):
         self.get_logger().info(f'answering {SENSORS_TOPIC} with {THRUST_TOPIC} (regimes from {REGIME_TOPIC}); '
                                f'stale after {self.stale_timeout:g} s')
 
+    # the loop's counts, read through the node
     @property
-    def last_command(self):
+    def last_command(self) -> Command | None:
         return self.loop.last_command
 
     @property
