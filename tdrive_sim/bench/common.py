@@ -68,6 +68,27 @@ def output_options(args) -> list[str]:
     return [f'--{name} {value}' for name, value in (('out', args.out), ('json', args.json)) if value is not None]
 
 
+def add_report_arguments(parser, name: str, files: str | None = None) -> None:
+    """The options every bench takes: `--out DIR`, `--json FILE` and `--from FILE` (report a kept summary).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The bench's parser.
+    name : str
+        The bench's name, the stem of its report files.
+    files : str, optional
+        What `--out` holds, for the help; default the markdown and the JSON.
+
+    """
+    files = files or f'{name}.md and {name}.json'
+    parser.add_argument('--out', type=Path, default=None,
+                        help=f'directory of {files} (default docs/bench at the repo root)')
+    parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary dict to FILE')
+    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
+                        help=f'no runs: report the measured summary FILE (a {name}.json) again')
+
+
 def check_out_dir(out: Path | None) -> None:
     """`--out` names a directory (made if missing), never a file."""
     if out is not None and out.exists() and not out.is_dir():

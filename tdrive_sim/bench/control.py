@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from tdrive_sim.bench import control_report
+from tdrive_sim.bench.common import add_report_arguments
 from tdrive_sim.envelope import FEASIBILITY_PRELOADS
 
 NAME = 'control'
@@ -35,10 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scheduler', default=None, help='a running dask scheduler to run the cases on')
     parser.add_argument('--jobs', type=int, default=2, help='parallel processes of the baselines')
     parser.add_argument('--scenes', nargs='*', help='scenes for the baselines (default: every shipped one)')
-    parser.add_argument('--out', type=Path, default=None, help='report directory (default docs/bench)')
-    parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary to FILE')
-    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
-                        help='no runs: report the measured summary FILE (a control.json) again')
+    add_report_arguments(parser, NAME, 'control.md, control.json and friction_curves.png')
 
 
 def _run(job: tuple) -> dict:
@@ -216,6 +214,7 @@ def report(summary: dict, args: argparse.Namespace) -> int:
     summary['envelope'] = {'split': envelope['split'], 'targets': control_report.judge(envelope['cases']),
                            'cases': envelope['cases']}
     text = control_report.markdown(summary)
-    write_report(NAME, text, summary, out_dir(args), json_copy=args.json)
+    markdown_path, json_path = write_report(NAME, text, summary, out_dir(args), json_copy=args.json)
     print('\n'.join(text.split('\n')[:16 + 4 * len(summary['baselines'])]))
+    print(f'report: {markdown_path}, {json_path}')
     return 0

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from tdrive_sim.bench import detector_report
-from tdrive_sim.bench.common import (check_out_dir, default_out_dir, machine_info, output_options, progress,
-                                     read_measured, rounded, write_report)
+from tdrive_sim.bench.common import (add_report_arguments, check_out_dir, default_out_dir, machine_info, output_options,
+                                     progress, read_measured, rounded, write_report)
 from tdrive_sim.bench.detector_report import (DETECTORS, HELD_OUT_COUNT, STEP_SHARES, TARGETS, TRAINING_ROWS_PER_RUN,
                                               meets_targets)
 from tdrive_sim.cli import UsageError
@@ -54,12 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--feasibility', type=Path, default=None, metavar='TABLE',
                         help="`tdrive bench control`'s envelope results (out/bench/control_envelope_held-out.parquet):"
                              ' the feasibility of the cases it has, instead of constant-preload runs here')
-    parser.add_argument('--out', type=Path, default=None,
-                        help='directory of detector.md and detector.json (default docs/bench at the repo root)')
-    parser.add_argument('--json', type=Path, default=None, metavar='FILE',
-                        help='also write the summary dict to FILE')
-    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
-                        help='no runs: report the measured summary FILE (a detector.json) again')
+    add_report_arguments(parser, NAME, 'detector.md, detector.json and detector.png')
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -553,7 +548,8 @@ def report(summary: dict, args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else default_out_dir()
     out.mkdir(parents=True, exist_ok=True)
     summary['figure'] = f'{NAME}.png' if detector_report.figure(summary['runs'], out / f'{NAME}.png') else None
-    write_report(NAME, detector_report.markdown(summary), summary, out, json_copy=args.json,
-                 json_text=_compact_json(summary))
+    markdown_path, json_path = write_report(NAME, detector_report.markdown(summary), summary, out,
+                                            json_copy=args.json, json_text=_compact_json(summary))
     detector_report.print_summary(summary)
+    print(f'report: {markdown_path}, {json_path}' + (f", {out / summary['figure']}" if summary['figure'] else ''))
     return 0 if summary['targets_met'] else 1

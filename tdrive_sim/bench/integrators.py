@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from tdrive_sim.bench import integrators_report
-from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, read_measured, write_report
+from tdrive_sim.bench.common import (add_report_arguments, check_out_dir, machine_info, output_options, progress,
+                                     read_measured, write_report)
 from tdrive_sim.bench.integrators_report import RunRecord
 from tdrive_sim.bench.report_common import finite_or_none
 from tdrive_sim.cli import UsageError
@@ -101,12 +102,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='tiny settings (a short window, few methods, a looser reference): a smoke test')
     parser.add_argument('--repeats', type=int, default=3,
                         help=f'timing repeats of runs under {FAST_RUN_S:g} s; medians are reported (default 3)')
-    parser.add_argument('--out', type=Path, default=None,
-                        help='directory of integrators.md/.json/.png (default docs/bench at the repo root)')
-    parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary to FILE')
     parser.add_argument('--no-plot', action='store_true', help='skip the work-precision figure')
-    parser.add_argument('--from', dest='from_file', type=Path, default=None, metavar='FILE',
-                        help='no runs: report the measured summary FILE (an integrators.json) again')
+    add_report_arguments(parser, NAME, 'integrators.md, integrators.json and integrators.png')
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -652,8 +649,8 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.from_file is not None:
-        return report(read_measured(args.from_file, args.out), args)
+    if args.from_json is not None:
+        return report(read_measured(args.from_json, args.out), args)
     settings = QUICK if args.quick else FULL
     window = args.window if args.window is not None else (QUICK_WINDOW if args.quick else DEFAULT_WINDOW)
     if not (math.isfinite(window) and window > 0.0):

@@ -27,8 +27,8 @@ from pathlib import Path
 from tdrive_control.interfaces import (CLOCK_TOPIC, DIAGNOSTICS_TOPIC, JOINT_NAMES, REGIME_TOPIC, SENSORS_TOPIC,
                                        THRUST_TOPIC, TRUTH_TOPIC, command_status, sensors_status)
 from tdrive_sim.bench import loop_report
-from tdrive_sim.bench.common import (check_out_dir, machine_info, output_options, progress, read_measured, rounded,
-                                     write_report)
+from tdrive_sim.bench.common import (add_report_arguments, check_out_dir, machine_info, output_options, progress,
+                                     read_measured, rounded, write_report)
 from tdrive_sim.bench.loop_report import COMPOSED_NODES, MODES, NODES, SCENE
 from tdrive_sim.bench.report_common import fmt, verdict_lines
 from tdrive_sim.cli import UsageError
@@ -78,11 +78,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--keep', type=Path, default=None, metavar='DIR',
                         help='keep every run (params, logs, bag, metrics) under DIR (default: a temporary '
                              'directory, removed at the end)')
-    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
-                        help='no runs: report the measured summary FILE (a loop.json) again')
-    parser.add_argument('--out', type=Path, default=None,
-                        help='directory of loop.md, loop.json and loop.png (default docs/bench at the repo root)')
-    parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary dict to FILE')
+    add_report_arguments(parser, NAME, 'loop.md, loop.json and loop.png')
 
 
 # ---------------------------------------------------------------------------------------------------

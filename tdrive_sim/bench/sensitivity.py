@@ -17,8 +17,8 @@ import json
 from pathlib import Path
 
 from tdrive_sim.bench import sensitivity_report
-from tdrive_sim.bench.common import (check_out_dir, default_out_dir, machine_info, output_options, progress,
-                                     read_measured, write_report)
+from tdrive_sim.bench.common import (add_report_arguments, check_out_dir, default_out_dir, machine_info, output_options,
+                                     progress, read_measured, write_report)
 from tdrive_sim.bench.sensitivity_report import SETTINGS, SHIPPED, STEP_SHARES
 from tdrive_sim.cli import UsageError
 
@@ -31,11 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seeds', default='2,3,4', help='held-out sensor seeds run as shipped (default 2,3,4)')
     parser.add_argument('--rate', type=float, default=1000.0, help='control rate of the cases, Hz (default 1000)')
     parser.add_argument('--workers', type=int, default=1, help='worker processes (default 1: in this process)')
-    parser.add_argument('--out', type=Path, default=None,
-                        help='directory of sensitivity.md, .json and paper_friction.png (default docs/bench)')
-    parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary dict to FILE')
-    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
-                        help='no runs: report the measured summary FILE (a sensitivity.json) again')
+    add_report_arguments(parser, NAME, 'sensitivity.md, sensitivity.json and paper_friction.png')
 
 
 def cases(seeds: list[int], rate: float) -> list[dict]:

@@ -20,8 +20,8 @@ import tempfile
 from pathlib import Path
 
 from tdrive_sim.bench import loop, soak_report
-from tdrive_sim.bench.common import (check_out_dir, machine_info, output_options, progress, read_measured, rounded,
-                                     write_report)
+from tdrive_sim.bench.common import (add_report_arguments, check_out_dir, machine_info, output_options, progress,
+                                     read_measured, rounded, write_report)
 from tdrive_sim.bench.report_common import verdict_lines
 from tdrive_sim.cli import UsageError
 
@@ -39,11 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--rate', type=float, default=RATE, help=f'sensor rate, Hz (default {RATE:g})')
     parser.add_argument('--keep', type=Path, default=None, metavar='DIR',
                         help='keep the run (params, logs, bag, metrics) under DIR (default: removed at the end)')
-    parser.add_argument('--out', type=Path, default=None,
-                        help='directory of soak.md and soak.json (default docs/bench at the repo root)')
-    parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary dict to FILE')
-    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
-                        help='no runs: report the measured summary FILE (a soak.json) again')
+    add_report_arguments(parser, NAME)
 
 
 def rss_growth(samples: list, t0: float, t1: float, window: float = WINDOW_S) -> dict:

@@ -1,32 +1,16 @@
 """`tdrive bench solver`: the radial-preload closed form (eq. 50/54) against iterative solvers.
 
-All three solve the same equation, F_y = sqrt(P^2 - (k F_y + c)^2) with P = cos(alpha) F_p,
-k = mu cos(beta), c = F_gz - k (F_t cos(gamma) + F_z2) (MODEL.md section 5):
+All three solve F_y = sqrt(P^2 - (k F_y + c)^2) (docs/model.md, "The equations"): the closed form
+`radial_preload`; `scipy.optimize.brentq` on G(F) = F^2 + (k F + c)^2 - P^2 over [0, P] (vectorized:
+`scipy.optimize.elementwise.find_root` on the same bracket); and the fixed point from F = P.
 
-- closed form: `tdrive_control.model.equilibrium.radial_preload`, input checks included;
-- brentq: `scipy.optimize.brentq` on the residual G(F) = F^2 + (k F + c)^2 - P^2 over [0, P], the
-  bracket a caller knows without solving the quadratic (every root has F_y <= P); xtol = 1e-14 P.
-  Vectorized, its fair counterpart is scipy's elementwise bracketed solver
-  `scipy.optimize.elementwise.find_root` (Chandrupatla) on the same residual and bracket; a Python
-  loop of brentq over a subsample is reported too;
-- fixed point: F <- sqrt(P^2 - (k F + c)^2) from F = P, converged when a step is below 1e-13 P, at
-  most 500 iterations; a negative radicand stops it with "no equilibrium" (clamping it at 0 instead
-  turns infeasible inputs into false answers F = 0). Vectorized, it iterates on the elements still
-  going only.
-
-Phases: scalar call time (median of interleaved repeats, so that load from elsewhere falls on every
-solver alike), the vectorized sweep of --n thrust values with the
-other inputs scalar (ns per element), and failures over a grid of extreme inputs, each judged against
-an exact (rational arithmetic) classification of the same floating-point coefficients:
-
-- a returned F_y is right if it is finite, >= 0, on the physical ('+') branch, and its relative
-  residual |F^2 + (k F + c)^2 - P^2| / P^2 is at most 1e-9;
-- a reported "no equilibrium" is right if the equation has no root F_y >= 0.
-
-The targets (`solver_report.TARGETS`): closed form at least 10x faster than brentq per scalar call, at
-most 20 ns per element vectorized, and zero failures. The run writes docs/bench/solver.md and
-solver.json (or --out; `solver_report` renders them, ``--from FILE`` again from a kept summary), prints
-a short summary, and exits 1 if the closed form failed any grid point (a defect, unlike a timing miss).
+Phases: scalar call time (medians of interleaved repeats), the vectorized sweep of --n thrust values
+(ns per element), and failures over a grid of extreme inputs, each judged against an exact (rational)
+classification of the same coefficients (`judge`). `solver_report` holds the targets as data and
+renders docs/bench/solver.md (or --out) and solver.json; ``--from FILE`` reports a kept summary
+again. Exit 1 if the closed form failed any grid point (a defect, unlike a timing miss). What each
+solver is given, the judge's criteria and why the targets: docs/numerics.md, "The radial-preload
+solver bench".
 """
 from __future__ import annotations
 
@@ -34,14 +18,13 @@ import argparse
 import itertools
 import math
 from fractions import Fraction
-from pathlib import Path
 
 import numpy as np
 
 from tdrive_control.model.equilibrium import InfeasibleEquilibrium, radial_preload
 from tdrive_sim.bench import solver_report
-from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, time_call, time_calls, \
-    read_measured, write_report
+from tdrive_sim.bench.common import (add_report_arguments, check_out_dir, machine_info, output_options, progress,
+                                     read_measured, time_call, time_calls, write_report)
 from tdrive_sim.cli import UsageError
 
 NAME = 'solver'
@@ -89,12 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='timing repeats; medians are reported (default 7; slow solvers use at most 3)')
     parser.add_argument('--grid', choices=sorted(GRID_AXES), default='full',
                         help='the grid of extreme inputs for the failure counts (default full)')
-    parser.add_argument('--out', type=Path, default=None,
-                        help='directory of solver.md and solver.json (default docs/bench at the repo root)')
-    parser.add_argument('--json', type=Path, default=None, metavar='FILE',
-                        help='also write the summary dict to FILE')
-    parser.add_argument('--from', dest='from_file', type=Path, default=None, metavar='FILE',
-                        help='no runs: report the measured summary FILE (a solver.json) again')
+    add_report_arguments(parser, NAME)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -356,8 +334,8 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.from_file is not None:
-        return report(read_measured(args.from_file, args.out), args)
+    if args.from_json is not None:
+        return report(read_measured(args.from_json, args.out), args)
     if args.n < 1:
         raise UsageError(f'--n must be a positive number of sweep elements; got {args.n}')
     if args.repeats < 1:

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 from tdrive_sim.bench import sweep_report
-from tdrive_sim.bench.common import check_out_dir, machine_info, output_options, progress, read_measured, write_report
+from tdrive_sim.bench.common import (add_report_arguments, check_out_dir, machine_info, output_options, progress,
+                                     read_measured, write_report)
 from tdrive_sim.cli import UsageError
 
 NAME = 'sweep'
@@ -31,11 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--workers', type=int, default=2, help='worker processes of the cluster run (default 2)')
     parser.add_argument('--rounds', type=int, default=5,
                         help='turns of the two runs, each on cases/rounds of the cases (default 5)')
-    parser.add_argument('--out', type=Path, default=None,
-                        help='directory of sweep.md and sweep.json (default docs/bench at the repo root)')
-    parser.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the summary dict to FILE')
-    parser.add_argument('--from', dest='from_json', type=Path, default=None, metavar='FILE',
-                        help='no runs: report the measured summary FILE (a sweep.json) again')
+    add_report_arguments(parser, NAME)
 
 
 def command_line(args: argparse.Namespace) -> str:
