@@ -22,10 +22,7 @@ TEST_NAME = re.compile(r'`(test_\w+)`')
 
 # Citations of documents outside the repository still to be replaced in code that is not the model's.
 # Each entry must still be present, so the list only shrinks: remove an entry once its citation goes.
-PENDING = {
-    ('tdrive_sim/bench/solver.py', 'MODEL.md'),
-    ('tdrive_sim/bench/solver_report.py', 'MODEL.md'),
-}
+PENDING: set[tuple[str, str]] = set()
 
 
 def flat(path: Path) -> str:

@@ -54,8 +54,9 @@ def markdown(summary: dict) -> str:
         '',
         f'Made by `{summary["command"]}` on {machine["date"]}.',
         '',
-        'The same equation for every solver: eq. 50/54, F_y = sqrt(P^2 - (k F_y + c)^2) (MODEL.md '
-        'section 5). Closed form: `radial_preload`, input checks included. brentq: '
+        'The same equation for every solver: eq. 50/54, F_y = sqrt(P^2 - (k F_y + c)^2) (docs/model.md, '
+        '"The equations"; the bench: docs/numerics.md, "The radial-preload solver bench"). Closed form: '
+        '`radial_preload`, input checks included. brentq: '
         '`scipy.optimize.brentq` on G(F) = F^2 + (k F + c)^2 - P^2 over [0, P], xtol = 1e-14 P; '
         'vectorized, `scipy.optimize.elementwise.find_root` (the elementwise bracketed solver) on the '
         'same G and bracket, and a Python loop of brentq over '
