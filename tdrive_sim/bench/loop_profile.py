@@ -72,34 +72,25 @@ def profile(samples: int, work: Path) -> dict:
             pc = time.perf_counter_ns
 
             def one(profiled: bool) -> bool:
-                prof = profilers if profiled else None
+                def node(name: str):
+                    """The node's profiler on for the block (a cProfile.Profile is a context manager)."""
+                    return profilers[name] if profiled else contextlib.nullcontext()
+
                 a = pc()
-                if prof:
-                    prof['plant'].enable()
-                ok = plant.step_once()
-                if prof:
-                    prof['plant'].disable()
+                with node('plant'):
+                    ok = plant.step_once()
                 b = pc()
                 if not ok:
                     return False
-                if prof:
-                    prof['stage_detector'].enable()
-                detector.on_sensors(plant.messages.joint)
-                if prof:
-                    prof['stage_detector'].disable()
+                with node('stage_detector'):
+                    detector.on_sensors(plant.messages.joint)
                 c = pc()
-                if prof:
-                    prof['preload_controller'].enable()
-                controller.on_regime(detector.regime_msg)
-                controller.on_sensors(plant.messages.joint)
-                if prof:
-                    prof['preload_controller'].disable()
+                with node('preload_controller'):
+                    controller.on_regime(detector.regime_msg)
+                    controller.on_sensors(plant.messages.joint)
                 d = pc()
-                if prof:
-                    prof['plant'].enable()
-                plant.on_thrust(controller.thrust_msg)
-                if prof:
-                    prof['plant'].disable()
+                with node('plant'):
+                    plant.on_thrust(controller.thrust_msg)
                 e = pc()
                 if not profiled:
                     parts['plant'].append(b - a + e - d)
