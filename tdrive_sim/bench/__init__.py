@@ -1,5 +1,8 @@
 """The benchmarks: each writes its report under docs/bench/ (or --out); `tdrive bench NAME` runs one
-(`tdrive_sim.commands.bench`)."""
+(`tdrive_sim.commands.bench`). NAME.py measures, to JSON (the loop's in-process profile in
+`loop_profile`, the detector's learned peer in `learned`), and NAME_report.py turns the JSON into the
+markdown and figures, its targets kept as data; ``--from FILE`` runs the report alone on a kept summary.
+Shared helpers: `common` (the machine, timing, writing the files), `report_common` (figures to text)."""
 from __future__ import annotations
 
 # name -> (module, one-line help); each module provides add_arguments(parser) and run(args).

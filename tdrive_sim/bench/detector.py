@@ -8,9 +8,10 @@ Held out: `envelope.held_out_cases(200)` and noise seeds 11-20 (prototype) and 1
 held-out case counts for the targets when a constant preload of `FEASIBILITY_PRELOADS` deploys it.
 Scores per run (`score`): accuracy, recall per regime, signed change-time error (negative: early),
 chatter, accuracy against the truth re-labelled at other step shares (`STEP_SHARES`), cost per
-sample. Targets: stage detector accuracy >= 0.97 and median |error| <= 20 ms on every feasible
-held-out run; exit 1 otherwise. The runs go through `tdrive_sim.sweep.run_cases`. `--quick`: a
-handful of 8 s runs, feasibility not checked. docs/bench/detector.md says the rest.
+sample. The runs go through `tdrive_sim.sweep.run_cases`; `--quick`: a handful of 8 s runs,
+feasibility not checked. The measured summary is the JSON; `detector_report` holds the targets as data
+(the stage detector's accuracy >= 0.97 and median |error| <= 20 ms on every feasible held-out run; exit
+1 otherwise) and renders docs/bench/detector.md and its figure; ``--from FILE`` reports a kept one again.
 """
 from __future__ import annotations
 
