@@ -125,9 +125,10 @@ class ControllerParams:
                                             'below this share of the friction in use the creep law is too '
                                             'nearly linear to show the limit (a 10 % error of the creep is a 30 % '
                                             'error of the utilisation there): only a lower bound is learned')
-    regime_wait: float = param(0.0, 's', 0.0, 1.0,
-                               "node: wait up to this long (wall time) for the regime of a sample's own stamp "
-                               'before using the latest one (0: never wait; lockstep runs wait, to be deterministic)')
+    regime_wait: float = param(0.0, 's', 0.0, 10.0,
+                               'node: wait up to this long (wall time) for the regime a sample is paired with '
+                               'before using the latest one (0: never wait; lockstep runs wait 5 s, to be '
+                               'deterministic on a loaded machine)')
 
     def estimator_settings(self) -> EstimatorSettings:
         return EstimatorSettings(

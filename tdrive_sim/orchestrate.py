@@ -37,14 +37,21 @@ STOP_ORDER = ('plant', 'preload_controller', COMPOSED, 'stage_detector', 'record
 DOMAIN_IDS = range(1, 102)
 """Domain ids whose DDS ports stay clear of ephemeral ports on Linux (ROS 2 docs: 0-101)."""
 _PR_SET_PDEATHSIG = 1
-LOCKSTEP_PATIENCE = 2.0
+LOCKSTEP_PATIENCE = 10.0
 """Wall seconds a lockstep run's plant waits for each answer (its command_timeout, at least this) and
 half of it the controller for a regime (regime_wait): a process stalled by a loaded machine for
-longer than the scene's 0.1 s would otherwise be stepped past, and the run would not be deterministic."""
+longer than that would be stepped past, and the run would not be deterministic. A lockstep run
+wants the same numbers, not a deadline, so this is far above any stall a loaded machine makes."""
 LOOP_NICE = -10
 """Scheduling priority (nice value) of the stack's processes: above the rest of the machine, as a
 device runs its control, so that other work on the cores delays the loop less (docs/loop.md). A
 process that may not raise its priority (not root, no CAP_SYS_NICE) keeps its own; 0 leaves it."""
+LOCKSTEP_SIDE = ('stage_detector', 'recorder')
+"""Lockstep: the processes off the critical path (the controller answers a sample with the regime of
+the sample before, so the detector has a whole sample's time; the recorder only keeps). They run
+`LOCKSTEP_SIDE_NICE` below the others, so that the plant and the controller, whose hops each step
+waits on, get a core first (docs/loop.md, "Lockstep")."""
+LOCKSTEP_SIDE_NICE = 10
 
 
 def executable(name: str) -> Path:
@@ -138,11 +145,16 @@ class Child:
 class Stack:
     """The stack's processes: start them, watch them, stop them in order."""
 
-    def __init__(self, domain_id: int, log_dir: Path, nice: int = 0):
+    def __init__(self, domain_id: int, log_dir: Path, nice: int = 0, lockstep: bool = False):
         self.domain_id = domain_id
         self.log_dir = log_dir
         self.nice = nice
+        self.lockstep = lockstep
         self.children: dict[str, Child] = {}
+
+    def nice_of(self, name: str) -> int:
+        """The nice change of process `name`: the stack's, and in lockstep less for `LOCKSTEP_SIDE`."""
+        return self.nice + (LOCKSTEP_SIDE_NICE if self.lockstep and name in LOCKSTEP_SIDE else 0)
 
     def start(self, name: str, ros_args: list[str]) -> Child:
         log_dir = self.log_dir
@@ -152,7 +164,7 @@ class Stack:
         try:
             process = subprocess.Popen([str(executable(name)), '--ros-args', *ros_args], stdin=subprocess.DEVNULL,
                                        stdout=log, stderr=subprocess.STDOUT, env=ros_environment(self.domain_id),
-                                       preexec_fn=child_setup(self.nice))
+                                       preexec_fn=child_setup(self.nice_of(name)))
         finally:
             log.close()
         child = self.children[name] = Child(name, process, log_path)

@@ -30,7 +30,8 @@ def test_bench_loop_meets_every_target_at_the_default_rate(tmp_path, capsys):
     missed = {name: t['measured'] for name, t in summary['targets'].items() if not t['pass']}
     looser = {**{f'lockstep_speed:{mode}': lambda speed: speed > 1.0 for mode in loop_report.MODES},
               **{f'p99_periods:{mode}': lambda periods: periods <= 10.0 for mode in loop_report.MODES}}
-    assert status == (1 if missed else 0) and set(missed) <= set(looser), (missed, captured.err[-2000:])
+    determinism = {mode: entry['determinism'] for mode, entry in (summary.get('lockstep') or {}).items()}
+    assert status == (1 if missed else 0) and set(missed) <= set(looser), (missed, determinism, captured.err[-2000:])
     assert all(looser[name](measured) for name, measured in missed.items()), missed
     assert summary == json.loads((out / 'loop.json').read_text())
     assert (out / 'loop.png').stat().st_size > 10_000

@@ -257,7 +257,7 @@ def run_stack(label: str, work: Path, *, rate: float, duration: float, lockstep:
     started = time.monotonic()
     with contextlib.ExitStack() as exits:
         domain = exits.enter_context(reserved_domain_id())
-        stack = exits.enter_context(Stack(domain, run_dir / 'logs', LOOP_NICE))
+        stack = exits.enter_context(Stack(domain, run_dir / 'logs', LOOP_NICE, lockstep))
         try:
             for name in names:
                 child = stack.start(name, ['--params-file', str(params_file)])
@@ -476,6 +476,10 @@ def measure(args: argparse.Namespace) -> dict:
                 determinism = compare_thrust(runs[0].get('thrust_sequence'), runs[1].get('thrust_sequence'))
                 determinism['sensors_identical'] = (runs[0].get('sensor_digest') is not None
                                                     and runs[0].get('sensor_digest') == runs[1].get('sensor_digest'))
+                # what would make them differ: a step without its answer, a sample without its regime
+                determinism['lockstep_timeouts'] = [(r.get('plant_metrics') or {}).get('lockstep_timeouts')
+                                                    for r in runs]
+                determinism['regime_pairing'] = [r.get('controller_regime_pairing') for r in runs]
                 for run in runs:
                     run.pop('thrust_sequence', None)
                 speeds = [r['speed'] for r in runs if r.get('speed')]

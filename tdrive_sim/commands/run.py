@@ -75,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     interrupted = False
     started = time.monotonic()
     niceness = {}
-    with reserved_domain_id(args.domain_id) as domain, Stack(domain, run_dir / 'logs', nice) as stack:
+    with reserved_domain_id(args.domain_id) as domain, \
+            Stack(domain, run_dir / 'logs', nice, scene.run.lockstep) as stack:
         try:
             for name in start_order(scene, args.composed):
                 niceness[name] = nice_of(stack.start(name, ['--params-file', str(params_file)]).process.pid)
