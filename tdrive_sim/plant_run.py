@@ -77,6 +77,12 @@ class PlantRun:
         sim.hold_drive(stale)
         return thrust, stale, commands.stale_note(sim.time) if stale else 'thrust commands are back: drive resumed'
 
+    def restart_pace(self, now_ns: int) -> float:
+        """Anchor the pacing and the reporting window at `now_ns`; the stepping timer's period (s)."""
+        self.scheduler.restart(now_ns, self.sim.ticks, self.run.real_time_factor)
+        self.report.new_window(now_ns)  # the achieved rate is measured from here
+        return self.scheduler.timer_period()
+
     def steps_due(self, now_ns: int) -> int:
         """The steps the stepping timer takes now: those due in real time, `FREE_RUN_STEPS` running free."""
         scheduler = self.scheduler

@@ -116,8 +116,12 @@ def test_free_running_takes_one_step_a_tick_and_real_time_those_due():
     run = plant_run(real_time_factor=0.0)
     assert run.steps_due(10**12) == FREE_RUN_STEPS == 1
     run = plant_run()
-    run.scheduler.restart(0, 0, 1.0)
-    assert run.steps_due(12 * MS) == 3  # 250 Hz: a step every 4 ms
+    assert run.restart_pace(0) == pytest.approx(0.004)  # 250 Hz: a step every 4 ms
+    assert run.steps_due(12 * MS) == 3
+    run.sim.step(0.0)
+    run.set_params(build_params({'duration': 0.1, 'real_time_factor': 2.0})[1], run.sensors)
+    assert run.restart_pace(12 * MS) == pytest.approx(0.002)  # re-anchored at tick 1, twice as fast
+    assert run.steps_due(16 * MS) == 2
 
 
 def test_the_graph_is_ready_with_the_sensor_readers_and_a_thrust_writer():

@@ -118,10 +118,7 @@ class PlantNode(Node):
             return
         if self._step_timer is not None:
             self.destroy_timer(self._step_timer)
-        now = steady_ns()
-        self.scheduler.restart(now, self.sim.ticks, self.run.real_time_factor)
-        self.report.new_window(now)  # the achieved rate is measured from here
-        self._step_timer = self.create_timer(self.scheduler.timer_period(), self._tick, clock=self._steady)
+        self._step_timer = self.create_timer(self.loop.restart_pace(steady_ns()), self._tick, clock=self._steady)
 
     def _stop_stepping(self, state: str) -> None:
         self._state = state
