@@ -457,8 +457,10 @@ def test_tdrive_run_json_and_no_process_left(tmp_path):
     assert summary['regime_matched'] == summary['truth_samples'] == 3001
     assert summary['regime_accuracy'] > 0.98, summary['regime_accuracy']
     latency = summary['latency_ms']
-    # an answer later than command_timeout (0.1 s wall) is a lockstep timeout: 99 % come sooner
-    # (a real run: p99 4.6 ms on the shared machine)
+    # lockstep waits for every answer (at most its patience, orchestrate.LOCKSTEP_PATIENCE, then a
+    # timeout): none is late, and 99 % come within 100 ms (a real run: p99 4.6 ms, max 13 ms, on the
+    # shared machine), which a controller that stalls or queues samples would not give
+    assert summary['loop']['lockstep_timeouts'] == 0, summary['loop']
     assert 0.0 < latency['p50'] <= latency['p99'] < 100.0, latency
     assert isinstance(summary['dropped'], int) and summary['dropped'] == summary['dropped_detail']['total']
     assert summary['loop']['samples_published'] == 3001 and summary['loop']['lockstep'] is True
