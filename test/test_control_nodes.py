@@ -196,7 +196,7 @@ def check_regime_messages(received: list[DiagnosticArray], samples: list[Sample]
 
 
 def check_regime_messages_against(received: list[DiagnosticArray], samples: list[Sample], detections,
-                                  features: tuple[str, ...] = DECISION_FEATURES + IDENTIFICATION_KEYS) -> None:
+                                  features: tuple[str, ...] = IDENTIFICATION_KEYS) -> None:
     assert [stamp_ns(m.header.stamp) for m in received] == [s.stamp_ns for s in samples]
     for msg, expected in zip(received, detections):
         assert len(msg.status) == 1
@@ -238,6 +238,15 @@ def test_detector_classifies_every_sample_with_its_stamp(graph):
     assert last(slip) == ('sliding', '3')
 
 
+def test_detector_publishes_the_decision_features_on_request(graph):
+    graph.detector(features='decision')
+    samples = phase(0, 20, preload=30.0) + phase(20, 20, v=0.01, omega=0.01 / R, preload=30.0)
+    graph.send(samples, graph.regimes)
+    reference = StageDetector(DetectorParams())
+    check_regime_messages_against(graph.regimes, samples, [reference.update(s.reading()) for s in samples],
+                                  features=DECISION_FEATURES + IDENTIFICATION_KEYS)
+
+
 def test_detector_publishes_every_feature_on_request_and_rejects_an_unknown_set(graph):
     node = graph.detector(features='all')
     samples = phase(0, 20, preload=30.0) + phase(20, 20, v=0.01, omega=0.01 / R, preload=30.0)
@@ -248,7 +257,7 @@ def test_detector_publishes_every_feature_on_request_and_rejects_an_unknown_set(
     check_regime_messages_against(graph.regimes, samples, detections, features=())
     result = graph.set_parameter(node, Parameter('features', value='some'))
     assert not result.successful
-    assert 'features' in result.reason and 'decision' in result.reason and 'all' in result.reason
+    assert 'features' in result.reason and all(name in result.reason for name in ('identification', 'decision', 'all'))
     assert node.get_parameter('features').value == 'all', 'a rejected value keeps the old one'
 
 
@@ -525,7 +534,7 @@ def test_a_gain_change_takes_effect_at_run_time_and_the_controller_keeps_its_sta
 
 
 def test_a_threshold_change_takes_effect_in_the_detector_at_run_time(graph):
-    node = graph.detector()
+    node = graph.detector(features='decision')
     # the preload steps from 30 N to 35 N with the change: the filtered features show whether the
     # detector went on with its state or started afresh
     before, after = phase(0, 20, preload=30.0), phase(20, 20, preload=35.0)
@@ -539,7 +548,7 @@ def test_a_threshold_change_takes_effect_in_the_detector_at_run_time(graph):
     expected = [reference.update(s.reading()) for s in before]
     reference.params = dataclasses.replace(reference.params, contact_on=50.0, contact_off=40.0)
     expected += [reference.update(s.reading()) for s in after]
-    check_regime_messages_against(graph.regimes, before + after, expected)
+    check_regime_messages_against(graph.regimes, before + after, expected, DECISION_FEATURES + IDENTIFICATION_KEYS)
     assert graph.regimes[-1].status[0].message == 'unloaded'
     afresh = StageDetector(reference.params)
     restarted = [afresh.update(s.reading()).features['preload'] for s in after]

@@ -6,8 +6,9 @@ Run it the standard way::
 
 Each sensor sample (joints read by name) is classified and answered with one regime message of the
 same stamp on ``tdrive/regime``: status ``tdrive/regime``, message = the regime's name, level WARN
-below `LOW_CONFIDENCE`, values ``stage``, ``confidence`` and the features (`DECISION_FEATURES`, or
-every one with ``features: all``). A sample it cannot read is skipped, counted and reported (WARN).
+below `LOW_CONFIDENCE`, values ``stage``, ``confidence`` and the features of `FEATURE_SETS` (by
+default what the controller takes; ``features: all``, every one). A sample it cannot read is
+skipped, counted and reported (WARN).
 Parameters: the fields of `DetectorParams` and `DetectorNodeParams`, all changeable while running.
 Topics, QoS, the stale-input watchdog and the parameter handling: docs/design.md.
 """
@@ -44,9 +45,15 @@ class DetectorNodeParams:
     stale_timeout: float = param(0.1, 's', 1e-3, 60.0,
                                  'sensor input is stale after this long without a sample (steady wall-clock '
                                  'time, which runs on when sim time stops with the plant)')
-    features: str = param('decision', '', doc='the features tdrive/regime carries: decision (those the regime is '
-                                              'decided on) or all (every feature the detector computes)',
-                          choices=('decision', 'all'))
+    features: str = param('identification', '',
+                          doc='the features tdrive/regime carries: identification (only what the controller '
+                              'takes: device_modulus, damping_time), decision (also those the regime is decided '
+                              'on) or all (every feature the detector computes); each value costs every reader',
+                          choices=('identification', 'decision', 'all'))
+
+
+FEATURE_SETS = {'identification': IDENTIFICATION_KEYS, 'decision': DECISION_FEATURES + IDENTIFICATION_KEYS}
+"""The features a regime message carries, by the node's `features` (all: the detection's own order)."""
 
 
 # --- the stage detector ---------------------------------------------------------------------------
@@ -115,7 +122,7 @@ class StageDetectorNode(ControlNode):
         status.level = DiagnosticStatus.WARN if confidence < LOW_CONFIDENCE else DiagnosticStatus.OK
         status.message = detection.regime.value
         features = detection.features
-        names = DECISION_FEATURES + IDENTIFICATION_KEYS if self.node_params.features == 'decision' else tuple(features)
+        names = FEATURE_SETS.get(self.node_params.features) or tuple(features)
         keys = ('stage', 'confidence', *names)
         if keys != self._keys:  # the same keys every sample: the KeyValues are reused
             self._keys = keys

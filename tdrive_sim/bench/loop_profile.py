@@ -201,12 +201,17 @@ def profile_serialization(repeats: int = 2000) -> dict:
     joint = JointState(name=list(JOINT_NAMES), position=[0.1] * 5, velocity=[0.2] * 5, effort=[0.3] * 5)
     truth = DiagnosticArray(status=[DiagnosticStatus(name=TRUTH_STATUS, message='steady_rolling', values=[
         KeyValue(key=k, value=repr(0.123456789012345)) for k in TRUTH_KEYS])])
-    regime = DiagnosticArray(status=[DiagnosticStatus(name=REGIME_STATUS, message='steady_rolling', values=[
-        KeyValue(key=k, value=repr(0.123456789012345)) for k in
-        ('stage', 'confidence', 'preload', 'rolling_speed', 'creep_used', 'embedment', 'flat_depth', 'residual',
-         'ratio')])])
+    from tdrive_control.nodes.stage_detector import FEATURE_SETS
+
+    def regime(features: str) -> DiagnosticArray:
+        return DiagnosticArray(status=[DiagnosticStatus(name=REGIME_STATUS, message='steady_rolling', values=[
+            KeyValue(key=k, value=repr(0.123456789012345)) for k in ('stage', 'confidence', *FEATURE_SETS[features])])])
+
+    # the regime as the detector sends it by default, and with its decision features (`features: decision`)
     messages = {'sensors (JointState)': joint, 'truth (DiagnosticArray)': truth, 'clock (Clock)': ClockMsg(),
-                'regime (DiagnosticArray)': regime, 'thrust_cmd (WrenchStamped)': WrenchStamped()}
+                'regime (DiagnosticArray)': regime('identification'),
+                'regime, features: decision (DiagnosticArray)': regime('decision'),
+                'thrust_cmd (WrenchStamped)': WrenchStamped()}
     out = {}
     for label, msg in messages.items():
         kind = type(msg)
