@@ -233,7 +233,8 @@ def lockstep_hops(summary: dict) -> dict | None:
         return None
     cb, ser = prof['callbacks']['us_per_sample'], prof['serialization_us']
     parts = {
-        'plant: step, publish sensors, truth (and /clock)': cb['plant']['median'] - cb['plant_on_thrust']['median'],
+        'plant: step, publish the sample, then its truth and /clock (these beside the answer)':
+        cb['plant']['median'] - cb['plant_on_thrust']['median'],
         'controller: take the sample, answer, publish the command': cb['preload_controller']['median']
         + ser['sensors (JointState)']['deserialize'],
         'plant: take the command': cb['plant_on_thrust']['median'] + ser['thrust_cmd (WrenchStamped)']['deserialize'],
