@@ -242,12 +242,12 @@ def write_stack_params(scene, bag: Path, metrics: Path, path: Path) -> Path:
                   'exit_when_done': True, 'metrics_file': str(metrics.resolve())})
     for node in ('stage_detector', *(('preload_controller',) if closed else ()), 'recorder'):
         section = document.setdefault(node, {'ros__parameters': {}})['ros__parameters']
-        section['use_sim_time'] = bool(scene.run.publish_clock)
+        section['use_sim_time'] = bool(scene.plant_node.publish_clock)
     document['recorder']['ros__parameters']['bag'] = str(bag.resolve())
-    if scene.run.lockstep and closed:
+    if scene.plant_node.lockstep and closed:
         controller = document['preload_controller']['ros__parameters']
         controller.setdefault('regime_wait', LOCKSTEP_PATIENCE / 2)
         controller.setdefault('regime_pairing', 'previous')
-        plant['command_timeout'] = max(scene.run.command_timeout, LOCKSTEP_PATIENCE)
+        plant['command_timeout'] = max(scene.plant_node.command_timeout, LOCKSTEP_PATIENCE)
     path.write_text(yaml.safe_dump(document, sort_keys=False))
     return path

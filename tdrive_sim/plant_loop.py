@@ -5,8 +5,9 @@
 holds the last good one when commands go stale; `LatencyHistogram` and `LoopFigures` keep the loop's
 figures (samples out and answered, latency sample -> command) in bounded memory; `GraphCounts`
 says when the awaited peers are in the graph; `PlantReport` makes the statuses (levels from
-`simulation_health` and `CommandSupervisor.health`) and the loop metrics; `build_params`, `MUTABLE`
-and `sensor_model_for` serve the node's parameters. Times are integer nanoseconds of the steady clock,
+`simulation_health` and `CommandSupervisor.health`) and the loop metrics; `PlantNodeParams` (the
+node's own parameters, beside the scene's), `build_params`, `MUTABLE` and `sensor_model_for` serve
+the node's parameters. Times are integer nanoseconds of the steady clock,
 or seconds of sim time where named so.
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any, Callable
 
 from tdrive_control.health import ERROR, OK, WARN, with_qos
 from tdrive_control.interfaces import PLANT_COMMAND_STATUS, PLANT_SIMULATION_STATUS
-from tdrive_control.parameters import ParameterError, build, declarations
+from tdrive_control.parameters import ParameterError, build, declarations, param
 from tdrive_sim.physics.params import PlantParams
 from tdrive_sim.physics.sensors import SensorModel, SensorParams
 from tdrive_sim.scene import SENSOR_PREFIX, RunParams
@@ -32,13 +33,45 @@ LATENCY_BINS = 815
 PENDING_ANSWERS = 10000
 """Samples whose answer the loop figures wait for at most (10 s at 1 kHz)."""
 
+
+@dataclass(frozen=True)
+class PlantNodeParams:
+    """The plant node's own parameters: how it paces, waits, publishes /clock and exits (the scene's
+    are `PlantParams`, `RunParams` and `SensorParams`; offline, `tdrive sim` has no node and takes none)."""
+
+    real_time_factor: float = param(1.0, '1', 0.0, 1000.0, 'sim speed over wall speed; 0 = free run')
+    command_timeout: float = param(0.1, 's', 1e-3, 60.0,
+                                   'commands older than this are stale: hold thrust, stop the drive')
+    publish_clock: bool = param(True, '', doc='publish /clock (sim time)')
+    clock_period: float = param(0.01, 's', 0.0, 1.0,
+                                'sim time between /clock messages (0: every step); a node on sim time takes '
+                                'each one, so at 1 kHz every step would cost it a message a sample')
+    wait_for_subscribers: int = param(0, '1', 0, 100,
+                                      'start stepping once tdrive/sensors has this many subscribers '
+                                      '(and tdrive/thrust_cmd a publisher, if any is awaited)')
+    wait_for_regime_subscribers: int = param(0, '1', 0, 100,
+                                             'and until the graph shows a tdrive/regime publisher and this many '
+                                             'subscribers (the controller and any recorder)')
+    wait_for_command_subscribers: int = param(0, '1', 0, 100,
+                                              'and until the graph shows this many tdrive/thrust_cmd subscribers '
+                                              '(the plant itself and any recorder)')
+    graph_timeout: float = param(30.0, 's', 0.0, 3600.0,
+                                 'wall time to wait for them before stepping anyway (with a warning)')
+    exit_when_done: bool = param(False, '', doc='exit (status 0) when the duration is reached and the last sample '
+                                                'answered (at most command_timeout later)')
+    lockstep: bool = param(False, '', doc='step only once the command answering the last sample has arrived '
+                                          '(deterministic closed loop; waits at most command_timeout of wall time)')
+    metrics_file: str = param('', '', doc='write the loop figures (samples answered, latency from a sample to its '
+                                          'command, rates) as JSON to this file at exit')
+
+
 MUTABLE = frozenset({'real_time_factor', 'command_timeout'}
                     | {SENSOR_PREFIX + name for name in declarations(SensorParams)
                        if name.endswith('_noise') or name.endswith('_resolution')})
 """Plant-node parameters that may change while the node runs; every other one is read-only."""
 
 
-def build_params(values: dict[str, Any]) -> tuple[PlantParams, RunParams, SensorParams]:
+def build_params(values: dict[str, Any]) -> tuple[PlantParams, RunParams, PlantNodeParams, SensorParams]:
     """The parameter dataclasses from flat plant-node values.
 
     Parameters
@@ -49,17 +82,19 @@ def build_params(values: dict[str, Any]) -> tuple[PlantParams, RunParams, Sensor
     Returns
     -------
     tuple
-        (PlantParams, RunParams, SensorParams); ParameterError, naming the parameter, if not valid.
+        (PlantParams, RunParams, PlantNodeParams, SensorParams); ParameterError, naming the parameter,
+        if not valid.
 
     """
-    plant_fields, run_fields = set(declarations(PlantParams)), set(declarations(RunParams))
-    plant = build(PlantParams, {k: v for k, v in values.items() if k in plant_fields})
-    run = build(RunParams, {k: v for k, v in values.items() if k in run_fields})
+    def build_own(cls):
+        names = set(declarations(cls))
+        return build(cls, {k: v for k, v in values.items() if k in names})
+    plant, run, node = build_own(PlantParams), build_own(RunParams), build_own(PlantNodeParams)
     sensors = build(SensorParams, {k[len(SENSOR_PREFIX):]: v for k, v in values.items()
                                    if k.startswith(SENSOR_PREFIX)}, prefix=SENSOR_PREFIX)
     if not math.isfinite(run.duration * run.rate) or run.duration * run.rate > 1e8:
         raise ParameterError('duration: too many control ticks at this rate (at most 1e8)')
-    return plant, run, sensors
+    return plant, run, node, sensors
 
 
 def sensor_model_for(params: SensorParams, old: SensorModel) -> SensorModel:
@@ -343,18 +378,19 @@ class GraphCounts:
     regime_readers: int
     command_readers: int
 
-    def ready(self, run, has_profile: bool) -> bool:
-        """Whether `run`'s awaited peers are there (a thrust writer too, unless a profile drives)."""
-        regimes = not run.wait_for_regime_subscribers or (
-            self.regime_writers >= 1 and self.regime_readers >= run.wait_for_regime_subscribers)
-        return (self.sensor_readers >= run.wait_for_subscribers and (has_profile or self.commanders >= 1)
-                and regimes and self.command_readers >= run.wait_for_command_subscribers)
+    def ready(self, node, has_profile: bool) -> bool:
+        """Whether the peers `node` (`PlantNodeParams`) awaits are there (a thrust writer too,
+        unless a profile drives)."""
+        regimes = not node.wait_for_regime_subscribers or (
+            self.regime_writers >= 1 and self.regime_readers >= node.wait_for_regime_subscribers)
+        return (self.sensor_readers >= node.wait_for_subscribers and (has_profile or self.commanders >= 1)
+                and regimes and self.command_readers >= node.wait_for_command_subscribers)
 
-    def describe(self, run) -> str:
-        return (f'{self.sensor_readers} of {run.wait_for_subscribers} sensor subscribers, {self.commanders} thrust '
+    def describe(self, node) -> str:
+        return (f'{self.sensor_readers} of {node.wait_for_subscribers} sensor subscribers, {self.commanders} thrust '
                 f'publishers, {self.regime_writers} regime publishers and {self.regime_readers} of '
-                f'{run.wait_for_regime_subscribers} subscribers, {self.command_readers} of '
-                f'{run.wait_for_command_subscribers} command subscribers')
+                f'{node.wait_for_regime_subscribers} subscribers, {self.command_readers} of '
+                f'{node.wait_for_command_subscribers} command subscribers')
 
 
 class PlantReport:
@@ -384,46 +420,46 @@ class PlantReport:
         wall = max((now_ns - start_ns) * 1e-9, 1e-9)
         return wall, (self.sim.ticks - tick) / wall, (self.sim.time - sim_time) / wall
 
-    def health(self, state: str, run, now_ns: int, incompatible_qos: int) -> tuple[int, str]:
+    def health(self, state: str, run, node, now_ns: int, incompatible_qos: int) -> tuple[int, str]:
         """(level, message) of the simulation status."""
         wall, step_rate, _ = self.rates(now_ns)
-        return simulation_health(state=state, failure=self.sim.failure, run=run,
+        return simulation_health(state=state, failure=self.sim.failure, run=run, node=node,
                                  lockstep_timeouts=self.scheduler.lockstep_timeouts, wall=wall, step_rate=step_rate,
                                  deployed=self.sim.deployed, incompatible_qos=incompatible_qos)
 
-    def levels(self, state: str, run, now_ns: int, incompatible_qos: int) -> tuple[int, int]:
+    def levels(self, state: str, run, node, now_ns: int, incompatible_qos: int) -> tuple[int, int]:
         """The levels of the simulation and command statuses."""
-        return self.health(state, run, now_ns, incompatible_qos)[0], self.commands.health(self.sim.time)[0]
+        return self.health(state, run, node, now_ns, incompatible_qos)[0], self.commands.health(self.sim.time)[0]
 
-    def statuses(self, state: str, run, now_ns: int, incompatible_qos: int) -> list[tuple]:
+    def statuses(self, state: str, run, node, now_ns: int, incompatible_qos: int) -> list[tuple]:
         """(level, name, message, values) of the simulation and the command status."""
         sim, latency = self.sim, self.figures.latency
         _, step_rate, rtf_achieved = self.rates(now_ns)
         simulation = [
             ('state', state), ('sim_time_s', f'{sim.time:.6f}'), ('ticks', str(sim.ticks)),
             ('rate_hz', f'{run.rate:g}'), ('step_rate_hz', f'{step_rate:.1f}'),
-            ('real_time_factor', f'{run.real_time_factor:g}'), ('real_time_factor_achieved', f'{rtf_achieved:.3f}'),
+            ('real_time_factor', f'{node.real_time_factor:g}'), ('real_time_factor_achieved', f'{rtf_achieved:.3f}'),
             ('lag_events', str(self.scheduler.lag_events)), ('deployed', _bool(sim.deployed)),
             ('failure', sim.failure or ''), ('incompatible_qos', str(incompatible_qos))]
         command = [
             *self.commands.values(sim.time, sim.thrust_command, sim.model.drive_held),
             ('samples_published', str(self.figures.published)), ('samples_answered', str(latency.count)),
             ('latency_p50_ms', f'{latency.quantile(0.5):.3f}'), ('latency_p99_ms', f'{latency.quantile(0.99):.3f}')]
-        level, message = self.health(state, run, now_ns, incompatible_qos)
+        level, message = self.health(state, run, node, now_ns, incompatible_qos)
         command_level, command_message = self.commands.health(sim.time)
         return [(level, PLANT_SIMULATION_STATUS, message, simulation),
                 (command_level, PLANT_COMMAND_STATUS, command_message, command)]
 
-    def loop_metrics(self, state: str, run, now_ns: int) -> dict:
+    def loop_metrics(self, state: str, run, node, now_ns: int) -> dict:
         """The loop's figures: samples out and answered, latency sample -> command (steady clock)."""
         commands, scheduler = self.commands, self.scheduler
         return {**self.figures.summary(now_ns), 'commands_received': commands.received,
                 'commands_rejected': commands.rejected, 'sim_time_s': self.sim.time, 'rate_hz': run.rate,
-                'lockstep': run.lockstep, 'lockstep_timeouts': scheduler.lockstep_timeouts,
+                'lockstep': node.lockstep, 'lockstep_timeouts': scheduler.lockstep_timeouts,
                 'stale_events': commands.stale_events, 'lag_events': scheduler.lag_events, 'state': state}
 
 
-def simulation_health(*, state: str, failure: str | None, run, lockstep_timeouts: int, wall: float,
+def simulation_health(*, state: str, failure: str | None, run, node, lockstep_timeouts: int, wall: float,
                       step_rate: float, deployed: bool, incompatible_qos: int) -> tuple[int, str]:
     """(level, message) of the simulation status.
 
@@ -433,8 +469,8 @@ def simulation_health(*, state: str, failure: str | None, run, lockstep_timeouts
         running, finished, failed or what the plant waits for.
     failure
         The plant's failure, if any.
-    run
-        The run's parameters (rate, real_time_factor, lockstep, duration).
+    run, node
+        The scene's run (rate, duration) and the node's parameters (real_time_factor, lockstep).
     lockstep_timeouts
         Answers later than command_timeout in lockstep.
     wall, step_rate
@@ -445,7 +481,7 @@ def simulation_health(*, state: str, failure: str | None, run, lockstep_timeouts
         Peers whose QoS cannot match.
 
     """
-    target = run.rate * run.real_time_factor
+    target = run.rate * node.real_time_factor
     level, message = OK, 'running'
     if state == 'failed':
         level, message = ERROR, f'plant failed: {failure}; stepping stopped'
@@ -453,9 +489,9 @@ def simulation_health(*, state: str, failure: str | None, run, lockstep_timeouts
         message = f'finished: duration {run.duration:g} s reached, stepping stopped'
     elif state != 'running':
         message = state
-    elif run.lockstep:
+    elif node.lockstep:
         message = f'lockstep ({lockstep_timeouts} answers late past command_timeout)'
-    elif run.real_time_factor == 0.0:
+    elif node.real_time_factor == 0.0:
         message = 'running free (real_time_factor 0)'
     elif wall > 0.5 and step_rate < 0.9 * target:
         level, message = WARN, f'behind real time: {step_rate:.0f} of {target:.0f} steps/s'

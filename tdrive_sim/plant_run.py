@@ -1,7 +1,8 @@
 """One run of the plant node, pure (no rclpy): the simulator with the parts of its loop, and their decisions.
 
 `PlantRun` builds the `PlantSimulator`, `CommandSupervisor`, `StepScheduler`, `LoopFigures` and
-`PlantReport` of `tdrive_sim.plant_loop` from the node's parameters, and says what the node does
+`PlantReport` of `tdrive_sim.plant_loop` from the node's parameters (the scene's and its own
+`PlantNodeParams`), and says what the node does
 next: the thrust of a step (and whether the drive stops), what a thrust command changes (and
 whether the next step is due now, in lockstep), when /clock goes out, whether an exit waits for the
 last answer. It returns the lines to log; the node logs and publishes them. Times are integer
@@ -15,8 +16,8 @@ from pathlib import Path
 from tdrive_sim.physics.params import PlantParams
 from tdrive_sim.physics.sensors import SensorParams
 from tdrive_sim.physics.simulator import PlantSimulator
-from tdrive_sim.plant_loop import (CommandSupervisor, GraphCounts, LoopFigures, PlantReport, StepScheduler, Verdict,
-                                   sensor_model_for)
+from tdrive_sim.plant_loop import (CommandSupervisor, GraphCounts, LoopFigures, PlantNodeParams, PlantReport,
+                                   StepScheduler, Verdict, sensor_model_for)
 from tdrive_sim.scene import RunParams
 
 FREE_RUN_STEPS = 1
@@ -28,44 +29,46 @@ class PlantRun:
 
     Parameters
     ----------
-    plant, run, sensors
-        The node's parameter objects (`build_params`).
+    plant, run, node, sensors
+        The node's parameter objects (`build_params`): the scene's device, run and sensors, and the
+        node's own.
 
     """
 
-    def __init__(self, plant: PlantParams, run: RunParams, sensors: SensorParams) -> None:
-        self.run, self.sensors = run, sensors
+    def __init__(self, plant: PlantParams, run: RunParams, node: PlantNodeParams, sensors: SensorParams) -> None:
+        self.run, self.node, self.sensors = run, node, sensors
         self.sim = PlantSimulator(plant, sensors, period=run.period, integrator=run.integrator, substeps=run.substeps)
         self.end_tick = int(round(run.duration * run.rate))
-        self.commands = CommandSupervisor(plant.thrust_max, run.command_timeout, bool(run.thrust_times))
+        self.commands = CommandSupervisor(plant.thrust_max, node.command_timeout, bool(run.thrust_times))
         if not self.commands.has_profile:
             self.sim.hold_drive(True)  # no profile: zero thrust, drive stopped until the first command
-        self.scheduler = StepScheduler(run.rate, run.real_time_factor)
+        self.scheduler = StepScheduler(run.rate, node.real_time_factor)
         self.figures = LoopFigures()
         self.report = PlantReport(self.sim, self.commands, self.scheduler, self.figures)
-        self.clock_every = max(1, round(run.clock_period * run.rate))
+        self.clock_every = max(1, round(node.clock_period * run.rate))
         """Steps between /clock messages."""
 
     def start_note(self) -> str:
         """The log line of the run's start."""
-        run = self.run
+        run, rtf = self.run, self.node.real_time_factor
         return (f'stepping {run.integrator} at {run.rate:g} Hz for {run.duration:g} s of sim time, '
-                f'real_time_factor {run.real_time_factor:g}{" (free run)" if run.real_time_factor == 0 else ""}; '
+                f'real_time_factor {rtf:g}{" (free run)" if rtf == 0 else ""}; '
                 'thrust before the first command: '
                 + ('the open-loop profile' if self.commands.has_profile else '0 N, drive held'))
 
-    def set_params(self, run: RunParams, sensors: SensorParams) -> bool:
-        """An accepted run-time change (only `MUTABLE` parameters change); True when the pace changed."""
-        old, self.run = self.run, run
-        self.commands.command_timeout = run.command_timeout
+    def set_params(self, node: PlantNodeParams, sensors: SensorParams) -> bool:
+        """An accepted run-time change (only `MUTABLE` parameters change, none of `RunParams`); True when
+        the pace changed."""
+        old, self.node = self.node, node
+        self.commands.command_timeout = node.command_timeout
         if sensors != self.sensors:
             self.sensors = sensors
             self.sim.sensor_model = sensor_model_for(sensors, self.sim.sensor_model)
-        return run.real_time_factor != old.real_time_factor
+        return node.real_time_factor != old.real_time_factor
 
     def graph_ready(self, counts: GraphCounts) -> bool:
         """Whether the awaited peers are in the graph (a thrust writer too, unless a profile drives)."""
-        return counts.ready(self.run, self.commands.has_profile)
+        return counts.ready(self.node, self.commands.has_profile)
 
     def thrust_for_step(self) -> tuple[float, bool | None, str]:
         """The thrust to hold over the next step; the new stale state of the commands if it changed
@@ -79,7 +82,7 @@ class PlantRun:
 
     def restart_pace(self, now_ns: int) -> float:
         """Anchor the pacing and the reporting window at `now_ns`; the stepping timer's period (s)."""
-        self.scheduler.restart(now_ns, self.sim.ticks, self.run.real_time_factor)
+        self.scheduler.restart(now_ns, self.sim.ticks, self.node.real_time_factor)
         self.report.new_window(now_ns)  # the achieved rate is measured from here
         return self.scheduler.timer_period()
 
@@ -133,8 +136,20 @@ class PlantRun:
         self.scheduler.awaiting = None
         return state == 'finished' and self.commands.last_command is not None and self.figures.awaiting
 
+    def levels(self, state: str, now_ns: int, incompatible_qos: int) -> tuple[int, int]:
+        """`PlantReport.levels` under this run's parameters."""
+        return self.report.levels(state, self.run, self.node, now_ns, incompatible_qos)
+
+    def statuses(self, state: str, now_ns: int, incompatible_qos: int) -> list[tuple]:
+        """`PlantReport.statuses` under this run's parameters."""
+        return self.report.statuses(state, self.run, self.node, now_ns, incompatible_qos)
+
+    def loop_metrics(self, state: str, now_ns: int) -> dict:
+        """`PlantReport.loop_metrics` under this run's parameters."""
+        return self.report.loop_metrics(state, self.run, self.node, now_ns)
+
     def write_metrics(self, state: str, now_ns: int) -> None:
-        """The loop's figures (`PlantReport.loop_metrics`) as JSON to metrics_file, if one is set."""
-        if self.run.metrics_file:
-            metrics = self.report.loop_metrics(state, self.run, now_ns)
-            Path(self.run.metrics_file).write_text(json.dumps(metrics, indent=2, allow_nan=True))
+        """The loop's figures (`loop_metrics`) as JSON to metrics_file, if one is set."""
+        if self.node.metrics_file:
+            Path(self.node.metrics_file).write_text(json.dumps(self.loop_metrics(state, now_ns), indent=2,
+                                                               allow_nan=True))

@@ -3,9 +3,11 @@ from the defaults, read the same way by `ros2 run ... --params-file`, `tdrive si
 
 The device's facts sit in the ``/**:`` section, which ROS applies to every node (each takes the
 names it declares); a node's own section overrides it, so a mismatch between the plant (the device)
-and the control nodes (its model) is an explicit override. The plant's parameters are flat:
-`PlantParams`, `RunParams`, and `SensorParams` under ``sensors.``. `--set NAME=VALUE` sets the
-plant's (the device alone), ``NODE.NAME=VALUE`` another node's, ``/**.NAME=VALUE`` every node's.
+and the control nodes (its model) is an explicit override. The plant's parameters are flat: the
+scene's `PlantParams`, `RunParams` and `SensorParams` under ``sensors.`` (`scene_declarations`),
+and the plant node's own `tdrive_sim.plant_loop.PlantNodeParams`, which offline runs do not take.
+`--set NAME=VALUE` sets the plant's (the device alone), ``NODE.NAME=VALUE`` another node's,
+``/**.NAME=VALUE`` every node's.
 """
 from __future__ import annotations
 
@@ -48,31 +50,6 @@ class RunParams:
     thrust_times: tuple = param((), 's', 0.0, 86400.0,
                                 'open-loop thrust profile: times (used when no controller runs)')
     thrust_values: tuple = param((), 'N', 0.0, 1e5, 'open-loop thrust profile: thrust at thrust_times')
-    real_time_factor: float = param(1.0, '1', 0.0, 1000.0, 'plant node: sim speed over wall speed; 0 = free run')
-    command_timeout: float = param(0.1, 's', 1e-3, 60.0,
-                                   'plant node: commands older than this are stale: hold thrust, stop the drive')
-    publish_clock: bool = param(True, '', doc='plant node: publish /clock (sim time)')
-    clock_period: float = param(0.01, 's', 0.0, 1.0,
-                                'plant node: sim time between /clock messages (0: every step); a node on sim '
-                                'time takes each one, so at 1 kHz every step would cost it a message a sample')
-    wait_for_subscribers: int = param(0, '1', 0, 100,
-                                      'plant node: start stepping once tdrive/sensors has this many subscribers '
-                                      '(and tdrive/thrust_cmd a publisher, if any is awaited)')
-    wait_for_regime_subscribers: int = param(0, '1', 0, 100,
-                                             'plant node: and until the graph shows a tdrive/regime publisher and '
-                                             'this many subscribers (the controller and any recorder)')
-    wait_for_command_subscribers: int = param(0, '1', 0, 100,
-                                              'plant node: and until the graph shows this many tdrive/thrust_cmd '
-                                              'subscribers (the plant itself and any recorder)')
-    graph_timeout: float = param(30.0, 's', 0.0, 3600.0,
-                                 'plant node: wall time to wait for them before stepping anyway (with a warning)')
-    exit_when_done: bool = param(False, '', doc='plant node: exit (status 0) when the duration is reached and the '
-                                                'last sample answered (at most command_timeout later)')
-    lockstep: bool = param(False, '', doc='plant node: step only once the command answering the last sample '
-                                          'has arrived (deterministic closed loop; waits at most command_timeout '
-                                          'of wall time)')
-    metrics_file: str = param('', '', doc='plant node: write the loop figures (samples answered, latency from a '
-                                          'sample to its command, rates) as JSON to this file at exit')
 
     def check(self) -> None:
         """The fields together: the thrust profile has a value per time, and its times increase."""
@@ -119,14 +96,17 @@ class RunParams:
 
 @dataclass(frozen=True)
 class Scene:
-    """A loaded scene: the plant's parameters (device, run, sensors) validated, the other nodes'
-    sections as stated, the shared ``/**:`` facts, and where it came from (`load_scene`)."""
+    """A loaded scene: the plant's parameters (device, run, sensors, and the plant node's own)
+    validated, the other nodes' sections as stated, the shared ``/**:`` facts, and where it came
+    from (`load_scene`)."""
 
     name: str
     path: Path | None
     plant: PlantParams
     sensors: SensorParams
     run: RunParams
+    plant_node: Any
+    """The plant node's `tdrive_sim.plant_loop.PlantNodeParams` (`tdrive run`; offline runs ignore it)."""
     node_parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
     """ros__parameters of the other nodes, by node name, as their sections (and overrides) state them."""
     shared: dict[str, Any] = field(default_factory=dict)
@@ -162,6 +142,7 @@ class Scene:
         """The plant node's parameters as flat ROS names (all of them, defaults included)."""
         out = {name: getattr(self.plant, name) for name in declarations(PlantParams)}
         out.update({name: getattr(self.run, name) for name in declarations(RunParams)})
+        out.update({name: getattr(self.plant_node, name) for name in declarations(type(self.plant_node))})
         out.update({SENSOR_PREFIX + name: getattr(self.sensors, name) for name in declarations(SensorParams)})
         return out
 
@@ -176,8 +157,13 @@ def _node_parameter_classes() -> dict[str, type]:
     return {'stage_detector': DetectorParams, 'preload_controller': ControllerParams}
 
 
-def plant_declarations():
-    """Every plant-node parameter's declaration.
+def _plant_node_class() -> type:
+    from tdrive_sim.plant_loop import PlantNodeParams  # which imports this module
+    return PlantNodeParams
+
+
+def scene_declarations():
+    """The declarations of the scene's plant parameters: those an offline run takes too.
 
     Returns
     -------
@@ -191,6 +177,18 @@ def plant_declarations():
     out.update({SENSOR_PREFIX + name: dataclasses.replace(d, name=SENSOR_PREFIX + name)
                 for name, d in declarations(SensorParams).items()})
     return out
+
+
+def plant_declarations():
+    """Every plant-node parameter's declaration.
+
+    Returns
+    -------
+    dict of str to Declaration
+        By flat ROS name: the scene's (`scene_declarations`), then the node's own (`PlantNodeParams`').
+
+    """
+    return {**scene_declarations(), **declarations(_plant_node_class())}
 
 
 def _every_declaration() -> dict:
@@ -330,7 +328,7 @@ def parse_override(text: str) -> tuple[str, Any]:
     return name.strip(), _number(value)
 
 
-def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
+def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = (), *, plant_node: bool = True) -> Scene:
     """Read and validate a scene.
 
     Parameters
@@ -340,6 +338,9 @@ def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -
     overrides : sequence of str
         'NAME=VALUE' for the plant, 'NODE.NAME=VALUE' for another node, '/**.NAME=VALUE' for every
         node (module docstring).
+    plant_node : bool
+        Whether a plant node will run (`tdrive run`); if not (`tdrive sim`), an override of one of
+        its own parameters is an error, since nothing would take it.
 
     Returns
     -------
@@ -370,6 +371,9 @@ def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -
     known = plant_declarations()
     for text in overrides:
         name, value = parse_override(text)
+        if not plant_node and name in declarations(_plant_node_class()):
+            raise ParameterError(f'{name}: a plant-node parameter (tdrive run, ros2 run tdrive plant); an offline '
+                                 f'run has no plant node (its parameters: `tdrive sim --list-parameters`)')
         if name.startswith(EVERY_NODE + '.'):
             shared[name[len(EVERY_NODE) + 1:]] = value
             continue
@@ -386,15 +390,9 @@ def load_scene(name_or_path: str, overrides: list[str] | tuple[str, ...] = ()) -
                                  f'every node\'s: {EVERY_NODE}.NAME)')
     plant_values = {k: v for k, v in shared.items() if k in known}
     plant_values.update(plant_section)
-    plant_fields = set(declarations(PlantParams))
-    run_fields = set(declarations(RunParams))
-    plant = build(PlantParams, {k: v for k, v in plant_values.items() if k in plant_fields})
-    run = build(RunParams, {k: v for k, v in plant_values.items() if k in run_fields})
-    sensors = build(SensorParams, {k[len(SENSOR_PREFIX):]: v for k, v in plant_values.items()
-                                   if k.startswith(SENSOR_PREFIX)}, prefix=SENSOR_PREFIX)
-    if not math.isfinite(run.duration * run.rate) or run.duration * run.rate > 1e8:
-        raise ParameterError('duration: too many control ticks at this rate (at most 1e8)')
-    scene = Scene(path.stem, path, plant, sensors, run, sections, shared, plant_section)
+    from tdrive_sim.plant_loop import build_params  # which imports this module
+    plant, run, node, sensors = build_params(plant_values)
+    scene = Scene(path.stem, path, plant, sensors, run, node, sections, shared, plant_section)
     for node, cls in _node_parameter_classes().items():
         build(cls, scene.node_values(node), prefix=f'{node}.')  # as the offline loop and the node will
     return scene

@@ -149,8 +149,8 @@ def test_the_graph_is_ready_when_every_awaited_peer_is_there():
 # --- health and parameters -----------------------------------------------------------------------
 
 def health(**kwargs):
-    base = dict(state='running', failure=None, run=run_params(), lockstep_timeouts=0, wall=1.0, step_rate=1000.0,
-                deployed=False, incompatible_qos=0)
+    base = dict(state='running', failure=None, run=run_params(), node=run_params(), lockstep_timeouts=0, wall=1.0,
+                step_rate=1000.0, deployed=False, incompatible_qos=0)
     return simulation_health(**{**base, **kwargs})
 
 
@@ -161,15 +161,15 @@ def test_simulation_health_names_the_state():
     assert health(state='failed', failure='NaN state', deployed=True) == (ERROR, 'plant failed: NaN state; '
                                                                                  'stepping stopped')
     assert health(state='finished', deployed=True)[1] == 'finished: duration 2 s reached, stepping stopped; deployed'
-    assert health(run=run_params(real_time_factor=0.0))[1] == 'running free (real_time_factor 0)'
-    assert health(run=run_params(lockstep=True), lockstep_timeouts=2)[1] == 'lockstep (2 answers late past ' \
-                                                                            'command_timeout)'
+    assert health(node=run_params(real_time_factor=0.0))[1] == 'running free (real_time_factor 0)'
+    assert health(node=run_params(lockstep=True), lockstep_timeouts=2)[1] == 'lockstep (2 answers late past ' \
+                                                                             'command_timeout)'
     assert health(incompatible_qos=1) == (WARN, 'running; incompatible QoS with 1 peer(s)')
 
 
 def test_build_params_rejects_a_run_of_too_many_ticks():
-    plant, run, sensors = build_params({'rate': 1000.0, 'sensors.noise': False})
-    assert run.rate == 1000.0 and sensors.noise is False
+    plant, run, node, sensors = build_params({'rate': 1000.0, 'sensors.noise': False, 'lockstep': True})
+    assert run.rate == 1000.0 and node.lockstep and sensors.noise is False
     with pytest.raises(ParameterError, match='too many control ticks'):
         build_params({'rate': 5000.0, 'duration': 86400.0})
 

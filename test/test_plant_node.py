@@ -437,7 +437,9 @@ def test_params_file_loads_the_scene_as_tdrive_sim_does(ros_domain_id):
         node = PlantNode(context=context)
         try:
             scene = load_scene('prototype', ['real_time_factor=0.0'])
-            assert (node.plant, node.run, node.sensor_params) == (scene.plant, scene.run, scene.sensors)
+            assert (node.plant, node.run, node.node_params, node.sensor_params) == \
+                (scene.plant, scene.run, scene.plant_node, scene.sensors)
+            assert node.node_params.real_time_factor == 0.0 and node.loop.node is node.node_params
             assert node.get_parameter('duration').value == 26.0  # the scene's, not the default 30 s
             assert list(node.get_parameter('thrust_values').value) == [0.0, 85.0]
         finally:

@@ -103,11 +103,11 @@ def test_an_exit_waits_only_for_the_answer_to_the_last_sample_of_a_finished_run(
 def test_a_run_time_change_takes_the_new_timeout_and_says_when_the_pace_changed():
     run = plant_run(**{'sensors.noise': True})
     generator = run.sim.sensor_model.generator
-    plant, params, sensors = build_params({'duration': 0.1, 'command_timeout': 0.5, 'sensors.noise': True})
-    assert not run.set_params(params, sensors)
+    _, _, node, sensors = build_params({'duration': 0.1, 'command_timeout': 0.5, 'sensors.noise': True})
+    assert not run.set_params(node, sensors)
     assert run.commands.command_timeout == 0.5 and run.sim.sensor_model.generator is generator
-    _, faster, noisier = build_params({'duration': 0.1, 'real_time_factor': 2.0, 'sensors.noise': True,
-                                       'sensors.preload_noise': 0.5})
+    _, _, faster, noisier = build_params({'duration': 0.1, 'real_time_factor': 2.0, 'sensors.noise': True,
+                                          'sensors.preload_noise': 0.5})
     assert run.set_params(faster, noisier)
     assert run.sim.sensor_model.params == noisier and run.sim.sensor_model.generator is generator
 
@@ -119,7 +119,7 @@ def test_free_running_takes_one_step_a_tick_and_real_time_those_due():
     assert run.restart_pace(0) == pytest.approx(0.004)  # 250 Hz: a step every 4 ms
     assert run.steps_due(12 * MS) == 3
     run.sim.step(0.0)
-    run.set_params(build_params({'duration': 0.1, 'real_time_factor': 2.0})[1], run.sensors)
+    run.set_params(build_params({'duration': 0.1, 'real_time_factor': 2.0})[2], run.sensors)
     assert run.restart_pace(12 * MS) == pytest.approx(0.002)  # re-anchored at tick 1, twice as fast
     assert run.steps_due(16 * MS) == 2
 

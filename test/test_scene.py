@@ -17,7 +17,8 @@ from hypothesis import given, settings, strategies as st
 from tdrive_control.parameters import ParameterError, declarations
 from tdrive_sim.physics.params import PlantParams
 from tdrive_sim.physics.sensors import SensorParams
-from tdrive_sim.scene import RunParams, load_scene, plant_declarations
+from tdrive_sim.plant_loop import PlantNodeParams
+from tdrive_sim.scene import RunParams, load_scene, plant_declarations, scene_declarations
 
 SCENE_DIR = Path(__file__).resolve().parents[1] / 'config' / 'scenes'
 SHIPPED = sorted(path.stem for path in SCENE_DIR.glob('*.yaml'))
@@ -45,6 +46,8 @@ def scene_attribute(scene, name):
         return getattr(scene.sensors, name[len('sensors.'):])
     if name in declarations(RunParams):
         return getattr(scene.run, name)
+    if name in declarations(PlantNodeParams):
+        return getattr(scene.plant_node, name)
     return getattr(scene.plant, name)
 
 
@@ -122,10 +125,28 @@ def test_shipped_scene_loads_and_states_only_what_differs_from_the_defaults(name
 
 
 def test_list_parameters_names_every_field():
-    names = set(plant_declarations())
     expected = ({f.name for f in dataclasses.fields(PlantParams)} | {f.name for f in dataclasses.fields(RunParams)}
                 | {f'sensors.{f.name}' for f in dataclasses.fields(SensorParams)})
-    assert names == expected
+    node = {f.name for f in dataclasses.fields(PlantNodeParams)}
+    assert set(scene_declarations()) == expected and not expected & node
+    assert set(plant_declarations()) == expected | node
+    assert set(load_scene('prototype').plant_parameters()) == expected | node
+
+
+def test_the_plant_nodes_parameters_are_taken_for_a_node_and_refused_offline(tmp_path):
+    scene = load_scene('prototype', ['real_time_factor=0', 'lockstep=true'])
+    assert scene.plant_node.real_time_factor == 0.0 and scene.plant_node.lockstep
+    assert scene.plant_parameters()['lockstep'] is True
+    assert load_scene('prototype', ['duration=3'], plant_node=False).run.duration == 3.0
+    with pytest.raises(ParameterError, match=r'^real_time_factor: a plant-node parameter .*`tdrive sim '
+                                             r'--list-parameters`\)$'):
+        load_scene('prototype', ['duration=3', 'real_time_factor=0'], plant_node=False)
+    # a scene file may state them (for tdrive run); offline they are read and left alone
+    path = tmp_path / 'paced.yaml'
+    path.write_text('plant:\n  ros__parameters:\n    lockstep: true\n    command_timeout: 2.0\n')
+    offline = load_scene(str(path), plant_node=False)
+    assert offline.plant_node.lockstep and offline.plant_node.command_timeout == 2.0
+    assert offline.params_document()['plant']['ros__parameters'] == {'lockstep': True, 'command_timeout': 2.0}
 
 
 # --- overrides ------------------------------------------------------------------------------------

@@ -198,7 +198,8 @@ def _main(argv, capsys):
 
 
 @pytest.mark.parametrize('setting,name', [('wheel_radius=9', 'wheel_radius'), ('bogus=1', 'bogus'),
-                                          ('step_count=1.5', 'step_count')])
+                                          ('step_count=1.5', 'step_count'),
+                                          ('real_time_factor=2', 'real_time_factor: a plant-node parameter')])
 def test_bad_set_exits_2_with_one_line(setting, name, capsys):
     code, out, err = _main(['sim', 'prototype', '--set', setting, '--quiet'], capsys)
     assert code == 2
@@ -227,7 +228,7 @@ def test_list_parameters_lists_every_parameter(capsys):
     names = [line.split()[0] for line in lines]
     expected = ([f.name for f in dataclasses.fields(PlantParams)] + [f.name for f in dataclasses.fields(RunParams)]
                 + [f'sensors.{f.name}' for f in dataclasses.fields(SensorParams)])
-    assert sorted(names) == sorted(expected)
+    assert sorted(names) == sorted(expected)  # the scene's: none of the plant node's own (PlantNodeParams)
     assert len(names) == len(set(names))
     by_name = dict(zip(names, lines))
     for field in dataclasses.fields(PlantParams):

@@ -473,7 +473,7 @@ def test_out_of_range_parameters_rejected_with_reason_old_value_kept(probe, ros_
     rejected(plant_c, plant, 'command_timeout', math.nan)
     rejected(plant_c, plant, 'real_time_factor', 'fast')
     rejected(plant_c, plant, 'load', 120.0)          # read-only while running
-    assert plant.run.real_time_factor == 0.1 and plant.run.command_timeout == 0.1
+    assert plant.node_params.real_time_factor == 0.1 and plant.node_params.command_timeout == 0.1
     # the detector and the controller: out of range, and against a cross-field rule
     rejected(detector_c, detector, 'stale_timeout', 0.0)
     rejected(detector_c, detector, 'contact_off', 5.0)   # above contact_on 0.8
@@ -488,7 +488,7 @@ def test_out_of_range_parameters_rejected_with_reason_old_value_kept(probe, ros_
     assert value(controller_c, 'feedback_gain') == 0.75 and controller.controller.params.feedback_gain == 0.75
     result = wait(plant_c.set_parameters([Parameter('command_timeout', value=1)]), 'set timeout').results[0]
     assert result.successful, result.reason   # an integer for a double is accepted on purpose
-    assert value(plant_c, 'command_timeout') == 1.0 and plant.run.command_timeout == 1.0
+    assert value(plant_c, 'command_timeout') == 1.0 and plant.node_params.command_timeout == 1.0
     # and the plant kept stepping all along
     probe.spin_until(lambda: plant.sim.ticks > ticks + 10, 'the plant to step on')
     assert plant._state == 'running'

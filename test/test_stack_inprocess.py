@@ -156,7 +156,7 @@ class InProcessStack(RosGraph):
         # last sample's answer
         self.spin_until(lambda: self.last_status(SIM_STATUS, lambda s: values_of(s)['state'] == 'finished'),
                         'the plant\'s finished report on /diagnostics')
-        if plant.run.exit_when_done:
+        if plant.node_params.exit_when_done:
             self.spin_until(lambda: bool(self.done), 'the plant\'s exit once its last sample is answered')
 
     def last_status(self, name: str, predicate=lambda s: True) -> DiagnosticStatus | None:
@@ -211,7 +211,7 @@ def test_prototype_closed_loop_follows_the_model_through_a_step(stack):
     for name, series in (('sensors', sensors), ('truth', truth), ('regime', regimes), ('thrust', thrusts)):
         assert sorted(series) == stamps, f'tdrive/{name}: {len(series)} of {n} samples, or stamps not 0..{n - 1} ms'
     clock = sorted(stamp_ns(m.clock) for m in s.clock)
-    every = round(scene.run.clock_period * scene.run.rate)
+    every = round(scene.plant_node.clock_period * scene.run.rate)
     assert every == 10
     assert clock == [t for k, t in enumerate(stamps) if k % every == 0 or k == n - 1], \
         '/clock does not tick every clock_period (and on the last sample)'

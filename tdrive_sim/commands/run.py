@@ -70,13 +70,13 @@ def run(args: argparse.Namespace) -> int:
     metrics = run_dir / 'plant_metrics.json'
     params_file = write_stack_params(scene, bag, metrics, run_dir / 'params.yaml')
 
-    wall_limit = scene.run.duration / scene.run.real_time_factor * 3 + 60 if scene.run.real_time_factor else \
-        scene.run.duration * 50 + 60
+    rtf = scene.plant_node.real_time_factor
+    wall_limit = scene.run.duration / rtf * 3 + 60 if rtf else scene.run.duration * 50 + 60
     interrupted = False
     started = time.monotonic()
     niceness = {}
     with reserved_domain_id(args.domain_id) as domain, \
-            Stack(domain, run_dir / 'logs', nice, scene.run.lockstep) as stack:
+            Stack(domain, run_dir / 'logs', nice, scene.plant_node.lockstep) as stack:
         try:
             for name in start_order(scene, args.composed):
                 niceness[name] = nice_of(stack.start(name, ['--params-file', str(params_file)]).process.pid)

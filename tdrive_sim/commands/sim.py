@@ -9,7 +9,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                         help='override a scene parameter (repeatable); sensors.NAME for a sensor parameter')
     parser.add_argument('--json', metavar='FILE', help='write the summary as JSON to FILE')
-    parser.add_argument('--list-parameters', action='store_true', help='list the plant parameters and exit')
+    parser.add_argument('--list-parameters', action='store_true',
+                        help="list the scene's plant parameters (not the plant node's own) and exit")
     parser.add_argument('--mode', choices=('closed-loop', 'open-loop'), default=None,
                         help="closed-loop (detector and controller) or open-loop (the scene's thrust profile); "
                              "default: the scene's control parameter")
@@ -27,16 +28,16 @@ def run(args: argparse.Namespace) -> int:
     from tdrive_control.parameters import ParameterError
     from tdrive_sim.cli import UsageError
     from tdrive_sim.offline import run_scene, stderr_progress
-    from tdrive_sim.scene import load_scene, plant_declarations
+    from tdrive_sim.scene import load_scene, scene_declarations
 
     if args.list_parameters:
-        for name, decl in plant_declarations().items():
+        for name, decl in scene_declarations().items():
             print(f'{name:32} {decl.default!s:>14}  {decl.describe_range():32} {decl.doc}')
         return 0
     if not args.scene:
         raise UsageError('a scene is required (a file, or one of the shipped names)')
     try:
-        scene = load_scene(args.scene, args.set)
+        scene = load_scene(args.scene, args.set, plant_node=False)
     except ParameterError as error:
         raise UsageError(str(error)) from None
     if args.constant_preload is not None and not (0.0 <= args.constant_preload <= 1e4):

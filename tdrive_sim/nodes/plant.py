@@ -8,7 +8,7 @@ A steady-clock timer steps the simulator one control period per sample (real tim
 or lockstep) and publishes ``tdrive/sensors``, ``tdrive/sim/truth`` and ``/clock``; it takes
 ``tdrive/thrust_cmd`` (non-finite rejected, out of range clamped, the last good thrust held with the
 drive stopped when commands go stale). Those decisions are the pure `tdrive_sim.plant_run.PlantRun`'s.
-Parameters: every entry of `tdrive_sim.scene.plant_declarations()`, read-only but `MUTABLE`.
+Parameters: `tdrive_sim.scene.plant_declarations()` (the scene's and `PlantNodeParams`), read-only but `MUTABLE`.
 Topics, QoS, timing and the sample and truth layouts: docs/design.md.
 """
 from __future__ import annotations
@@ -52,8 +52,8 @@ class PlantNode(Node):
         decls = plant_declarations()
         self.parameters = ParameterBinding(self, decls, build_params, self._on_parameters,
                                            read_only=set(decls) - MUTABLE)
-        self.plant, self.run, self.sensor_params = self.parameters.objects
-        self.loop = PlantRun(self.plant, self.run, self.sensor_params)
+        self.plant, self.run, self.node_params, self.sensor_params = self.parameters.objects
+        self.loop = PlantRun(*self.parameters.objects)
         self.sim, self.scheduler, self.report = self.loop.sim, self.loop.scheduler, self.loop.report
         self._state = 'running'
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -69,13 +69,13 @@ class PlantNode(Node):
         self._truth_pub = self.create_publisher(DiagnosticArray, TRUTH_TOPIC, LATCHED_STREAM_QOS,
                                                 event_callbacks=events)
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS, event_callbacks=events)
-                           if self.run.publish_clock else None)
+                           if self.node_params.publish_clock else None)
         self._thrust_sub = self.create_subscription(WrenchStamped, THRUST_TOPIC, self.on_thrust, STREAM_QOS,
                                                     event_callbacks=self.diagnostics.subscription_events(False))
         self.diagnostics.baseline()
-        if self.run.wait_for_subscribers > 0:
+        if self.node_params.wait_for_subscribers > 0:
             self._state = 'waiting for the graph'
-            self._graph_deadline_ns = steady_ns() + int(self.run.graph_timeout * 1e9)
+            self._graph_deadline_ns = steady_ns() + int(self.node_params.graph_timeout * 1e9)
             self._graph_timer = self.create_timer(GRAPH_POLL_PERIOD, self._check_graph, clock=self._steady)
         else:
             self._start_stepping()
@@ -83,38 +83,39 @@ class PlantNode(Node):
 
     def _on_parameters(self, objects: tuple, changed: set) -> None:
         """An accepted run-time change (only the MUTABLE parameters can change)."""
-        self.plant, self.run, self.sensor_params = objects
-        if self.loop.set_params(self.run, self.sensor_params) and self._state == 'running':
+        self.plant, self.run, self.node_params, self.sensor_params = objects
+        if self.loop.set_params(self.node_params, self.sensor_params) and self._state == 'running':
             self._start_stepping()
 
     # --- stepping -------------------------------------------------------------------------------
 
     def _check_graph(self) -> None:
         """Start stepping once the awaited peers are in the graph (docs/design.md, "The plant")."""
-        run, regimes, commands = self.run, self.run.wait_for_regime_subscribers, self.run.wait_for_command_subscribers
+        node = self.node_params
         counts = GraphCounts(self._sensors_pub.get_subscription_count(), self._thrust_sub.get_publisher_count(),
-                             self.count_publishers(REGIME_TOPIC) if regimes else 0,
-                             self.count_subscribers(REGIME_TOPIC) if regimes else 0,
-                             self.count_subscribers(THRUST_TOPIC) if commands else 0)
+                             self.count_publishers(REGIME_TOPIC) if node.wait_for_regime_subscribers else 0,
+                             self.count_subscribers(REGIME_TOPIC) if node.wait_for_regime_subscribers else 0,
+                             self.count_subscribers(THRUST_TOPIC) if node.wait_for_command_subscribers else 0)
         ready = self.loop.graph_ready(counts)
         if not ready and steady_ns() < self._graph_deadline_ns:
             return
         self.destroy_timer(self._graph_timer)
         self._graph_timer = None
         if not ready:
-            self.get_logger().warning(f'graph_timeout {run.graph_timeout:g} s: {counts.describe(run)}; stepping anyway')
+            self.get_logger().warning(f'graph_timeout {node.graph_timeout:g} s: {counts.describe(node)}; '
+                                      'stepping anyway')
         self._state = 'running'
         self._start_stepping()
 
     def _start_stepping(self) -> None:
         """(Re)make the stepping timer for the current real_time_factor, anchored at now."""
-        if self.run.lockstep:
+        if self.node_params.lockstep:
             # Event-driven: the sample goes out now, the next step follows its answer (`on_thrust`),
             # and a watchdog steps on without it after command_timeout of wall time.
             if self._step_timer is None:
                 self._publish_sample()
-                self._step_timer = self.create_timer(min(self.run.command_timeout, 0.05), self._lockstep_watchdog,
-                                                     clock=self._steady)
+                self._step_timer = self.create_timer(min(self.node_params.command_timeout, 0.05),
+                                                     self._lockstep_watchdog, clock=self._steady)
             return
         if self._step_timer is not None:
             self.destroy_timer(self._step_timer)
@@ -126,10 +127,10 @@ class PlantNode(Node):
         if self._step_timer is not None:
             self._step_timer.cancel()  # called from its own callback: cancel, not destroy
         self.diagnostics.publish()
-        if self.on_done is None or not self.run.exit_when_done:
+        if self.on_done is None or not self.node_params.exit_when_done:
             return
         if wait_for_answer:  # at most command_timeout of wall time
-            self._exit_deadline_ns = steady_ns() + int(self.run.command_timeout * 1e9)
+            self._exit_deadline_ns = steady_ns() + int(self.node_params.command_timeout * 1e9)
             self._exit_timer = self.create_timer(EXIT_POLL_PERIOD, self._exit_when_answered, clock=self._steady)
             return
         self.on_done(state)
@@ -141,7 +142,7 @@ class PlantNode(Node):
             self.on_done(self._state)
 
     def _lockstep_watchdog(self) -> None:
-        if self.scheduler.overdue(steady_ns(), self.run.command_timeout):
+        if self.scheduler.overdue(steady_ns(), self.node_params.command_timeout):
             self.step_once()
 
     def _tick(self) -> None:
@@ -185,7 +186,7 @@ class PlantNode(Node):
             self._clock_pub.publish(messages.clock)
             self.loop.figures.clocks += 1
         self.loop.sent(seconds_ns(sample.stamp), sample.stamp, steady_ns(),
-                       awaiting=self.run.lockstep and self._state == 'running')
+                       awaiting=self.node_params.lockstep and self._state == 'running')
 
     # --- thrust commands ------------------------------------------------------------------------
 
@@ -206,15 +207,15 @@ class PlantNode(Node):
 
     def _levels(self) -> tuple[int, int]:
         """The status levels, without building the statuses (cheap: called on every command)."""
-        return self.report.levels(self._state, self.run, steady_ns(), self.diagnostics.incompatible_qos)
+        return self.loop.levels(self._state, steady_ns(), self.diagnostics.incompatible_qos)
 
     def _statuses(self) -> list[DiagnosticStatus]:
         return [status(level, name, message, SIM_HARDWARE_ID, values) for level, name, message, values
-                in self.report.statuses(self._state, self.run, steady_ns(), self.diagnostics.incompatible_qos)]
+                in self.loop.statuses(self._state, steady_ns(), self.diagnostics.incompatible_qos)]
 
     def loop_metrics(self) -> dict:
         """The loop's figures: samples out and answered, latency sample -> command (steady clock)."""
-        return self.report.loop_metrics(self._state, self.run, steady_ns())
+        return self.loop.loop_metrics(self._state, steady_ns())
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
