@@ -229,7 +229,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
                '  ros2 run tdrive plant --ros-args --params-file config/scenes/prototype.yaml\n'
                '  ros2 run tdrive plant --ros-args --params-file config/scenes/prototype.yaml '
                '-p real_time_factor:=0.0\n'
-               'Parameters, units and ranges: ros2 param describe /plant NAME, or tdrive sim --list-parameters.\n'
+               "Parameters: ros2 param describe /plant NAME (the scene's also: tdrive sim --list-parameters)\n"
                'Bad parameters: a one-line reason on stderr and exit status 2.')
 
 
