@@ -214,7 +214,7 @@ def _checked_scene(scene: str, field: str, fixed: dict, extra: dict):
     from tdrive_sim.scene import load_scene
 
     try:
-        return load_scene(scene, _overrides({**fixed, **extra}))
+        return load_scene(scene, _overrides({**fixed, **extra}), plant_node=False)  # cases run offline
     except ParameterError as error:
         raise ParameterError(f'{field}: {error}') from None
 
@@ -316,7 +316,8 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
     from tdrive_sim.offline import run_scene
     from tdrive_sim.scene import load_scene
 
-    scene = load_scene(case['scene'], _overrides({k: v for k, v in case.items() if k not in CASE_FIELDS}))
+    scene = load_scene(case['scene'], _overrides({k: v for k, v in case.items() if k not in CASE_FIELDS}),
+                       plant_node=False)
     summary, _record = run_scene(scene)
     figures = {name: summary.get(name) for name in FIGURES}
     figures['message'] = summary.get('failure')

@@ -7,6 +7,7 @@ ROS domain, and `ros_graphs` makes its ROS graphs there (`ros_graph.RosGraph`).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import shlex
@@ -157,6 +158,20 @@ def ros_domain_id() -> int:
     """A ROS domain id for this test alone: distinct from every other test of this process (until
     101 tests have run), and offset by the pid so concurrent pytest processes mostly differ too."""
     return 1 + (os.getpid() * 37 + next(_ROS_DOMAIN_COUNTER)) % ROS_DOMAIN_IDS
+
+
+@pytest.fixture
+def reserved_domain(ros_domain_id):
+    """This test's domain id, reserved against concurrent `tdrive run`s until its graphs are closed
+    (another free one if a run holds it)."""
+    from tdrive_sim.orchestrate import reserved_domain_id
+
+    with contextlib.ExitStack() as held:
+        try:
+            domain = held.enter_context(reserved_domain_id(ros_domain_id))
+        except RuntimeError:
+            domain = held.enter_context(reserved_domain_id())
+        yield domain
 
 
 @pytest.fixture

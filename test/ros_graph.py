@@ -8,6 +8,7 @@ what it waited for; `close` stops the executor, destroys the nodes and the conte
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Callable
@@ -25,6 +26,15 @@ WAIT_S = 20.0
 SLICE_S = 0.01
 """Seconds the executor spins between two looks at a wait's condition (a slice: the EventsExecutor
 takes what arrives in it without returning to Python)."""
+
+
+def pid_gone(pid: int) -> bool:
+    """Whether no process has the id `pid` any more."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
 
 
 def stack_alive(stack) -> Callable[[], None]:

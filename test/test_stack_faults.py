@@ -49,10 +49,10 @@ from tdrive_control.nodes.stage_detector import StageDetectorNode
 from tdrive_sim.bag import read_bag
 from tdrive_control.interfaces import PLANT_COMMAND_STATUS as COMMAND_STATUS, PLANT_SIMULATION_STATUS as SIM_STATUS
 from tdrive_sim.nodes.plant import PlantNode
-from tdrive_sim.orchestrate import Stack, reserved_domain_id
+from tdrive_sim.orchestrate import Stack
 from tdrive_sim.scene import load_scene, resolve_scene
 from tdrive_control.nodes.stamps import stamp_ns, time_from_ns
-from ros_graph import RosGraph, stack_alive
+from ros_graph import RosGraph, pid_gone, stack_alive
 from ros_messages import joint, level, overrides, values_of
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
@@ -73,24 +73,6 @@ NAN = math.nan
 MEANINGFUL = (('axial', 'position'), ('axial', 'velocity'), ('wheel', 'position'), ('wheel', 'velocity'),
               ('arm', 'position'), ('embedment', 'position'), ('preload', 'effort'))
 """The sensor channels that carry a value (the other entries of the JointState arrays are NaN by design)."""
-
-
-@contextlib.contextmanager
-def domain_for(preferred: int | None = None):
-    """A domain id reserved against concurrent runs (conftest's id when it is free)."""
-    with contextlib.ExitStack() as held:
-        try:
-            domain = held.enter_context(reserved_domain_id(preferred))
-        except RuntimeError:
-            domain = held.enter_context(reserved_domain_id())
-        yield domain
-
-
-@pytest.fixture
-def reserved_domain(ros_domain_id):
-    """This test's domain, reserved against concurrent runs until its graphs are closed."""
-    with domain_for(ros_domain_id) as domain:
-        yield domain
 
 
 @pytest.fixture
@@ -116,14 +98,6 @@ def kill(child) -> int:
     with contextlib.suppress(ProcessLookupError):
         os.killpg(child.process.pid, signal.SIGKILL)
     return child.process.wait(timeout=WAIT_S)
-
-
-def pid_gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
 
 
 # --- 1. the controller killed mid-run --------------------------------------------------------------

@@ -19,7 +19,6 @@ What is checked against what:
 """
 from __future__ import annotations
 
-import contextlib
 import math
 
 import pytest
@@ -36,7 +35,6 @@ from tdrive_control.nodes.preload_controller import PreloadControllerNode
 from tdrive_control.nodes.stage_detector import StageDetectorNode
 from tdrive_control.interfaces import PLANT_COMMAND_STATUS as COMMAND_STATUS, PLANT_SIMULATION_STATUS as SIM_STATUS
 from tdrive_sim.nodes.plant import PlantNode
-from tdrive_sim.orchestrate import reserved_domain_id
 from tdrive_sim.scene import load_scene
 from tdrive_control.nodes.stamps import stamp_ns
 from ros_graph import RosGraph
@@ -87,18 +85,6 @@ def collapse(sequence) -> list:
         if not out or out[-1] != item:
             out.append(item)
     return out
-
-
-@contextlib.contextmanager
-def domain_for(preferred: int):
-    """The test's domain id (conftest's), reserved against concurrent `tdrive run`s; another free one
-    if a run holds it."""
-    with contextlib.ExitStack() as held:
-        try:
-            domain = held.enter_context(reserved_domain_id(preferred))
-        except RuntimeError:
-            domain = held.enter_context(reserved_domain_id())
-        yield domain
 
 
 class InProcessStack(RosGraph):
@@ -165,13 +151,6 @@ class InProcessStack(RosGraph):
                 if status.name == name and predicate(status):
                     return status
         return None
-
-
-@pytest.fixture
-def reserved_domain(ros_domain_id):
-    """This test's domain, reserved against concurrent `tdrive run`s until its graphs are closed."""
-    with domain_for(ros_domain_id) as domain:
-        yield domain
 
 
 @pytest.fixture

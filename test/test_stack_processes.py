@@ -56,7 +56,7 @@ from tdrive_sim.bag import TRUTH_FLOAT_FIELDS, read_bag
 from tdrive_sim.orchestrate import EXECUTABLES, Stack, executable, reserved_domain_id
 from tdrive_sim.scene import load_scene, resolve_scene
 from tdrive_control.nodes.stamps import stamp_ns
-from ros_graph import RosGraph, stack_alive
+from ros_graph import RosGraph, pid_gone, stack_alive
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -213,14 +213,6 @@ def quiet_report(diagnostics, node: str, key: str, count: int) -> bool:
     """`node` reported its input quiet, and `key` in that report equals `count` (what the probe got)."""
     values = quiet_values(diagnostics, node)
     return values is not None and int(values[key]) == count
-
-
-def pid_gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
 
 
 @pytest.fixture

@@ -73,6 +73,7 @@ def write_sweep(path: Path, document: dict) -> Path:
     ({'scene': 'prototype', 'grid': {'sensors.seed': [1, 2]}, 'replicates': 2}, 'replicates: vary sensors.seed'),
     ({'scene': 'prototype', 'replicates': 0}, 'replicates: must be an integer in [1, 10000], got 0'),
     ({'scene': 'prototype', 'grid': {'status': ['a']}}, 'status: not a scene parameter'),
+    ({'scene': 'prototype', 'fixed': {'real_time_factor': 2.0}}, 'real_time_factor: a plant-node parameter'),
 ])
 def test_a_bad_sweep_file_is_one_line_naming_the_field_and_what_it_allows(document, message):
     with pytest.raises(ParameterError) as caught:
