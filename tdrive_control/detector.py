@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from tdrive_control.interfaces import IDENTIFICATION_KEYS
 from tdrive_control.model.contact import HertzContact
 import dataclasses
 
@@ -453,3 +454,6 @@ class StageDetector:
 
 DECISION_FEATURES = ('preload', 'creep_used', 'rolling_speed', 'axial_speed', 'step_share', 'embedment_ratio')
 """The features the regime is decided on (`StageDetector._classify`), in the order it tests them."""
+REGIME_FEATURE_SETS = {'identification': IDENTIFICATION_KEYS, 'decision': DECISION_FEATURES + IDENTIFICATION_KEYS}
+"""The features a regime message carries, by the stage_detector node's `features` (all: every one of
+the detection, in its order); identification is what the controller takes."""

@@ -6,7 +6,7 @@ Run it the standard way::
 
 Each sensor sample (joints read by name) is classified and answered with one regime message of the
 same stamp on ``tdrive/regime``: status ``tdrive/regime``, message = the regime's name, level WARN
-below `LOW_CONFIDENCE`, values ``stage``, ``confidence`` and the features of `FEATURE_SETS` (by
+below `LOW_CONFIDENCE`, values ``stage``, ``confidence`` and the features of `REGIME_FEATURE_SETS` (by
 default what the controller takes; ``features: all``, every one). A sample it cannot read is
 skipped, counted and reported (WARN).
 Parameters: the fields of `DetectorParams` and `DetectorNodeParams`, all changeable while running.
@@ -21,9 +21,9 @@ from dataclasses import dataclass
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 
-from tdrive_control.detector import DECISION_FEATURES, Detection, DetectorParams, Reading, StageDetector
+from tdrive_control.detector import REGIME_FEATURE_SETS, Detection, DetectorParams, Reading, StageDetector
 from tdrive_control.health import WARN
-from tdrive_control.interfaces import HARDWARE_ID, IDENTIFICATION_KEYS, REGIME_STATUS, REGIME_TOPIC, SENSORS_TOPIC
+from tdrive_control.interfaces import HARDWARE_ID, REGIME_STATUS, REGIME_TOPIC, SENSORS_TOPIC
 from tdrive_control.nodes.control_node import ControlNode, fmt, read_joints, run_node
 from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
 from tdrive_control.nodes.stamps import stamp_seconds
@@ -50,10 +50,6 @@ class DetectorNodeParams:
                               'takes: device_modulus, damping_time), decision (also those the regime is decided '
                               'on) or all (every feature the detector computes); each value costs every reader',
                           choices=('identification', 'decision', 'all'))
-
-
-FEATURE_SETS = {'identification': IDENTIFICATION_KEYS, 'decision': DECISION_FEATURES + IDENTIFICATION_KEYS}
-"""The features a regime message carries, by the node's `features` (all: the detection's own order)."""
 
 
 # --- the stage detector ---------------------------------------------------------------------------
@@ -122,7 +118,7 @@ class StageDetectorNode(ControlNode):
         status.level = DiagnosticStatus.WARN if confidence < LOW_CONFIDENCE else DiagnosticStatus.OK
         status.message = detection.regime.value
         features = detection.features
-        names = FEATURE_SETS.get(self.node_params.features) or tuple(features)
+        names = REGIME_FEATURE_SETS.get(self.node_params.features) or tuple(features)
         keys = ('stage', 'confidence', *names)
         if keys != self._keys:  # the same keys every sample: the KeyValues are reused
             self._keys = keys

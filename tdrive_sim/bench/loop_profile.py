@@ -201,11 +201,12 @@ def profile_serialization(repeats: int = 2000) -> dict:
     joint = JointState(name=list(JOINT_NAMES), position=[0.1] * 5, velocity=[0.2] * 5, effort=[0.3] * 5)
     truth = DiagnosticArray(status=[DiagnosticStatus(name=TRUTH_STATUS, message='steady_rolling', values=[
         KeyValue(key=k, value=repr(0.123456789012345)) for k in TRUTH_KEYS])])
-    from tdrive_control.nodes.stage_detector import FEATURE_SETS
+    from tdrive_control.detector import REGIME_FEATURE_SETS
 
     def regime(features: str) -> DiagnosticArray:
         return DiagnosticArray(status=[DiagnosticStatus(name=REGIME_STATUS, message='steady_rolling', values=[
-            KeyValue(key=k, value=repr(0.123456789012345)) for k in ('stage', 'confidence', *FEATURE_SETS[features])])])
+            KeyValue(key=k, value=repr(0.123456789012345))
+            for k in ('stage', 'confidence', *REGIME_FEATURE_SETS[features])])])
 
     # the regime as the detector sends it by default, and with its decision features (`features: decision`)
     messages = {'sensors (JointState)': joint, 'truth (DiagnosticArray)': truth, 'clock (Clock)': ClockMsg(),
