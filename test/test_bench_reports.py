@@ -54,3 +54,37 @@ def test_the_sweep_ratio_is_judged_at_two_workers_only():
     assert sweep_report.judge({**summary, 'ratio': 1.6})['ratio'] is False
     assert sweep_report.judge({**summary, 'parallel': {'workers': 3}})['ratio'] is None
     assert sweep_report.judge({**summary, 'disagreements': ['k1']})['rows_agree'] is False
+
+
+def test_a_resumed_bench_keeps_only_the_results_its_own_code_made(tmp_path, monkeypatch, capsys):
+    from tdrive_sim.bench import common
+
+    results = tmp_path / 'bench' / 'envelope.parquet'
+    monkeypatch.setattr(common, 'source_fingerprint', lambda: 'code-a')
+    assert common.results_for_this_code(results) == results  # nothing yet: nothing moved
+    results.write_bytes(b'rows of code a')
+    common.results_for_this_code(results)
+    assert results.read_bytes() == b'rows of code a'  # the same code resumes its rows
+    monkeypatch.setattr(common, 'source_fingerprint', lambda: 'code-b')
+    common.results_for_this_code(results)
+    assert not results.exists()  # another code runs every case again
+    assert (tmp_path / 'bench' / 'envelope.parquet.old').read_bytes() == b'rows of code a'
+    assert 'made by other code' in capsys.readouterr().err
+    assert (tmp_path / 'bench' / 'envelope.source').read_text().strip() == 'code-b'
+
+
+def test_the_source_fingerprint_follows_the_code_and_its_scenes_alone(tmp_path):
+    from tdrive_sim.bench.common import source_fingerprint
+
+    (tmp_path / 'law.py').write_text('MARGIN = 1.9\n')
+    (tmp_path / 'scene.yaml').write_text('rate: 250\n')
+    first = source_fingerprint([tmp_path])
+    (tmp_path / 'notes.txt').write_text('not code')
+    assert source_fingerprint([tmp_path]) == first
+    (tmp_path / 'law.py').write_text('MARGIN = 2.0\n')
+    assert source_fingerprint([tmp_path]) != first
+    (tmp_path / 'law.py').write_text('MARGIN = 1.9\n')
+    assert source_fingerprint([tmp_path]) == first
+    (tmp_path / 'scene.yaml').write_text('rate: 500\n')
+    assert source_fingerprint([tmp_path]) != first
+    assert len(first) == 16 and source_fingerprint() == source_fingerprint()

@@ -23,6 +23,35 @@ from tdrive_sim.cli import UsageError
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
+def source_fingerprint(roots: list[Path] | None = None) -> str:
+    """A digest of the code that makes a bench's figures (the Python and scene files under `roots`, by
+    default the two packages'): results kept for a resumed run are valid only for the code that made them."""
+    import hashlib
+    import importlib
+
+    if roots is None:
+        roots = [Path(importlib.import_module(name).__file__).parent for name in ('tdrive_control', 'tdrive_sim')]
+    digest = hashlib.sha256()
+    for root in roots:
+        for path in sorted(p for p in root.rglob('*') if p.suffix in ('.py', '.yaml') and p.is_file()):
+            digest.update(path.relative_to(root).as_posix().encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def results_for_this_code(results: Path) -> Path:
+    """`results`, resumable only by the code that wrote it: a table another code made (its fingerprint
+    beside it differs) is moved aside to ``*.old`` and the run starts afresh. Returns `results`."""
+    stamp = results.with_suffix('.source')
+    fingerprint = source_fingerprint()
+    if results.exists() and (not stamp.is_file() or stamp.read_text().strip() != fingerprint):
+        results.replace(results.with_name(results.name + '.old'))
+        print(f'{results}: made by other code, moved to {results.name}.old; running every case', file=sys.stderr)
+    results.parent.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(fingerprint + '\n')
+    return results
+
+
 def default_out_dir() -> Path:
     """docs/bench at the repo root when running from a checkout (the editable install), else
     docs/bench under the working directory (an installed package has no repo around it)."""

@@ -109,10 +109,12 @@ def envelope(cases: list, workers: int | None, scheduler: str | None, results: P
     flat = [{'key': c.key, 'scene': c.scene, 'overrides': '\n'.join(c.overrides),
              **{f'drawn_{name}': value for name, value in c.values.items()}} for c in cases]
     rows = run_cases(envelope_case, flat, results=results, workers=workers, scheduler=scheduler,
-                     progress=lambda p: print(f'\renvelope: {p}', end='', file=sys.stderr, flush=True))
+                     progress=lambda p: print(f'\renvelope: {p.line()}', end='', file=sys.stderr, flush=True))
     print(file=sys.stderr)
     drawn = {case['key']: case for case in flat}
-    return [{**drawn[row['key']], **row} for row in rows]  # each row with what its case drew
+    # each row with what its case drew: the case's values win, since a row read back from the results
+    # table carries the drawn columns of every case as nulls where its own case had none
+    return [{**row, **drawn[row['key']]} for row in rows]
 
 
 def curves(out_dir: Path) -> dict:
@@ -181,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
 def measure(args: argparse.Namespace) -> dict:
     """The baselines, the envelope's cases and the curves (drawn into the report's directory): the
     measured summary (the envelope's counts are the report's)."""
-    from tdrive_sim.bench.common import machine_info
+    from tdrive_sim.bench.common import machine_info, results_for_this_code
     from tdrive_sim.envelope import held_out_cases, tuning_cases
     from tdrive_sim.scene import available_scenes, load_scene
 
@@ -189,8 +191,8 @@ def measure(args: argparse.Namespace) -> dict:
     rows = baselines(scenes, args.jobs)
     split = 'tuning' if args.tuning else 'held-out'
     cases = tuning_cases(args.cases) if args.tuning else held_out_cases(args.cases)
-    results = Path('out') / 'bench' / f'control_envelope_{split}.parquet'  # resumable; not a report
-    results.parent.mkdir(parents=True, exist_ok=True)
+    # resumable by the same code; not a report
+    results = results_for_this_code(Path('out') / 'bench' / f'control_envelope_{split}.parquet')
     envelope_rows = envelope(cases, args.workers, args.scheduler, results)
     figure = curves(out_dir(args))
     return {'baselines': rows, 'envelope': {'split': split, 'cases': envelope_rows}, 'curves': figure,
