@@ -53,8 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--jobs', type=int, default=None,
                         help='worker processes of the runs (default: the usable cores, at most 2)')
     parser.add_argument('--feasibility', type=Path, default=None, metavar='TABLE',
-                        help="`tdrive bench control`'s envelope results (out/bench/control_envelope_held-out.parquet, made by the same code):"
-                             ' the feasibility of the cases it has, instead of constant-preload runs here')
+                        help="`tdrive bench control`'s envelope results (out/bench/control_envelope_held-out.parquet,"
+                             ' made by the same code): the feasibility of the cases it has, instead of constant-preload'
+                             ' runs here')
     add_report_arguments(parser, NAME, 'detector.md, detector.json and detector.png')
 
 
