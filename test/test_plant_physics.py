@@ -309,6 +309,56 @@ def _occluded(x, y, height, angle):
     return h_face < 0.0 and y > 0.0
 
 
+@pytest.mark.parametrize('angle_deg,height,fillet',
+                         [(60, 0.004, 0.004), (30, 0.002, 0.01), (90, 0.004, 0.002), (90, 0.002, 0.02)])
+def test_a_rounded_foot_is_a_tangent_arc_inside_the_face(angle_deg, height, fillet):
+    """The rounded foot: a chain of chords from a point on the face to a point on the next stretch,
+    each chord's normal turned a little further from the face's towards the axis', its corners on a
+    circle of the radius (or of the largest radius the face holds, when the face is too short)."""
+    angle = angle_deg * DEG
+    sharp = stepped(height, angle).segments
+    rounded = SteppedWallContact(R, E_STAR, (EDGE,), height, angle, fillet).segments
+    for a, b in zip(rounded, rounded[1:]):
+        assert (a.xb, a.yb) == pytest.approx((b.xa, b.ya), abs=1e-15)
+    arc = [s for s in rounded if not s.is_flat][1:]
+    tangent = min(fillet * math.tan(angle / 2), height / math.sin(angle))
+    radius = tangent / math.tan(angle / 2)
+    foot = (EDGE + height / math.tan(angle), -height)
+    centre = (foot[0] + tangent, foot[1] + radius)
+    assert (arc[-1].xb, arc[-1].yb) == pytest.approx((foot[0] + tangent, foot[1]), abs=1e-15)
+    for s in arc:
+        assert math.hypot(s.xa - centre[0], s.ya - centre[1]) == pytest.approx(radius, rel=1e-9)
+    turns = [math.atan2(s.nx, s.ny) for s in [rounded[1]] + arc + [rounded[-1]]]
+    assert all(later < earlier for earlier, later in zip(turns, turns[1:]))
+    assert turns[0] == pytest.approx(angle) and turns[-1] == 0.0
+    if tangent < height / math.sin(angle):
+        assert rounded[1].xa == EDGE and rounded[1].ya == 0.0 and len(rounded) == len(sharp) + len(arc)
+    assert SteppedWallContact(R, E_STAR, (EDGE,), height, angle, 0.0).segments == sharp
+
+
+def test_a_rounded_foot_compresses_the_rubber_less_and_keeps_the_force_continuous():
+    """What the fillet is for: carried over the step at one preload (the hub height solved for 40 N
+    at each position), the deepest compression is smaller than over the sharp foot; and the force has
+    no jump along the step at any hub height."""
+    from scipy.optimize import brentq
+
+    angle, height = 60 * DEG, 0.004
+    sharp, rounded = stepped(height, angle), SteppedWallContact(R, E_STAR, (EDGE,), height, angle, 0.006)
+    xs = np.arange(EDGE - 2e-3, EDGE + 0.012, 1e-4)
+
+    def deepest(wall):
+        def hub_at_40_newtons(x):
+            return brentq(lambda y: wall.evaluate(x, y).normal_force - 40.0, -height, 0.01, xtol=1e-12)
+        return max(wall.evaluate(x, hub_at_40_newtons(x)).penetration for x in xs)
+
+    assert deepest(rounded) < 0.95 * deepest(sharp)
+    for y in (1e-3, 3.5e-3 - height / 2):
+        forces = np.array([force_vector(rounded.evaluate(x, y)) for x in np.arange(EDGE - R, EDGE + R, 5e-6)])
+        jump_fine = np.max(np.linalg.norm(np.diff(forces, axis=0), axis=1))
+        jump_coarse = np.max(np.linalg.norm(np.diff(forces[::10], axis=0), axis=1))
+        assert jump_fine < 0.2 * jump_coarse
+
+
 @settings(max_examples=40, deadline=None)
 @given(angle=st.floats(5 * DEG, 90 * DEG), height=st.floats(1e-3, 0.01), along=st.floats(-R, R + 0.012),
        depth=st.floats(0.3e-3, 6e-3))

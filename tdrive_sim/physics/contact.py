@@ -72,14 +72,19 @@ class FlatWallContact:
         return ContactForce(force, 0.0, 1.0, depth, 0.0)
 
 
+FILLET_CHORDS = 8
+"""Straight chords that draw a rounded foot: the arc's sagitta is then under 0.2 % of its radius."""
+
+
 class SteppedWallContact:
-    """A wall of flat stretches joined by step faces inclined at `step_angle` to the axis."""
+    """A wall of flat stretches joined by step faces inclined at `step_angle` to the axis, each face's
+    foot (the convex corner the wheel rolls over onto the next stretch) rounded to `fillet_radius`."""
 
     def __init__(self, radius: float, contact_modulus: float, edges: tuple[float, ...], step_height: float,
-                 step_angle: float):
+                 step_angle: float, fillet_radius: float = 0.0):
         self.radius = radius
         self.spring_density = contact_modulus * radius / SQRT2
-        self.segments = self._profile(edges, step_height, step_angle)
+        self.segments = self._profile(edges, step_height, step_angle, fillet_radius)
         # segments are ordered along x: the wheel reaches those ending after x - R and starting before x + R
         self._ends = [segment.xb for segment in self.segments]
         # what `evaluate` needs of each segment, in a tuple (the inner loop of the plant's right-hand side)
@@ -87,14 +92,35 @@ class SteppedWallContact:
                             math.atan2(s.nx, s.ny), math.isfinite(s.xa), math.isfinite(s.xb)) for s in self.segments]
 
     @staticmethod
-    def _profile(edges, step_height, step_angle) -> list[Segment]:
+    def _profile(edges, step_height, step_angle, fillet_radius=0.0) -> list[Segment]:
         sin_a, cos_a = math.sin(step_angle), math.cos(step_angle)
         run = step_height * cos_a / sin_a  # axial length of each face
+        # The fillet is tangent to the face and to the next stretch, a tangent length r tan(a / 2) from the
+        # sharp foot; a radius the face cannot hold rounds the whole face (the tangent length is capped).
+        tangent = min(fillet_radius * math.tan(0.5 * step_angle), step_height / sin_a)
+        fillet = tangent / math.tan(0.5 * step_angle)
         segments, x, level = [], -math.inf, 0.0
         for edge in edges:
+            foot_x, foot_y = edge + run, level - step_height
             segments.append(Segment(x, level, edge, level, 0.0, 1.0, True))
-            segments.append(Segment(edge, level, edge + run, level - step_height, sin_a, cos_a, False))
-            x, level = edge + run, level - step_height
+            start = (foot_x - tangent * cos_a, foot_y + tangent * sin_a)
+            if tangent > 0.0:
+                segments.append(Segment(edge, level, *start, sin_a, cos_a, False))
+                # the arc about a centre a radius above the fillet's end on the next stretch, from the
+                # face's direction to the axis', in chords (each chord's normal points into the wall)
+                centre_x, centre_y = foot_x + tangent, foot_y + fillet
+                points = [(centre_x + fillet * math.cos(theta), centre_y + fillet * math.sin(theta))
+                          for theta in (-0.5 * math.pi - step_angle * (1.0 - k / FILLET_CHORDS)
+                                        for k in range(FILLET_CHORDS + 1))]
+                points[0], points[-1] = start, (foot_x + tangent, foot_y)
+                for (xa, ya), (xb, yb) in zip(points, points[1:]):
+                    length = math.hypot(xb - xa, yb - ya)
+                    segments.append(Segment(xa, ya, xb, yb, (ya - yb) / length, (xb - xa) / length, False))
+                x = foot_x + tangent
+            else:
+                segments.append(Segment(edge, level, foot_x, foot_y, sin_a, cos_a, False))
+                x = foot_x
+            level = foot_y
         segments.append(Segment(x, level, math.inf, level, 0.0, 1.0, True))
         return segments
 

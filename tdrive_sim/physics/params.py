@@ -46,6 +46,9 @@ class PlantParams:
     step_spacing: float = param(0.04, 'm', 1e-3, 10.0, 'axial distance between step edges')
     step_angle: float = param(60 * DEG, 'rad', 1 * DEG, 1.5708,
                               'inclination of the step face to the axis (90 deg: a sharp step)')
+    step_fillet_radius: float = param(0.0, 'm', 0.0, 0.05,
+                                      "radius of the step face's rounded foot, the corner the wheel rolls over "
+                                      '(0: a sharp corner; a radius the face cannot hold rounds all of it)')
     # --- rubber contact (the plant's truth; the controller has its own model) ------------------
     contact_modulus: float = param(TABLE1_E_STAR, 'Pa', 1e3, 1e10, 'effective contact modulus E* (eq. 12)')
     relaxation_time: float = param(0.05, 's', 1e-7, 10.0, 'rubber relaxation time tau (eq. 40)')

@@ -81,7 +81,7 @@ class PlantModel:
             self.contact = FlatWallContact(p.wheel_radius, p.contact_modulus)
         else:
             self.contact = SteppedWallContact(p.wheel_radius, p.contact_modulus, p.step_edges, p.step_height,
-                                              p.step_angle)
+                                              p.step_angle, p.step_fillet_radius)
         self.has_gravity = p.gravity != 0.0
         rubber = RubberModel(e_star=p.contact_modulus, relaxation_time=p.relaxation_time,
                              modulus_ratio=p.modulus_ratio, static_exponent=p.static_pressure_exponent,
