@@ -263,6 +263,8 @@ class PreloadController:
         self._learned = False
         """The estimate has read the device once: the engagement preload may go."""
         self._steady_time = 0.0
+        self._carried = 0.0
+        """The traction the equilibrium observer reads, low-passed over estimate_filter_time (N)."""
         self._friction_ratio = self.estimate.friction_ratio
         self._demand_ratio = 1.0
 
@@ -393,7 +395,7 @@ class PreloadController:
         a2 = self.contact.radius * self.depth(preload)
         return 32.0 * rubber.shear_modulus * a2 / (4.0 - 3.0 * rubber.poisson)
 
-    def _learn(self, sample: ControlInput, dt: float) -> None:
+    def _learn(self, sample: ControlInput, dt: float, observed: float) -> None:
         """Contact stiffness from the detector's identification, and the friction and traction ratios
         from the estimator: each bounded, each falling back to the model when refused or stale."""
         p = self.params
@@ -408,7 +410,7 @@ class PreloadController:
             surface = sample.wheel_velocity * p.wheel_radius
             rolling = 0.5 * (abs(surface) + abs(sample.axial_velocity))
             self.estimator.update(sample.stamp, sample.regime is Regime.STEADY_ROLLING, rolling,
-                                  surface - sample.axial_velocity, sample.preload, self.observed_traction(sample),
+                                  surface - sample.axial_velocity, sample.preload, observed,
                                   self.creep_stiffness(sample.preload),
                                   self.model_mu(Regime.STEADY_ROLLING, sample.preload, rolling),
                                   self.traction_demand())
@@ -446,8 +448,11 @@ class PreloadController:
             if not self._slipping:
                 self.boost = min(self.boost * p.slip_boost, p.slip_boost_max)
                 if p.adapt:
-                    self.estimator.slipped(sample.stamp, self.traction_demand() * self._demand_ratio,
-                                           sample.preload, self.model_mu(Regime.STEADY_ROLLING, sample.preload, 0.0))
+                    # what the contact could not carry is what it carried: the observer's reading, with
+                    # the demand believed as its floor (the reading is noisy, the demand a lower bound)
+                    carried = max(self.traction_demand() * self._demand_ratio, self._carried)
+                    self.estimator.slipped(sample.stamp, carried, sample.preload,
+                                           self.model_mu(Regime.STEADY_ROLLING, sample.preload, 0.0))
             else:  # a slip that lasts: the grip is not back yet, raise the preload on
                 self.boost = min(self.boost * p.slip_boost ** (dt / p.slip_boost_time), p.slip_boost_max)
         elif not slipping:
@@ -482,8 +487,13 @@ class PreloadController:
         self.last_stamp = sample.stamp
         # the actuator's response to the command held since the last sample (first-order lag, exact)
         self.actuator = self.thrust + (self.actuator - self.thrust) * math.exp(-dt / p.thrust_time_constant)
+        observed = self.observed_traction(sample)
+        if sample.regime is Regime.UNLOADED:
+            self._carried = 0.0
+        else:
+            self._carried += (observed - self._carried) * (1.0 - math.exp(-dt / p.estimate_filter_time))
         beta, gamma = self._track(sample, dt)
-        self._learn(sample, dt)
+        self._learn(sample, dt, observed)
         speed = sample.axial_velocity
         target, status = self.preload_target(sample.regime, speed, beta,
                                              self._last_target - p.preload_release_rate_max * dt)

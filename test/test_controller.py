@@ -164,6 +164,21 @@ def test_a_slip_teaches_the_friction_it_could_not_carry_and_a_lasting_one_raises
     assert c.boost == pytest.approx(first * c.params.slip_boost, rel=0.02)
 
 
+def test_a_slip_teaches_what_the_observer_saw_carried_when_it_exceeds_the_believed_demand(monkeypatch):
+    """A load heavier than the controller was told: the contact carried what the equilibrium observer
+    read (low-passed), so the friction it lacked is that over the preload, not the believed demand's
+    (which would call the device's friction lower than it is)."""
+    c = PreloadController()
+    carried = 1.4 * c.traction_demand()
+    monkeypatch.setattr(c, 'observed_traction', lambda _sample: carried)
+    for k in range(3000):  # 3 s of rolling: six filter times
+        c.update(sample(k * 1e-3))
+    c.update(sample(3.0, Regime.SLIDING, preload=30.0))
+    mu = c.model_mu(Regime.STEADY_ROLLING, 30.0, 0.0)
+    assert c.estimate.friction_ratio == pytest.approx(carried / 30.0 / mu, rel=0.01)
+    assert c.estimate.friction_ratio > 1.3 * c.traction_demand() / 30.0 / mu
+
+
 def test_the_engagement_preload_is_held_until_the_device_has_shown_its_friction():
     params = ControllerParams(engage_preload=45.0, preload_release_rate_max=1e6)
     c = PreloadController(params)
