@@ -487,10 +487,11 @@ class PreloadController:
         self.last_stamp = sample.stamp
         # the actuator's response to the command held since the last sample (first-order lag, exact)
         self.actuator = self.thrust + (self.actuator - self.thrust) * math.exp(-dt / p.thrust_time_constant)
-        observed = self.observed_traction(sample)
+        # the observer's traction is read only by what the controller learns (`adapt`)
+        observed = self.observed_traction(sample) if p.adapt else math.nan
         if sample.regime is Regime.UNLOADED:
             self._carried = 0.0
-        else:
+        elif p.adapt:
             self._carried += (observed - self._carried) * (1.0 - math.exp(-dt / p.estimate_filter_time))
         beta, gamma = self._track(sample, dt)
         self._learn(sample, dt, observed)

@@ -103,11 +103,12 @@ class SteppedWallContact:
         for edge in edges:
             foot_x, foot_y = edge + run, level - step_height
             segments.append(Segment(x, level, edge, level, 0.0, 1.0, True))
+            # the face down to where the fillet begins (to the foot itself when sharp), then the arc
             start = (foot_x - tangent * cos_a, foot_y + tangent * sin_a)
+            segments.append(Segment(edge, level, *start, sin_a, cos_a, False))
             if tangent > 0.0:
-                segments.append(Segment(edge, level, *start, sin_a, cos_a, False))
-                # the arc about a centre a radius above the fillet's end on the next stretch, from the
-                # face's direction to the axis', in chords (each chord's normal points into the wall)
+                # about a centre a radius above the fillet's end on the next stretch, from the face's
+                # direction to the axis', in chords (each chord's normal points into the wall)
                 centre_x, centre_y = foot_x + tangent, foot_y + fillet
                 points = [(centre_x + fillet * math.cos(theta), centre_y + fillet * math.sin(theta))
                           for theta in (-0.5 * math.pi - step_angle * (1.0 - k / FILLET_CHORDS)
@@ -116,10 +117,7 @@ class SteppedWallContact:
                 for (xa, ya), (xb, yb) in zip(points, points[1:]):
                     length = math.hypot(xb - xa, yb - ya)
                     segments.append(Segment(xa, ya, xb, yb, (ya - yb) / length, (xb - xa) / length, False))
-                x = foot_x + tangent
-            else:
-                segments.append(Segment(edge, level, foot_x, foot_y, sin_a, cos_a, False))
-                x = foot_x
+            x = foot_x + tangent
             level = foot_y
         segments.append(Segment(x, level, math.inf, level, 0.0, 1.0, True))
         return segments
