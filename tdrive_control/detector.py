@@ -21,6 +21,7 @@ import dataclasses
 from tdrive_control.model.friction import TABLE1_E_STAR, FrictionLaw, RubberModel
 from tdrive_control.model.regimes import PAPER_STAGES, Regime
 from tdrive_control.parameters import param
+from tdrive_control.wall import FootTracker, wall_height
 
 _RUBBER = RubberModel()
 MODEL_DAMPING_TIME = (_RUBBER.modulus_ratio - 1.0) * _RUBBER.relaxation_time
@@ -29,6 +30,21 @@ LAW_GRID = 0.005
 """Relative step of the grid the detector's friction law is rebuilt on (E*, relaxation time)."""
 SHARE_SCALE = 0.01
 """Confidence scale of the step share: 1 % of the force (about five times its noise after the filters)."""
+
+
+STEP_EXIT_LAW = (0.8501, -6.59, 0.312, 14.37, 5.144, -0.7634, -1.778, 15.67, 13.29, 0.2991, 6.014, 1.118, -40.43,
+                 -20.72, -19.34)
+"""`step_exit_law`'s default: the fit of `tdrive bench exit` (docs/bench/exit.md)."""
+
+
+def exit_law_terms(k: float, e: float, m: float, f: float) -> tuple[float, ...]:
+    """The terms `step_exit_law` weighs: 1, the four features, and their products and squares.
+
+    k: the step's height over the depth at the foot (capped at 1.2: a step lower than the rubber is deep
+    leaves the stretch behind the foot in reach); e: the entry excess; m: 1 - the approach's lowest
+    embedment ratio; f: the ratio at the foot less 1 (`StageDetector._exit_travel`)."""
+    v = (min(k, 1.2), e, m, f)
+    return (1.0, *v, *(v[i] * v[j] for i in range(4) for j in range(i, 4)))
 
 
 @dataclass(frozen=True)
@@ -66,16 +82,23 @@ class DetectorParams:
     noise_time: float = param(1.0, 's', 1e-3, 100.0,
                               'the features\' noise is averaged over this much steady rolling (spread about '
                               'their mean over a tenth of it)')
+    step_entry_time: float = param(0.005, 's', 0.0, 1.0,
+                                   'the approach starts once the share has stayed above its threshold this long '
+                                   '(on a slow rise the share\'s first crossing is early by its noise over its slope)')
     step_leave_ratio: float = param(1.03, '1', 1.0, 10.0,
                                     'embedment ratio of the edge under the wheel (20 times the ratio\'s noise '
                                     'above 1; the edge lifts it to 1.15 at a 2 mm step, 1.5 at 6 mm)')
-    step_exit_travel: float = param(1.11, '1', 0.0, 10.0,
-                                    'the step is left after at most this many contact half-widths sqrt(R d) of '
-                                    'travel past the ratio\'s peak (a long, shallow face; fitted on the tuning '
-                                    'geometries, docs/detector.md)')
-    step_exit_shape: float = param(1.54, '1', 0.0, 100.0,
-                                   'how fast the exit travel grows with the face\'s share on the way in, '
-                                   '(1 - rho_min) / (rho_peak - 1) (fitted with step_exit_travel)')
+    arm_length: float = param(0.145, 'm', 0.02, 1.0,
+                              'drive arm length, pivot to hub (the hub height from the arm angle)')
+    foot_window: float = param(0.003, 'm', 1e-5, 0.1,
+                               'travel over which the wall height\'s slope is fitted to find a step\'s foot')
+    foot_arm_slope: float = param(0.1, '1', 0.0, 10.0,
+                                  'the foot is looked for once the wall under the wheel falls this steeply (a '
+                                  'corner; the flat wall\'s noise gives under 0.01)')
+    step_exit_law: tuple = param(STEP_EXIT_LAW, '1', -1000.0, 1000.0,
+                                 'travel past the foot after which the step is left, in half-widths sqrt(R d): '
+                                 'these coefficients times exit_law_terms of the step\'s four features (a '
+                                 'quadratic; fitted by tdrive bench exit, docs/detector.md)')
     step_correction_limit: float = param(0.3, '1', 0.0, 10.0,
                                          'no step approach while the damping correction exceeds this share')
     step_abort_travel: float = param(0.001, 'm', 0.0, 1.0, 'travel near flat after which an approach is abandoned')
@@ -115,6 +138,26 @@ class Detection:
     stage: int
     confidence: float
     features: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class StepGeometry:
+    """What a step showed the detector of itself, once its foot was passed (m unless stated)."""
+
+    foot: float
+    """Travel at which the wheel passed the foot."""
+    height: float
+    """The wall's fall from the approach to the foot: the step's height."""
+    depth: float
+    """The embedment at the foot."""
+    entry_excess: float
+    """(Travel from the approach to the foot, less a sharp foot's from its first touch) / height (1)."""
+    approach_low: float
+    """The lowest embedment ratio of the approach (1)."""
+    foot_ratio: float
+    """The embedment ratio at the foot (1)."""
+    exit_travel: float
+    """Travel past the foot after which the step is left."""
 
 
 def paper_stage(regime: Regime, steps_crossed: int) -> int:
@@ -171,6 +214,8 @@ class StageDetector:
         self.rubber = RubberModel(e_star=params.contact_modulus)
         self._law_key: tuple | None = None
         self._law_value: FrictionLaw | None = None
+        if hasattr(self, '_foot'):  # a step being crossed keeps its fit
+            self._foot.window, self._foot.arm_slope = params.foot_window, params.foot_arm_slope
 
     def reset(self) -> None:
         self._last_stamp: float | None = None
@@ -195,10 +240,21 @@ class StageDetector:
         self.step_armed = True
         """False after a loss of contact or a slide until the ratio reads a flat wall again."""
         self._abort_travel = 0.0
+        self._entry_time = 0.0
+        self.travel = 0.0
+        """Axial travel since the start (m), the step geometry's coordinate."""
+        self._wall_level = 0.0
+        """The wall height while rolling steadily (low-passed over a tenth of noise_time), the level a step
+        starts from."""
+        self._foot = FootTracker(self.params.foot_window, self.params.foot_arm_slope)
+        self.step: StepGeometry | None = None
+        """What the last step crossed showed of its geometry (None until a foot is found)."""
+        self._approach_start = (0.0, 0.0, 0.0)
+        """Travel, embedment and wall level where the approach started."""
+        self._leaving_start = 0.0
+        self._exit_at = math.inf
         self._approach_low = 1.0
         """The lowest embedment ratio of the approach: how much of the load the face took on the way in."""
-        self._peak = (1.0, 0.0, 0.0)
-        """While leaving a step: the highest embedment ratio, the travel since it (m), the depth at it."""
         self.steps_crossed = 0
         self.share_noise = NoiseLevel()
         """The measured noise of the step share, from steady rolling: the sensors' noise after the filters
@@ -264,7 +320,8 @@ class StageDetector:
                 'axial_speed': axial, 'slip_speed': slip, 'elastic_force': elastic, 'smoothed_embedment': depth_s,
                 'smoothed_preload': force_s,
                 'embedment_rate': self.embedment_rate, 'embedment_ratio': rho, 'step_share': share,
-                'saturation_deflection': q_sat, 'damping_time': self.damping_time, 'damping_correction': correction}
+                'saturation_deflection': q_sat, 'damping_time': self.damping_time, 'damping_correction': correction,
+                'wall_height': wall_height(p.arm_length, reading.arm_angle, reading.embedment)}
 
     def device_modulus(self) -> float:
         """The device's E* implied by the learned embedment ratio: d = c d_flat with d ~ E*^(-2/3)."""
@@ -363,48 +420,70 @@ class StageDetector:
     def _step(self, f: dict[str, float], dt: float) -> bool:
         """Advance the step state machine (module docstring); True while a step is being crossed."""
         p = self.params
-        rho, share = f['embedment_ratio'], f['step_share']
+        rho, share, wall = f['embedment_ratio'], f['step_share'], f['wall_height']
         share_off = self.band(p.step_share_off, self.share_noise)
         if not self.step_armed and abs(share) < share_off:
             self.step_armed = True
         if self.step_phase is None:
+            self._wall_level = self._filter('wall_level', wall, dt, 0.1 * p.noise_time)
             share_on = max(p.step_share_on, p.step_entry_noise * self.share_noise.sigma)
             if (self.step_armed and self.rolling_time >= p.calibration_time and share > share_on
                     and abs(f['damping_correction']) < p.step_correction_limit):
-                self.step_phase, self._abort_travel, self._approach_low = self.APPROACH, 0.0, rho
-        elif self.step_phase == self.APPROACH:
+                self._entry_time += dt
+                if self._entry_time >= p.step_entry_time - 1e-12:
+                    self.step_phase, self._abort_travel, self._approach_low = self.APPROACH, 0.0, rho
+                    self._approach_start = (self.travel, f['smoothed_embedment'], self._wall_level)
+                    self._foot.start(self.travel, self._wall_level)
+                    self._exit_at = math.inf
+            else:
+                self._entry_time = 0.0
+            return self.step_phase is not None
+        self._entry_time = 0.0
+        depth = f['smoothed_embedment']
+        foot = self._foot.update(self.travel, wall, p.wheel_radius - depth)
+        if foot is not None and not math.isfinite(self._exit_at):
+            self._exit_at = foot + self._exit_travel(foot, depth, rho)
+        if self.step_phase == self.APPROACH:
             self._approach_low = min(self._approach_low, rho)
             if rho > p.step_leave_ratio:
-                self.step_phase = self.LEAVING
-                self._peak = (rho, 0.0, f['smoothed_embedment'])
+                self.step_phase, self._leaving_start = self.LEAVING, self.travel
             elif abs(share) < share_off:
                 self._abort_travel += abs(f['axial_speed']) * dt
                 if self._abort_travel > p.step_abort_travel:
                     self.step_phase = None
         else:
-            peak, travel, depth = self._peak
-            travel += f['axial_speed'] * dt
-            if rho > peak:  # the edge is still coming: the travel counts from the highest ratio
-                peak, travel, depth = rho, 0.0, f['smoothed_embedment']
-            self._peak = (peak, travel, depth)
-            if travel >= self.exit_travel():
+            if foot is None and self.travel - self._leaving_start > 1.5 * math.sqrt(p.wheel_radius * depth):
+                # no foot seen in the wall height (a corner too shallow or a trace too noisy): the corner
+                # lifts rho near the foot, so a half-width and a half past that the foot is behind
+                self._exit_at = self.travel
+            if self.travel >= self._exit_at:
                 self.step_phase = None
                 self.steps_crossed += 1
         return self.step_phase is not None
 
-    def exit_travel(self) -> float:
-        """Travel past the ratio's peak after which the step is left (m).
+    def _exit_travel(self, foot: float, depth: float, ratio: float) -> float:
+        """Travel past the foot after which the step is left (m), and the step's geometry (`step`).
 
-        ``step_exit_travel a tanh(step_exit_shape q)``, a = sqrt(R d) the contact half-width at the peak and
-        ``q = (1 - rho_min) / (rho_peak - 1)`` the face's share of the load on the way in (how far the ratio
-        fell below 1 in the approach) against the corner's lift of the ratio: a long, shallow face that
-        carried much of the load on the way in still carries it for about a half-width on the way out; a
-        sharp, tall corner leaves the contact window soon after it passed under the wheel (docs/detector.md).
-        """
-        peak, _travel, depth = self._peak
-        half_width = math.sqrt(self.params.wheel_radius * max(depth, 0.0))
-        face_share = (1.0 - min(self._approach_low, 1.0)) / max(peak - 1.0, 1e-3)
-        return self.params.step_exit_travel * half_width * math.tanh(self.params.step_exit_shape * face_share)
+        ``step_exit_law . exit_law_terms(k, e, m, f)`` half-widths sqrt(R d), with d the depth at the foot,
+        k = h / d the step's height h (the wall's fall from the approach to the foot)
+        over it, e = (travel from the approach to the foot - D) / h the entry excess, D the travel from the
+        first touch of a sharp foot (sqrt(R^2 - (R - d_0 - h)^2), d_0 the depth at the approach) to the
+        foot, m = 1 - rho_min how far the face's load pulled the ratio down on the way in, and f = rho - 1
+        at the foot, how much of the window behind the foot the face still fills. The truth's step share
+        falls below 3 % when the face and the wall behind the foot leave the contact window: k says whether
+        the stretch behind is still in reach (a step lower than the rubber is deep), e, m and f how far the
+        face leans back towards the wheel (docs/detector.md, "The step's foot")."""
+        p = self.params
+        start, start_depth, start_level = self._approach_start
+        height = max(start_level - self._foot.level, 1e-4)
+        radius = p.wheel_radius
+        touch = math.sqrt(max(radius ** 2 - (radius - start_depth - height) ** 2, 0.0))
+        excess = (foot - start - touch) / height
+        terms = exit_law_terms(height / max(depth, 1e-6), excess, 1.0 - min(self._approach_low, 1.0), ratio - 1.0)
+        law = sum(c * t for c, t in zip(p.step_exit_law, terms))
+        half_width = math.sqrt(radius * max(depth, 0.0))
+        self.step = StepGeometry(foot, height, depth, excess, self._approach_low, ratio, max(law, 0.0) * half_width)
+        return self.step.exit_travel
 
     def _classify(self, f: dict[str, float], dt: float) -> tuple[Regime, float]:
         p = self.params
@@ -426,9 +505,10 @@ class StageDetector:
         if self._step(f, dt):
             if self.step_phase == self.APPROACH:
                 confidence = _margin(f['step_share'], p.step_share_on, SHARE_SCALE)
+            elif math.isfinite(self._exit_at):
+                confidence = _margin(self.travel, self._exit_at, max(self.step.exit_travel, 1e-4))
             else:
-                exit_travel = self.exit_travel()
-                confidence = _margin(self._peak[1], exit_travel, exit_travel)
+                confidence = 0.5
             return Regime.TRANSITIONAL_ROLLING, min(confidence, motion)
         return Regime.STEADY_ROLLING, min(_margin(f['step_share'], p.step_share_on, SHARE_SCALE), motion)
 
@@ -437,6 +517,7 @@ class StageDetector:
         dt = 0.0 if self._last_stamp is None else max(reading.stamp - self._last_stamp, 0.0)
         self._last_stamp = reading.stamp
         f = self.features(reading, dt)
+        self.travel += f['axial_speed'] * dt
         candidate, confidence = self._classify(f, dt)
         if candidate != self._candidate:
             self._candidate, self._candidate_since = candidate, reading.stamp

@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from tdrive_control.detector import MODEL_DAMPING_TIME, DetectorParams, NoiseLevel, Reading, StageDetector
+from tdrive_control.detector import (MODEL_DAMPING_TIME, DetectorParams, NoiseLevel, Reading, StageDetector,
+                                     exit_law_terms)
 from tdrive_control.model.contact import HertzContact
 from tdrive_control.model.friction import TABLE1_E_STAR
 from tdrive_control.model.regimes import Regime
@@ -22,9 +23,10 @@ from tdrive_sim.baselines import ThresholdClassifier
 R = 0.025
 DT = 1e-3
 K_MODEL = HertzContact(e_star=TABLE1_E_STAR, radius=R).coefficient
-NOISE = {'axial_velocity': 20e-6, 'wheel_velocity': 2e-3, 'embedment': 2e-6, 'preload': 0.2}
+NOISE = {'axial_velocity': 20e-6, 'wheel_velocity': 2e-3, 'embedment': 2e-6, 'preload': 0.2, 'arm_angle': 0.2e-3}
 PRELOAD = 34.0
 ROLL_SPEED, SURFACE_SPEED = 5.5e-3, 6.0e-3  # carriage and wheel surface speed rolling (8 % creep)
+ARM_LENGTH, ARM_ANGLE = 0.145, 0.5
 
 
 class Device:
@@ -40,18 +42,22 @@ class Device:
     def depth(self, force: float) -> float:
         return (force / self.k) ** (2.0 / 3.0)
 
-    def reading(self, t, depth, depth_rate=0.0, axial=0.0, surface=0.0, share=0.0, elastic=None) -> Reading:
+    def reading(self, t, depth, depth_rate=0.0, axial=0.0, surface=0.0, share=0.0, elastic=None,
+                wall=0.0) -> Reading:
         """The sensors at embedment `depth` (m) changing at `depth_rate` (m/s); the elastic force is the
         flat wall's Hertz force of that depth unless given (`elastic`, N: the embedment then differs
-        from the flat's, as over a step); `share`: part of the force carried off the flat wall."""
+        from the flat's, as over a step); `share`: part of the force carried off the flat wall; `wall`:
+        the wall's height under the wheel (m, 0 on the first stretch), which sets the arm angle."""
         if depth <= 0.0:
             force = 0.0
         else:
             elastic = self.k * depth ** 1.5 if elastic is None else elastic
             force = elastic * (1.0 + 1.5 * self.tau * depth_rate / depth) / (1.0 - share)
-        n = self.noise_scale * self.rng.standard_normal(4) if self.noise else np.zeros(4)
-        return Reading(t, axial + NOISE['axial_velocity'] * n[0], surface / R + NOISE['wheel_velocity'] * n[1], 0.5,
-                       depth + NOISE['embedment'] * n[2], force + NOISE['preload'] * n[3])
+        n = self.noise_scale * self.rng.standard_normal(5) if self.noise else np.zeros(5)
+        arm = math.asin(math.sin(ARM_ANGLE) + (wall + depth) / ARM_LENGTH)
+        return Reading(t, axial + NOISE['axial_velocity'] * n[0], surface / R + NOISE['wheel_velocity'] * n[1],
+                       arm + NOISE['arm_angle'] * n[4], depth + NOISE['embedment'] * n[2],
+                       force + NOISE['preload'] * n[3])
 
 
 def smoothstep(r):
@@ -68,14 +74,17 @@ def loading(device: Device, start=0.3, length=0.3, until=0.8, force=PRELOAD):
         yield device.reading(t, d0 * s, d0 * ds / length if 0.0 < t - start < length else 0.0)
 
 
-def rolling(device: Device, start, length, force=PRELOAD, share=lambda t: 0.0, ratio=lambda t: 1.0):
+def rolling(device: Device, start, length, force=PRELOAD, share=lambda t: 0.0, ratio=lambda t: 1.0,
+            wall=lambda t: 0.0):
     """Rolling at constant speed and elastic force; `ratio(t)` scales the embedment (rho: the
-    embedment over the flat wall's at that force, as over a step), `share(t)` the measured force."""
+    embedment over the flat wall's at that force, as over a step), `share(t)` the measured force,
+    `wall(t)` the wall's height under the wheel."""
     d0 = device.depth(force)
     for k in range(int(round(length / DT))):
         t = start + k * DT
         rate = d0 * (ratio(t + 0.5 * DT) - ratio(t - 0.5 * DT)) / DT
-        yield device.reading(t, d0 * ratio(t), rate, ROLL_SPEED, SURFACE_SPEED, share(t), elastic=force)
+        yield device.reading(t, d0 * ratio(t), rate, ROLL_SPEED, SURFACE_SPEED, share(t), elastic=force,
+                             wall=wall(t))
 
 
 def run(detector, readings):
@@ -220,24 +229,44 @@ def crossing(t: float) -> float:
     return float(np.interp(t, [p[0] for p in points], [p[1] for p in points]))
 
 
+STEP_HEIGHT, FOOT_TIME = 0.004, 5.8
+
+
+def step_wall(t: float, radius: float) -> float:
+    """The wall's height under the wheel over a step's foot (the module docstring of tdrive_control.wall):
+    level until the compressed wheel of radius `radius` touches the foot, then the circle about the
+    foot down to the next stretch, reached at FOOT_TIME."""
+    to_foot = max((FOOT_TIME - t) * ROLL_SPEED, 0.0)
+    touch = math.sqrt(2.0 * radius * STEP_HEIGHT - STEP_HEIGHT ** 2)
+    if to_foot >= touch:
+        return 0.0
+    return -STEP_HEIGHT + radius - math.sqrt(radius * radius - to_foot * to_foot)
+
+
 def test_a_step_crossing_is_reported_from_the_approach_to_the_exit():
+    """Entry where the share reaches 3 %; the foot where the wall under the wheel levels out on the next
+    stretch; the exit `step_exit_law` half-widths past the foot, from the features the step showed."""
     device = Device(seed=11)
     detector = StageDetector()
     run(detector, loading(device))
-    detections = run(detector, rolling(device, 0.8, 7.5, ratio=crossing))
+    radius = R - device.depth(PRELOAD)
+    detections = run(detector, rolling(device, 0.8, 7.5, ratio=crossing, wall=lambda t: step_wall(t, radius)))
     published = changes([d for d in detections if d.stamp > 1.0])
     assert [regime for _, regime in published] == [Regime.STEADY_ROLLING, Regime.TRANSITIONAL_ROLLING,
                                                    Regime.STEADY_ROLLING]
-    # entry where the share off the flat reaches 3 % (rho = 0.97^(2/3) = 0.980); exit past the peak at
-    # 5.5 s after step_exit_travel tanh(step_exit_shape q) contact half-widths, q the approach's dip to
-    # 0.88 against the peak's 1.33, rolling at ROLL_SPEED
-    entry = 3.0 + (1.0 - 0.97 ** (2.0 / 3.0)) / 0.12 * 0.8
-    depth = detections[next(k for k, d in enumerate(detections) if d.stamp >= 5.5)].features['smoothed_embedment']
-    p = DetectorParams()
-    half_widths = p.step_exit_travel * math.tanh(p.step_exit_shape * (1.0 - 0.88) / (1.33 - 1.0))
-    leave = 5.5 + half_widths * math.sqrt(R * depth) / ROLL_SPEED
+    # entry where the share off the flat reaches 3 % (rho = 0.97^(2/3) = 0.980), after step_entry_time
+    entry = 3.0 + (1.0 - 0.97 ** (2.0 / 3.0)) / 0.12 * 0.8 + DetectorParams().step_entry_time
     assert published[1][0] == pytest.approx(entry, abs=0.04)
-    assert published[2][0] == pytest.approx(leave, abs=0.04)
+    step = detector.step
+    # the foot within 0.3 mm of the wall's (the detector's travel starts with the readings, the rolling at
+    # 0.8 s), the step's height within 0.1 mm (the arm angle's noise is 29 um of hub height a sample)
+    assert step.foot == pytest.approx((FOOT_TIME - 0.8) * ROLL_SPEED, abs=3e-4)
+    assert step.height == pytest.approx(STEP_HEIGHT, abs=1e-4)
+    terms = exit_law_terms(step.height / step.depth, step.entry_excess, 1.0 - step.approach_low, step.foot_ratio - 1.0)
+    half_widths = max(sum(c * x for c, x in zip(DetectorParams().step_exit_law, terms)), 0.0)
+    assert step.exit_travel == pytest.approx(half_widths * math.sqrt(R * step.depth))
+    leave = 0.8 + (step.foot + step.exit_travel) / ROLL_SPEED
+    assert published[2][0] == pytest.approx(leave, abs=0.01)
     assert detector.steps_crossed == 1
     assert detections[-1].stage == 6 and next(d.stage for d in detections if d.stamp > 2.0) == 4
     assert next(d for d in detections if d.stamp > 4.0).stage == 5

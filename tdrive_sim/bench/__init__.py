@@ -14,6 +14,7 @@ BENCHES = {
     'loop': ('tdrive_sim.bench.loop', 'the ROS loop as processes: rate held, latency, drops, CPU per node; lockstep'),
     'soak': ('tdrive_sim.bench.soak', 'the stack at 1 kHz with the recorder for minutes: no drops, no memory growth'),
     'sweep': ('tdrive_sim.bench.sweep', 'sweep engine: cases per minute, serial against a 2-worker LocalCluster'),
+    'exit': ('tdrive_sim.bench.exit', "stage detector's step exit law: fitted on the training crossings, its errors"),
     'sensitivity': ('tdrive_sim.bench.sensitivity', 'Table 1 cells against the controller settings and the step share'),
 }
 ON_DEMAND = ('soak',)
