@@ -69,7 +69,7 @@ class FootTracker:
         while self._points and self._points[0][0] < x - self.window:
             self._add(*self._points.popleft(), -1.0)
         n, sx, sxx, sw, sxw = self._sums
-        span = max(p[0] for p in (self._points[0], self._points[-1])) - self._points[0][0]
+        span = x - self._points[0][0]  # negative while the wheel runs back: no fit
         variance = n * sxx - sx * sx
         if n < 3 or span < 0.5 * self.window or variance <= 0.0:
             return None

@@ -452,13 +452,18 @@ def test_parameters_are_declared_with_their_descriptors(graph):
                 elif decl.kind is bool:
                     assert descriptor.type == ParameterType.PARAMETER_BOOL, name
                     assert not descriptor.floating_point_range and not descriptor.integer_range, name
+                elif decl.kind is tuple:  # a list of numbers: ROS ranges are for scalars, so it is in words
+                    assert descriptor.type == ParameterType.PARAMETER_DOUBLE_ARRAY, name
+                    assert not descriptor.floating_point_range, name
                 else:
                     assert descriptor.type == ParameterType.PARAMETER_DOUBLE, name
                     assert len(descriptor.floating_point_range) == 1, name
                     span = descriptor.floating_point_range[0]
                     assert (span.from_value, span.to_value) == (decl.low, decl.high), name
                 assert decl.doc in descriptor.description and decl.describe_range() in descriptor.description
-                assert node.get_parameter(name).value == decl.default, name
+                value = node.get_parameter(name).value
+                assert (list(value) if decl.kind is tuple else value) == (list(decl.default) if decl.kind is tuple
+                                                                          else decl.default), name
     # and through the service, as `ros2 param describe` sees it
     described = graph.call(detector, DescribeParameters, 'describe_parameters',
                            DescribeParameters.Request(names=['contact_on'])).descriptors[0]
