@@ -156,6 +156,10 @@ def no_os_threads_left():
         if not _os_threads_after_first:
             _os_threads_after_first.append(os_threads())
         else:
+            # a shut-down context's DDS threads exit on their own schedule: give them up to 2 s to go
+            deadline = time.monotonic() + 2.0
+            while os_threads() > _os_threads_after_first[0] and time.monotonic() < deadline:
+                time.sleep(0.05)
             assert os_threads() <= _os_threads_after_first[0], 'OS threads left behind (executor, DDS)'
 
 
