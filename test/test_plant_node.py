@@ -142,25 +142,28 @@ def os_threads() -> int:
     return len(list(Path('/proc/self/task').iterdir()))
 
 
-_os_threads_after_first: list[int] = []
-"""OS threads of this process after the first graph closed: the RMW and logging start a few threads
-once per process; after that, every graph must give back all the threads it started."""
+_first_graph_done: list[bool] = []
+"""Set once the first graph of the process has closed: the RMW and logging start a few threads once per
+process; after that, every test's graphs must give back all the threads they started."""
 
 
 @pytest.fixture
 def no_os_threads_left():
-    """After the test's graphs closed (this fixture is torn down after `ros_graphs`): no OS thread
-    left beyond those the first graph of the process left."""
+    """After the test's graphs closed (this fixture is torn down after `ros_graphs`): no OS thread left
+    beyond those the process had before the test (and, after the first graph, the RMW's own)."""
+    tasks = Path('/proc/self/task')
+    before = os_threads() if tasks.is_dir() else 0
     yield
-    if Path('/proc/self/task').is_dir():
-        if not _os_threads_after_first:
-            _os_threads_after_first.append(os_threads())
-        else:
-            # a shut-down context's DDS threads exit on their own schedule: give them up to 2 s to go
-            deadline = time.monotonic() + 2.0
-            while os_threads() > _os_threads_after_first[0] and time.monotonic() < deadline:
-                time.sleep(0.05)
-            assert os_threads() <= _os_threads_after_first[0], 'OS threads left behind (executor, DDS)'
+    if not tasks.is_dir():
+        return
+    if not _first_graph_done:
+        _first_graph_done.append(True)
+        return
+    # a shut-down context's DDS threads exit on their own schedule: give them up to 2 s to go
+    deadline = time.monotonic() + 2.0
+    while os_threads() > before and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert os_threads() <= before, f'OS threads left behind (executor, DDS): {os_threads()} after, {before} before'
 
 
 @pytest.fixture
