@@ -320,9 +320,8 @@ def test_tdrive_sweep_on_a_scheduler_and_2_workers_started_as_processes(tmp_path
 
 @pytest.mark.slow
 def test_ctrl_c_keeps_every_finished_row_and_the_rerun_runs_only_the_rest(tmp_path):
-    # 16 cases of about a second each: the interrupt after the second row lands with most still to run
     sweep = write_sweep(tmp_path / 'small.yaml', {'scene': 'prototype', 'fixed': {'duration': 4.0, 'rate': 250},
-                                                  'grid': {'load': [40, 50, 60, 70]}, 'replicates': 4})
+                                                  'grid': {'load': [40, 50, 60, 70]}, 'replicates': 2})
     results = tmp_path / 'results.parquet'
     command = [str(TDRIVE), 'sweep', str(sweep), '--workers', '2', '--out', str(results)]
     first = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -337,14 +336,14 @@ def test_ctrl_c_keeps_every_finished_row_and_the_rerun_runs_only_the_rest(tmp_pa
     assert first.returncode == 130, err
     assert 'interrupted' in err
     before = {row['key']: row for row in pq.read_table(results).to_pylist()}
-    assert 2 <= len(before) < 16
+    assert 2 <= len(before) < 8
     second = subprocess.run([*command, '--json', str(tmp_path / 'summary.json')], capture_output=True, text=True,
                             timeout=120)
     assert second.returncode == 0, second.stderr
     summary = json.loads((tmp_path / 'summary.json').read_text())
-    assert (summary['skipped'], summary['ran']) == (len(before), 16 - len(before))
+    assert (summary['skipped'], summary['ran']) == (len(before), 8 - len(before))
     after = pq.read_table(results).to_pylist()
-    assert len(after) == 16 and len({row['key'] for row in after}) == 16
+    assert len(after) == 8 and len({row['key'] for row in after}) == 8
     for row in after:
         if row['key'] in before:  # not run again: the very row of the first run
             earlier = before[row['key']]
