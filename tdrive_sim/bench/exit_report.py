@@ -11,7 +11,7 @@ from tdrive_sim.bench.report_common import machine_section
 GROUPS = ('grid', 'tuning', 'shipped')
 
 
-def markdown(summary: dict) -> list[str] | str:
+def markdown(summary: dict) -> str:
     fit = summary['fit']
     lines = [
         '# Step exit law (`tdrive bench exit`)', '',
