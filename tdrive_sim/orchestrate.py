@@ -224,25 +224,30 @@ def start_order(scene, composed: bool = False) -> tuple[str, ...]:
 
 def write_stack_params(scene, bag: Path, metrics: Path, path: Path) -> Path:
     """The params file the stack runs with (`tdrive run`, the loop bench): the scene as loaded, every
-    override in its node's section (``/**:`` for the shared facts), and what a run adds - the plant
-    waiting for the whole loop in the graph and exiting when done with its loop figures in `metrics`,
-    sim time for the other nodes when the plant publishes /clock, the recorder's `bag`, and for
-    lockstep the controller's regime_wait with regime_pairing previous (every command from the regime of
-    the sample before its own, deterministically, without waiting for the detector's hop) and the
-    plant's command_timeout at least `LOCKSTEP_PATIENCE`."""
+    override in its node's section (``/**:`` for the shared facts), and what a run adds - every node
+    waiting until its outputs' readers have matched (the loop starts with every hop matched), the
+    plant exiting when done with its loop figures in `metrics`, sim time for the other nodes when the
+    plant publishes /clock, the recorder's `bag`, and for lockstep the controller's regime_wait with
+    regime_pairing previous (every command from the regime of the sample before its own,
+    deterministically, without waiting for the detector's hop) and the plant's command_timeout at
+    least `LOCKSTEP_PATIENCE`."""
     import yaml
 
     document = scene.params_document()
     plant = document['plant']['ros__parameters']
     closed = scene.run.control == 'closed-loop'
-    # the loop the plant waits for: detector, controller and recorder on the sensors; controller and
-    # recorder on the regimes; itself and the recorder on the commands (open loop: no controller)
-    plant.update({'wait_for_subscribers': 3 if closed else 2, 'wait_for_regime_subscribers': 2 if closed else 1,
-                  'wait_for_command_subscribers': 2 if closed else 0,
+    # every hop matched before the first sample: the plant waits for its sensor readers (detector,
+    # controller, recorder) and its truth reader (the recorder); the detector, before it takes
+    # samples, for its regime readers (controller and recorder), the controller for its command
+    # readers (plant and recorder). Open loop: no controller.
+    plant.update({'wait_for_subscribers': 3 if closed else 2, 'wait_for_truth_subscribers': 1,
                   'exit_when_done': True, 'metrics_file': str(metrics.resolve())})
+    waits = {'stage_detector': 2 if closed else 1, **({'preload_controller': 2} if closed else {})}
     for node in ('stage_detector', *(('preload_controller',) if closed else ()), 'recorder'):
         section = document.setdefault(node, {'ros__parameters': {}})['ros__parameters']
         section['use_sim_time'] = bool(scene.plant_node.publish_clock)
+        if node in waits:
+            section['wait_for_subscribers'] = waits[node]
     document['recorder']['ros__parameters']['bag'] = str(bag.resolve())
     if scene.plant_node.lockstep and closed:
         controller = document['preload_controller']['ros__parameters']

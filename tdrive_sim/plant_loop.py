@@ -4,7 +4,7 @@
 `CommandSupervisor` takes thrust commands (rejects non-finite ones, clamps to [0, thrust_max]) and
 holds the last good one when commands go stale; `LatencyHistogram` and `LoopFigures` keep the loop's
 figures (samples out and answered, latency sample -> command) in bounded memory; `GraphCounts`
-says when the awaited peers are in the graph; `PlantReport` makes the statuses (levels from
+says when the awaited peers have matched; `PlantReport` makes the statuses (levels from
 `simulation_health` and `CommandSupervisor.health`) and the loop metrics; `PlantNodeParams` (the
 node's own parameters, beside the scene's), `build_params`, `MUTABLE` and `sensor_model_for` serve
 the node's parameters. Times are integer nanoseconds of the steady clock,
@@ -47,14 +47,10 @@ class PlantNodeParams:
                                 'sim time between /clock messages (0: every step); a node on sim time takes '
                                 'each one, so at 1 kHz every step would cost it a message a sample')
     wait_for_subscribers: int = param(0, '1', 0, 100,
-                                      'start stepping once tdrive/sensors has this many subscribers '
+                                      'start stepping once this many subscribers have matched tdrive/sensors '
                                       '(and tdrive/thrust_cmd a publisher, if any is awaited)')
-    wait_for_regime_subscribers: int = param(0, '1', 0, 100,
-                                             'and until the graph shows a tdrive/regime publisher and this many '
-                                             'subscribers (the controller and any recorder)')
-    wait_for_command_subscribers: int = param(0, '1', 0, 100,
-                                              'and until the graph shows this many tdrive/thrust_cmd subscribers '
-                                              '(the plant itself and any recorder)')
+    wait_for_truth_subscribers: int = param(0, '1', 0, 100,
+                                            'and this many have matched tdrive/sim/truth (a recorder)')
     graph_timeout: float = param(30.0, 's', 0.0, 3600.0,
                                  'wall time to wait for them before stepping anyway (with a warning)')
     exit_when_done: bool = param(False, '', doc='exit (status 0) when the duration is reached and the last sample '
@@ -370,27 +366,24 @@ class LoopFigures:
 
 @dataclass(frozen=True)
 class GraphCounts:
-    """The peers of the loop the plant sees in the graph before it steps."""
+    """The peers of the loop the plant has matched before it steps: the readers of its sensor and
+    truth writers and the writers of the thrust it reads. The control nodes' own outputs are theirs
+    to wait for (their ``wait_for_subscribers``): they take no sample before their readers matched,
+    so the sensor readers the plant counts imply them."""
 
     sensor_readers: int
+    truth_readers: int
     commanders: int
-    regime_writers: int
-    regime_readers: int
-    command_readers: int
 
     def ready(self, node, has_profile: bool) -> bool:
         """Whether the peers `node` (`PlantNodeParams`) awaits are there (a thrust writer too,
         unless a profile drives)."""
-        regimes = not node.wait_for_regime_subscribers or (
-            self.regime_writers >= 1 and self.regime_readers >= node.wait_for_regime_subscribers)
         return (self.sensor_readers >= node.wait_for_subscribers and (has_profile or self.commanders >= 1)
-                and regimes and self.command_readers >= node.wait_for_command_subscribers)
+                and self.truth_readers >= node.wait_for_truth_subscribers)
 
     def describe(self, node) -> str:
-        return (f'{self.sensor_readers} of {node.wait_for_subscribers} sensor subscribers, {self.commanders} thrust '
-                f'publishers, {self.regime_writers} regime publishers and {self.regime_readers} of '
-                f'{node.wait_for_regime_subscribers} subscribers, {self.command_readers} of '
-                f'{node.wait_for_command_subscribers} command subscribers')
+        return (f'{self.sensor_readers} of {node.wait_for_subscribers} sensor subscribers, {self.truth_readers} of '
+                f'{node.wait_for_truth_subscribers} truth subscribers, {self.commanders} thrust publishers')
 
 
 class PlantReport:

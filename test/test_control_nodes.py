@@ -238,6 +238,32 @@ def test_detector_classifies_every_sample_with_its_stamp(graph):
     assert last(slip) == ('sliding', '3')
 
 
+def test_a_control_node_takes_samples_only_once_its_output_has_its_readers(graph):
+    """wait_for_subscribers: no sensor subscription (so the plant would not step) until that many
+    readers matched the answering output; read-only; after graph_timeout it takes them anyway."""
+    node = graph.add(StageDetectorNode(namespace=graph.namespace, context=graph.context,
+                                       parameter_overrides=[Parameter('wait_for_subscribers', value=2)]))
+    graph.regimes = graph.subscribe('tdrive/regime', DiagnosticArray, STREAM_QOS)
+    graph.spin_until(lambda: node._regime_pub.get_subscription_count() >= 1, 'the first regime reader')
+    time.sleep(0.5)
+    assert graph.sensors_pub.get_subscription_count() == 0, 'took samples with 1 of 2 regime readers'
+    graph.subscribe('tdrive/regime', DiagnosticArray, STREAM_QOS, key='second regime reader')
+    graph.spin_until(lambda: graph.sensors_pub.get_subscription_count() >= 1, 'the sensors once 2 readers matched')
+    result = graph.set_parameter(node, Parameter('wait_for_subscribers', value=0))
+    assert not result.successful and 'read-only' in result.reason, result.reason
+    samples = phase(0, 20)
+    graph.send(samples, graph.regimes)
+    check_regime_messages(graph.regimes, samples)
+
+    # nobody reads the thrust but the probe: 3 readers never match, and after 0.3 s it answers anyway
+    controller = graph.add(PreloadControllerNode(namespace=graph.namespace, context=graph.context,
+                                                 parameter_overrides=[Parameter('wait_for_subscribers', value=3),
+                                                                      Parameter('graph_timeout', value=0.3),
+                                                                      Parameter('use_sim_time', value=True)]))
+    graph.spin_until(lambda: controller._sensors_sub is not None, 'the controller to give up waiting', timeout=5.0)
+    assert controller._thrust_pub.get_subscription_count() == 1
+
+
 def test_detector_publishes_the_decision_features_on_request(graph):
     graph.detector(features='decision')
     samples = phase(0, 20, preload=30.0) + phase(20, 20, v=0.01, omega=0.01 / R, preload=30.0)

@@ -18,7 +18,7 @@ MS = 1_000_000
 
 def run_params(**kwargs):
     base = dict(rate=1000.0, real_time_factor=1.0, lockstep=False, duration=2.0, wait_for_subscribers=0,
-                wait_for_regime_subscribers=0, wait_for_command_subscribers=0)
+                wait_for_truth_subscribers=0)
     return SimpleNamespace(**{**base, **kwargs})
 
 
@@ -137,13 +137,13 @@ def test_loop_figures_pair_answers_with_their_samples_and_forget_the_oldest():
 
 
 def test_the_graph_is_ready_when_every_awaited_peer_is_there():
-    run = run_params(wait_for_subscribers=3, wait_for_regime_subscribers=1, wait_for_command_subscribers=1)
-    assert GraphCounts(3, 1, 1, 1, 1).ready(run, has_profile=False)
-    assert not GraphCounts(3, 0, 1, 1, 1).ready(run, has_profile=False)
-    assert GraphCounts(3, 0, 1, 1, 1).ready(run, has_profile=True)
-    assert not GraphCounts(3, 1, 0, 1, 1).ready(run, has_profile=False)
-    assert not GraphCounts(2, 1, 1, 1, 1).ready(run, has_profile=False)
-    assert '2 of 3 sensor subscribers' in GraphCounts(2, 1, 1, 1, 1).describe(run)
+    run = run_params(wait_for_subscribers=3, wait_for_truth_subscribers=1)
+    assert GraphCounts(3, 1, 1).ready(run, has_profile=False)
+    assert not GraphCounts(3, 1, 0).ready(run, has_profile=False)  # no thrust writer
+    assert GraphCounts(3, 1, 0).ready(run, has_profile=True)  # a profile drives
+    assert not GraphCounts(3, 0, 1).ready(run, has_profile=False)  # no truth reader
+    assert not GraphCounts(2, 1, 1).ready(run, has_profile=False)
+    assert '2 of 3 sensor subscribers, 0 of 1 truth' in GraphCounts(2, 0, 1).describe(run)
 
 
 # --- health and parameters -----------------------------------------------------------------------

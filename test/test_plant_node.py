@@ -254,19 +254,18 @@ def test_sensors_stream_every_sample_with_sim_time_stamps_and_clock(graphs):
     assert stamp_ns(graph.clock_best_effort[-1].clock) == stamps[-1]
 
 
-def test_plant_waits_for_the_whole_loop_in_the_graph_before_stepping(graphs):
-    # the probe reads the sensors (1); the regime needs a publisher and one reader, the command two
-    # readers (the plant's own and one more): until the graph shows them, nothing is stepped
-    graph = graphs(dict(PROTOTYPE, duration=0.2, wait_for_subscribers=1, wait_for_regime_subscribers=1,
-                        wait_for_command_subscribers=2, graph_timeout=60.0))
+def test_plant_steps_only_once_its_sensor_and_truth_readers_have_matched(graphs):
+    # the probe reads the sensors and the truth (1 each); until a second reader of each has matched
+    # the plant's writers, nothing is stepped
+    graph = graphs(dict(PROTOTYPE, duration=0.2, wait_for_subscribers=2, wait_for_truth_subscribers=2,
+                        graph_timeout=60.0))
     time.sleep(1.0)
-    assert graph.plant._state == 'waiting for the graph' and not graph.sensors, 'stepped without the loop'
-    graph.probe.create_publisher(DiagnosticArray, 'tdrive/regime', STREAM_QOS)
-    graph.probe.create_subscription(DiagnosticArray, 'tdrive/regime', lambda msg: None, STREAM_QOS)
+    assert graph.plant._state == 'waiting for the graph' and not graph.sensors, 'stepped without the readers'
+    graph.probe.create_subscription(JointState, 'tdrive/sensors', lambda msg: None, STREAM_QOS)
     time.sleep(0.5)
-    assert graph.plant._state == 'waiting for the graph' and not graph.sensors, 'stepped without a command reader'
-    graph.probe.create_subscription(WrenchStamped, 'tdrive/thrust_cmd', lambda msg: None, STREAM_QOS)
-    graph.spin_until(lambda: len(graph.sensors) >= 200, 'the plant to step once the loop is in the graph')
+    assert graph.plant._state == 'waiting for the graph' and not graph.sensors, 'stepped without a truth reader'
+    graph.probe.create_subscription(DiagnosticArray, 'tdrive/sim/truth', lambda msg: None, STREAM_QOS)
+    graph.spin_until(lambda: len(graph.sensors) >= 200, 'the plant to step once its readers have matched')
 
 
 def test_truth_follows_the_regimes_in_order_with_the_sample_stamps(graphs):

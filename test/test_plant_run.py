@@ -126,8 +126,8 @@ def test_free_running_takes_one_step_a_tick_and_real_time_those_due():
 
 def test_the_graph_is_ready_with_the_sensor_readers_and_a_thrust_writer():
     run = plant_run(wait_for_subscribers=2)
-    assert not run.graph_ready(GraphCounts(2, 0, 0, 0, 0))
-    assert run.graph_ready(GraphCounts(2, 1, 0, 0, 0))
+    assert not run.graph_ready(GraphCounts(2, 0, 0))
+    assert run.graph_ready(GraphCounts(2, 0, 1))
 
 
 def test_the_metrics_file_holds_the_loop_figures(tmp_path):

@@ -1,9 +1,12 @@
-"""The shell both control nodes share: parameters, sensor-input bookkeeping, stale watchdog, diagnostics.
+"""The shell both control nodes share: parameters, the sensor input, stale watchdog, diagnostics, exit.
 
-`ControlNode` binds its parameter classes (`ParameterBinding`), keeps the sensor-input counts and
-a steady-clock stale watchdog, and reports through one `Diagnostics`. A subclass sets
-`stale_timeout` (s) before `_start_watchdog`, and implements `_statuses()` (`_input_status` makes
-the shared one), `_on_parameters` and, if it counts per window, `_reset_window`. `read_joints`
+`ControlNode` binds its parameter classes (`ParameterBinding`, with `OutputWaitParams`), keeps the
+sensor-input counts and a steady-clock stale watchdog, and reports through one `Diagnostics`. A
+subclass makes its output publishers (`outputs`), then `_take_sensors` (which subscribes to the
+samples once the answering output has its readers), sets `stale_timeout` (s) before `_start_watchdog`, and
+implements `_statuses()` (`_input_status` makes the shared one), `_on_parameters` and, if it counts
+per window, `_reset_window`. At exit `run_node` gives the outputs' readers a bounded wait to
+acknowledge what they were sent. `read_joints`
 reads a JointState by joint name, `fmt` (`tdrive_control.key_values`) writes a KeyValue, and
 `run_node` is a control node's main(). New parameters reach the pure objects through their own
 `set_params`, which keeps their state.
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -20,15 +24,37 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from tdrive_control.health import input_health
-from tdrive_control.interfaces import HARDWARE_ID, sensors_status
+from tdrive_control.interfaces import HARDWARE_ID, SENSORS_TOPIC, sensors_status
 from tdrive_control.key_values import fmt
 from tdrive_control.nodes.diagnostics import Diagnostics, status
-from tdrive_control.nodes.ros_executor import node_main, steady_ns
+from tdrive_control.nodes.qos import STREAM_QOS
+from tdrive_control.nodes.ros_executor import node_main, steady_ns, wait_for_acks
 from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.throttled_log import ThrottledLog
+from tdrive_control.parameters import declarations, param
 
 WATCHDOG_PERIOD_RANGE = (0.005, 0.5)
 """The stale-input watchdog checks every stale_timeout / 2 wall seconds, within these bounds."""
+OUTPUT_POLL_PERIOD = 0.02
+"""Wall seconds between looks at the output's matched readers, before the node takes samples."""
+
+
+@dataclass(frozen=True)
+class OutputWaitParams:
+    """When a control node starts taking sensor samples (read-only: they act at start).
+
+    Two nodes match each other on their own schedule, after each has seen the other in the graph
+    (a recorder matched the controller's command writer 1.2 s after the plant saw the whole graph,
+    docs/design.md, "QoS"). Only a writer knows when its readers have matched, so each control node
+    waits for its own output's readers before it takes the first sample; the plant, which waits for
+    its sensor readers, then starts a loop whose every hop has matched."""
+
+    wait_for_subscribers: int = param(0, '1', 0, 100,
+                                      "take sensor samples only once this many subscribers have matched the node's "
+                                      'output (tdrive/regime, tdrive/thrust_cmd), so that none misses the first '
+                                      'messages; 0 takes them at once')
+    graph_timeout: float = param(30.0, 's', 0.0, 3600.0,
+                                 'wall time to wait for them before taking samples anyway (with a warning)')
 
 
 def read_joints(msg: JointState, needs: Sequence[tuple[str, str]]) -> tuple[list[float], str | None]:
@@ -86,7 +112,13 @@ class ControlNode(Node):
         super().__init__(node_name, **kwargs)
         self.throttled_log = ThrottledLog(self.get_logger())
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.parameters = ParameterBinding.for_classes(self, classes, self._on_parameters)
+        self.parameters = ParameterBinding.for_classes(self, (*classes, OutputWaitParams), self._on_parameters,
+                                                       read_only=set(declarations(OutputWaitParams)))
+        self.output_wait: OutputWaitParams = self.parameters.objects[OutputWaitParams]
+        self.outputs: tuple = ()
+        """The node's stream publishers, whose readers get a bounded wait to acknowledge at exit."""
+        self._sensors_sub = self._output_timer = None
+        self._output_deadline_ns = 0
         self.stale_timeout = 0.0
         self.received = 0
         self._last_arrival_ns: int | None = None
@@ -111,6 +143,33 @@ class ControlNode(Node):
         self._reset_window()
 
     # sensor input
+    def _take_sensors(self, output, on_sensors: Callable[[JointState], None]) -> None:
+        """Subscribe `on_sensors` to the sensor samples once `output` (the publisher that answers
+        them) has wait_for_subscribers matched readers, or graph_timeout later."""
+        wait = self.output_wait
+        if wait.wait_for_subscribers == 0:
+            self._subscribe_sensors(on_sensors)
+            return
+        self._output_deadline_ns = steady_ns() + int(wait.graph_timeout * 1e9)
+        self._output_timer = self.create_timer(OUTPUT_POLL_PERIOD, lambda: self._check_output(output, on_sensors),
+                                               clock=self._steady)
+
+    def _check_output(self, output, on_sensors: Callable[[JointState], None]) -> None:
+        matched = output.get_subscription_count()
+        ready = matched >= self.output_wait.wait_for_subscribers
+        if self._sensors_sub is not None or (not ready and steady_ns() < self._output_deadline_ns):
+            return
+        self._output_timer.cancel()  # called from its own callback: cancel, not destroy
+        if not ready:
+            self.get_logger().warning(f'graph_timeout {self.output_wait.graph_timeout:g} s: {matched} of '
+                                      f'{self.output_wait.wait_for_subscribers} subscribers matched '
+                                      f'{output.topic_name}; taking samples anyway')
+        self._subscribe_sensors(on_sensors)
+
+    def _subscribe_sensors(self, on_sensors: Callable[[JointState], None]) -> None:
+        self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, on_sensors, STREAM_QOS,
+                                                     event_callbacks=self.diagnostics.subscription_events())
+
     def _note_arrival(self) -> None:
         self.received += 1
         self._window_received += 1
@@ -183,4 +242,8 @@ def run_node(node_class: Callable[[], Node | tuple[Node, ...]], parser: argparse
         The exit status.
 
     """
-    return node_main(parser, args, lambda stop: node_class())
+    def acknowledged(node: Node | tuple[Node, ...]) -> None:  # nothing sent is lost by the exit
+        for one in node if isinstance(node, tuple) else (node,):
+            wait_for_acks(one.outputs)
+
+    return node_main(parser, args, lambda stop: node_class(), on_stop=acknowledged)

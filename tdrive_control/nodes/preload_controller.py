@@ -10,7 +10,8 @@ sample that cannot be used, which gets the held (last safe) thrust. The regime o
 from a `RegimeBuffer` (its own stamp's, else the latest before it); with ``regime_wait > 0`` a
 sample waits at most that long for its own. The pairing, the answer, the estimate and the
 diagnostic values are the pure `tdrive_control.controller_loop`'s; the control law is the pure
-controller's; parameters are the fields of `ControllerParams`, all changeable while running.
+controller's; parameters are the fields of `ControllerParams` and `ControllerNodeParams`, all
+changeable while running, and `OutputWaitParams` (when to take the first sample, read-only).
 Topics, QoS, pairing, time and the parameter handling: docs/design.md.
 """
 from __future__ import annotations
@@ -29,7 +30,7 @@ from tdrive_control.interfaces import (ESTIMATE_KEYS, ESTIMATE_STATUS, ESTIMATE_
                                        REGIME_TOPIC, SENSORS_TOPIC, THRUST_FRAME_ID, THRUST_TOPIC, command_status)
 from tdrive_control.nodes.control_node import ControlNode, read_joints, run_node
 from tdrive_control.nodes.diagnostics import status as diagnostic_status
-from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
+from tdrive_control.nodes.qos import LATCHED_STREAM_QOS
 from tdrive_control.nodes.ros_executor import steady_ns
 from tdrive_control.nodes.stamps import stamp_ns, stamp_seconds
 from tdrive_control.parameters import param
@@ -76,8 +77,8 @@ class PreloadControllerNode(ControlNode):
         self._estimate_msg = DiagnosticArray(status=[self._estimate_status])
         self._regime_sub = self.create_subscription(DiagnosticArray, REGIME_TOPIC, self.on_regime, LATCHED_STREAM_QOS,
                                                     event_callbacks=events.subscription_events())
-        self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self.on_sensors, STREAM_QOS,
-                                                     event_callbacks=events.subscription_events())
+        self.outputs = (self._thrust_pub, self._estimate_pub)
+        self._take_sensors(self._thrust_pub, self.on_sensors)
         self._start_watchdog()
         self.get_logger().info(f'answering {SENSORS_TOPIC} with {THRUST_TOPIC} (regimes from {REGIME_TOPIC}); '
                                f'stale after {self.stale_timeout:g} s')

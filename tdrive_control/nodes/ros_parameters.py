@@ -98,7 +98,8 @@ class ParameterBinding:
         self._warn_unknown_overrides()
 
     @classmethod
-    def for_classes(cls, node: Node, classes: Sequence[type], on_change: Callable[[dict, set], None]):
+    def for_classes(cls, node: Node, classes: Sequence[type], on_change: Callable[[dict, set], None],
+                    read_only: Collection[str] = ()):
         """The fields of `classes` as parameters; `objects` maps each class to its instance."""
         decls: dict[str, Declaration] = {}
         owner: dict[str, type] = {}
@@ -112,7 +113,7 @@ class ParameterBinding:
         def build_all(values: dict[str, Any]) -> dict[type, Any]:
             return {dataclass: build(dataclass, {n: v for n, v in values.items() if owner.get(n) is dataclass})
                     for dataclass in classes}
-        return cls(node, decls, build_all, on_change)
+        return cls(node, decls, build_all, on_change, read_only)
 
     def _declare(self) -> dict[str, Any]:
         for name, decl in self.decls.items():

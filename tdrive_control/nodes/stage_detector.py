@@ -9,7 +9,8 @@ same stamp on ``tdrive/regime``: status ``tdrive/regime``, message = the regime'
 below `LOW_CONFIDENCE`, values ``stage``, ``confidence`` and the features of `REGIME_FEATURE_SETS` (by
 default what the controller takes; ``features: all``, every one). A sample it cannot read is
 skipped, counted and reported (WARN).
-Parameters: the fields of `DetectorParams` and `DetectorNodeParams`, all changeable while running.
+Parameters: the fields of `DetectorParams` and `DetectorNodeParams`, all changeable while running,
+and `OutputWaitParams` (when to take the first sample, read-only).
 Topics, QoS, the stale-input watchdog and the parameter handling: docs/design.md.
 """
 from __future__ import annotations
@@ -25,7 +26,7 @@ from tdrive_control.detector import REGIME_FEATURE_SETS, Detection, DetectorPara
 from tdrive_control.health import WARN
 from tdrive_control.interfaces import HARDWARE_ID, REGIME_STATUS, REGIME_TOPIC, SENSORS_TOPIC
 from tdrive_control.nodes.control_node import ControlNode, fmt, read_joints, run_node
-from tdrive_control.nodes.qos import LATCHED_STREAM_QOS, STREAM_QOS
+from tdrive_control.nodes.qos import LATCHED_STREAM_QOS
 from tdrive_control.nodes.stamps import stamp_seconds
 from tdrive_control.parameters import param
 
@@ -76,8 +77,8 @@ class StageDetectorNode(ControlNode):
 
         self._regime_pub = self.create_publisher(DiagnosticArray, REGIME_TOPIC, LATCHED_STREAM_QOS,
                                                  event_callbacks=self.diagnostics.publisher_events())
-        self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, self.on_sensors, STREAM_QOS,
-                                                     event_callbacks=self.diagnostics.subscription_events())
+        self.outputs = (self._regime_pub,)
+        self._take_sensors(self._regime_pub, self.on_sensors)
         self._start_watchdog()
         self.get_logger().info(f'classifying {SENSORS_TOPIC} into {REGIME_TOPIC}; stale after '
                                f'{self.stale_timeout:g} s without a sample (wall clock)')

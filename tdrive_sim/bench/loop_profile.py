@@ -53,8 +53,11 @@ def profile(samples: int, work: Path) -> dict:
                                        run_dir / 'bag', run_dir / 'metrics.json')
     import yaml
     document = yaml.safe_load(params_file.read_text())
-    document['plant']['ros__parameters'].update({'wait_for_subscribers': 0, 'exit_when_done': False,
-                                                 'metrics_file': ''})
+    # one process calling the callbacks in turn: nothing to wait for in the graph
+    document['plant']['ros__parameters'].update({'wait_for_subscribers': 0, 'wait_for_truth_subscribers': 0,
+                                                 'exit_when_done': False, 'metrics_file': ''})
+    for node in ('stage_detector', 'preload_controller'):
+        document[node]['ros__parameters']['wait_for_subscribers'] = 0
     params_file.write_text(yaml.safe_dump(document, sort_keys=False))
     with reserved_domain_id() as domain:
         context = rclpy.Context()

@@ -23,8 +23,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
-from tdrive_control.interfaces import (CLOCK_TOPIC, REGIME_TOPIC, SENSORS_TOPIC, SIM_HARDWARE_ID, THRUST_TOPIC,
-                                       TRUTH_TOPIC)
+from tdrive_control.interfaces import CLOCK_TOPIC, SENSORS_TOPIC, SIM_HARDWARE_ID, THRUST_TOPIC, TRUTH_TOPIC
 from tdrive_control.nodes.diagnostics import Diagnostics, status
 from tdrive_control.nodes.qos import CLOCK_QOS, LATCHED_STREAM_QOS, STREAM_QOS
 from tdrive_control.nodes.ros_executor import node_main, steady_ns, wait_for_acks
@@ -73,7 +72,7 @@ class PlantNode(Node):
         self._thrust_sub = self.create_subscription(WrenchStamped, THRUST_TOPIC, self.on_thrust, STREAM_QOS,
                                                     event_callbacks=self.diagnostics.subscription_events(False))
         self.diagnostics.baseline()
-        if self.node_params.wait_for_subscribers > 0:
+        if self.node_params.wait_for_subscribers > 0 or self.node_params.wait_for_truth_subscribers > 0:
             self._state = 'waiting for the graph'
             self._graph_deadline_ns = steady_ns() + int(self.node_params.graph_timeout * 1e9)
             self._graph_timer = self.create_timer(GRAPH_POLL_PERIOD, self._check_graph, clock=self._steady)
@@ -90,12 +89,10 @@ class PlantNode(Node):
     # --- stepping -------------------------------------------------------------------------------
 
     def _check_graph(self) -> None:
-        """Start stepping once the awaited peers are in the graph (docs/design.md, "The plant")."""
+        """Start stepping once the awaited peers have matched (docs/design.md, "The plant")."""
         node = self.node_params
-        counts = GraphCounts(self._sensors_pub.get_subscription_count(), self._thrust_sub.get_publisher_count(),
-                             self.count_publishers(REGIME_TOPIC) if node.wait_for_regime_subscribers else 0,
-                             self.count_subscribers(REGIME_TOPIC) if node.wait_for_regime_subscribers else 0,
-                             self.count_subscribers(THRUST_TOPIC) if node.wait_for_command_subscribers else 0)
+        counts = GraphCounts(self._sensors_pub.get_subscription_count(), self._truth_pub.get_subscription_count(),
+                             self._thrust_sub.get_publisher_count())
         ready = self.loop.graph_ready(counts)
         if not ready and steady_ns() < self._graph_deadline_ns:
             return
