@@ -45,6 +45,8 @@ ROW_FIELDS = ('worker',)
 SWEEP_FIELDS = ('scene', 'fixed', 'grid', 'random', 'replicates')
 RANDOM_FIELDS = ('draws', 'seed', 'ranges')
 SEED = 'sensors.seed'
+INTERRUPT_POLL_S = 0.1
+"""Wall seconds between looks for a Ctrl-C while no case has finished."""
 WORKER_ENVIRONMENT = {'OMP_NUM_THREADS': '1', 'OPENBLAS_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
 """Set in every worker process before it starts, so that numpy does not run threads a core each."""
 
@@ -572,18 +574,52 @@ def _run_on_dask(function: Callable, todo: list[dict], finished: Callable[[dict]
 
 
 def _gather(client, function: Callable, todo: list[dict], finished: Callable[[dict], None]) -> None:
-    """Submit every case, and pass on each row as its case finishes."""
+    """Submit every case, and pass on each row as its case finishes; Ctrl-C (SIGINT) stops it
+    between rows, with KeyboardInterrupt (`_sigint_flag`)."""
     from distributed import as_completed
 
     futures = {client.submit(call_case, function, case, key=f'case-{case["key"]}-{uuid.uuid4().hex[:8]}',
                              pure=False): case for case in todo}
-    for future in as_completed(futures):
-        try:
-            row = future.result()
-        except Exception as error:  # KilledWorker, or a task the cluster lost: the case's error row
-            row = _error_row(futures[future], error)
-        finished(row)
-        future.release()
+    pending = as_completed(futures)
+    with _sigint_flag() as interrupted:
+        while not pending.is_empty():
+            if interrupted.is_set():
+                raise KeyboardInterrupt
+            if not pending.has_ready():
+                interrupted.wait(INTERRUPT_POLL_S)
+                continue
+            for future in pending.next_batch(block=False):
+                try:
+                    row = future.result()
+                except Exception as error:  # KilledWorker, or a task the cluster lost: the case's error row
+                    row = _error_row(futures[future], error)
+                finished(row)
+                future.release()
+
+
+@contextlib.contextmanager
+def _sigint_flag():
+    """An Event that SIGINT sets, for the block; a second SIGINT raises KeyboardInterrupt at once.
+
+    Why not Python's own KeyboardInterrupt: it is raised in whatever bytecode runs when the signal
+    comes, and when that is a finalizer (a dask Future's __del__, run by the garbage collector) it
+    is printed as "Exception ignored" and lost; a sweep then ran to its end and exited 0 after a
+    Ctrl-C. Off the main thread (no signal handlers there) the Event is never set."""
+    interrupted = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield interrupted
+        return
+
+    def on_sigint(signum, frame):  # noqa: ARG001
+        if interrupted.is_set():
+            raise KeyboardInterrupt
+        interrupted.set()
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield interrupted
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def local_cluster(workers: int):

@@ -319,6 +319,28 @@ def test_tdrive_sweep_on_a_scheduler_and_2_workers_started_as_processes(tmp_path
 
 
 @pytest.mark.slow
+def test_a_ctrl_c_during_a_finalizer_still_stops_the_sweep():
+    """The first SIGINT sets a flag the gather loop reads, wherever the signal lands: Python's own
+    KeyboardInterrupt, raised inside a finalizer the garbage collector runs, is printed and lost."""
+    import weakref
+
+    from tdrive_sim.sweep import _sigint_flag
+
+    class Finalized:
+        pass
+
+    before = signal.getsignal(signal.SIGINT)
+    with _sigint_flag() as interrupted:
+        item = Finalized()
+        weakref.finalize(item, os.kill, os.getpid(), signal.SIGINT)  # the signal comes during a finalizer
+        del item
+        assert interrupted.wait(2.0), 'the SIGINT was lost'
+        with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C does not wait for the loop
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def test_ctrl_c_keeps_every_finished_row_and_the_rerun_runs_only_the_rest(tmp_path):
     sweep = write_sweep(tmp_path / 'small.yaml', {'scene': 'prototype', 'fixed': {'duration': 4.0, 'rate': 250},
                                                   'grid': {'load': [40, 50, 60, 70]}, 'replicates': 2})
