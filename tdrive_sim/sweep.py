@@ -652,7 +652,9 @@ def local_cluster(workers: int):
 def _sigint_ignored():
     """Start processes that ignore SIGINT (a disposition they keep across exec): Ctrl-C in a terminal
     reaches the whole process group, and only this process is to act on it (write the rows, stop the
-    workers)."""
+    workers). A Ctrl-C in the second or two the cluster takes to start is lost; blocking SIGINT
+    instead would keep it pending for this process, but the workers would not inherit the block
+    (multiprocessing's spawn resets the signal mask: measured in /proc, SigBlk 0)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return

@@ -319,6 +319,26 @@ def test_tdrive_sweep_on_a_scheduler_and_2_workers_started_as_processes(tmp_path
 
 
 @pytest.mark.slow
+def _ignored_signals() -> int:
+    """This process's ignored-signal mask (Linux /proc)."""
+    with open('/proc/self/status') as status:
+        return next(int(line.split()[1], 16) for line in status if line.startswith('SigIgn:'))
+
+
+def test_the_local_clusters_workers_ignore_ctrl_c_and_this_process_does_not():
+    """Ctrl-C in a terminal reaches every process of the group: the workers must not die of it
+    (their cases would be lost), this process must act on it."""
+    from distributed import Client
+
+    from tdrive_sim.sweep import local_cluster
+
+    sigint = 1 << (signal.SIGINT - 1)
+    with local_cluster(2) as cluster, Client(cluster) as client:
+        masks = client.run(_ignored_signals)
+    assert len(masks) == 2 and all(mask & sigint for mask in masks.values()), masks
+    assert not _ignored_signals() & sigint and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_a_ctrl_c_during_a_finalizer_still_stops_the_sweep():
     """The first SIGINT sets a flag the gather loop reads, wherever the signal lands: Python's own
     KeyboardInterrupt, raised inside a finalizer the garbage collector runs, is printed and lost."""
