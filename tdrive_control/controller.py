@@ -54,6 +54,10 @@ class ControllerParams:
     # --- the control law -------------------------------------------------------------------------
     traction_margin: float = param(1.9, '1', 1.0, 10.0, 'available over needed traction')
     jam_margin: float = param(1.3, '1', 1.0, 10.0, 'torque limit over the torque a step needs')
+    slip_floor_margin: float = param(1.25, '1', 1.0, 10.0,
+                                     'where the drive cannot roll the full margin over a step, the least preload '
+                                     'still carries this margin over the demand (a slip back down the step is '
+                                     'worse than a slow climb)')
     engage_preload: float = param(30.0, 'N', 0.0, 1e4,
                                   'preload held from engagement until the device has shown its friction (the '
                                   "estimate's first reading while rolling) or the wheel has rolled steadily for "
@@ -325,9 +329,15 @@ class PreloadController:
             torque_room = p.motor_torque_max / p.wheel_radius / p.jam_margin * math.cos(beta) - base
             jam_limit = torque_room / (math.sin(beta) + rho)
             if target > jam_limit:
-                # Never below the preload that carries the bare demand (margin 1): a slip back down the
-                # step is worse than a slow climb, and the torque model is the cautious one of the two.
-                bare = self._cached(law, speed, beta, 1.0)[0]
+                # Never below the preload that carries the demand with slip_floor_margin: a slip back down
+                # the step is worse than a slow climb, and the torque model is the cautious one of the two.
+                # The margin is the friction belief's own uncertainty at a step: a belief learned from a
+                # slip is the device's sliding friction over the model's, read here through the
+                # transitional law, whose ratio to the device's may differ by the law's shape; 1.25 is
+                # about what the model's steady-rolling coefficient exceeds its sliding one by at the
+                # prototype's preloads (0.82 against 0.66 at 34 N), the margin the belief read against
+                # the rolling coefficient gave this floor implicitly.
+                bare = self._cached(law, speed, beta, p.slip_floor_margin)[0]
                 target = max(jam_limit, min(bare * self.boost, high), p.preload_min)
                 status = ControlStatus.LIMITED_JAM
         return target, status
@@ -449,10 +459,12 @@ class PreloadController:
                 self.boost = min(self.boost * p.slip_boost, p.slip_boost_max)
                 if p.adapt:
                     # what the contact could not carry is what it carried: the observer's reading, with
-                    # the demand believed as its floor (the reading is noisy, the demand a lower bound)
+                    # the demand believed as its floor (the reading is noisy, the demand a lower bound).
+                    # It carried it sliding (a stall too: the carriage stands while the wheel turns, a
+                    # slip of the whole rolling), so the device falls short of the sliding coefficient.
                     carried = max(self.traction_demand() * self._demand_ratio, self._carried)
                     self.estimator.slipped(sample.stamp, carried, sample.preload,
-                                           self.model_mu(Regime.STEADY_ROLLING, sample.preload, 0.0))
+                                           self.model_mu(Regime.SLIDING, sample.preload, 0.0))
             else:  # a slip that lasts: the grip is not back yet, raise the preload on
                 self.boost = min(self.boost * p.slip_boost ** (dt / p.slip_boost_time), p.slip_boost_max)
         elif not slipping:

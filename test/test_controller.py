@@ -33,7 +33,7 @@ def test_a_step_needs_more_preload_than_a_flat_and_a_steeper_reaction_more_still
     assert flat < gentle < steep
 
 
-def test_jam_limit_caps_the_step_target_by_the_drive_torque_down_to_the_bare_demand():
+def test_jam_limit_caps_the_step_target_by_the_drive_torque_down_to_the_floor_margin():
     beta = math.radians(14.0)
     for torque_max in (0.7, 0.45):
         params = dataclasses.replace(ControllerParams(), motor_torque_max=torque_max, adapt=False)
@@ -43,9 +43,11 @@ def test_jam_limit_caps_the_step_target_by_the_drive_torque_down_to_the_bare_dem
         torque = (c.demand(target, 5.5e-3) + target * math.sin(beta)) / math.cos(beta) * params.wheel_radius
         carried = target * (c.mu(Regime.TRANSITIONAL_ROLLING, target, 5.5e-3) * math.cos(beta) - math.sin(beta))
         limit = params.motor_torque_max / params.jam_margin
-        # the torque limit binds, or where it would leave less than the demand, the target carries the demand
-        assert (torque == pytest.approx(limit, rel=1e-6) and carried >= c.demand(target, 5.5e-3)) or \
-            (torque > limit and carried == pytest.approx(c.demand(target, 5.5e-3), rel=2e-3))  # the cache rounds speed
+        floor = params.slip_floor_margin * c.demand(target, 5.5e-3)
+        # the torque limit binds, or where it would leave less than the floor, the target carries the
+        # demand with slip_floor_margin
+        assert (torque == pytest.approx(limit, rel=1e-6) and carried >= floor) or \
+            (torque > limit and carried == pytest.approx(floor, rel=2e-3))  # the cache rounds speed
 
 
 def test_demand_falls_by_the_stage_load_ratio_after_each_transition():
@@ -116,7 +118,7 @@ def test_the_target_rises_at_once_and_falls_at_the_release_rate():
 
 def test_a_jam_limit_lowers_the_target_at_once():
     params = dataclasses.replace(ControllerParams(), preload_release_rate_max=0.01, motor_torque_max=0.55,
-                                 adapt=False)
+                                 slip_floor_margin=1.0, adapt=False)  # the floor under the static preload
     c = PreloadController(params)
     static = c.update(sample(0.0, Regime.STATIC, v=0.0)).preload_target
     c.update(sample(0.001, Regime.TRANSITIONAL_ROLLING, x=0.0))
@@ -155,7 +157,7 @@ def test_a_slip_teaches_the_friction_it_could_not_carry_and_a_lasting_one_raises
     c.update(sample(0.000))
     c.update(sample(0.001, Regime.SLIDING, preload=30.0))
     demand = c.traction_demand()
-    implied = demand / 30.0 / c.model_mu(Regime.STEADY_ROLLING, 30.0, 0.0)
+    implied = demand / 30.0 / c.model_mu(Regime.SLIDING, 30.0, 0.0)  # it slid
     assert c.params.friction_ratio_min < implied < c.params.friction_prior  # lower than believed: learned
     assert c.estimate.friction_ratio == pytest.approx(implied)
     first = c.boost
@@ -167,14 +169,16 @@ def test_a_slip_teaches_the_friction_it_could_not_carry_and_a_lasting_one_raises
 def test_a_slip_teaches_what_the_observer_saw_carried_when_it_exceeds_the_believed_demand(monkeypatch):
     """A load heavier than the controller was told: the contact carried what the equilibrium observer
     read (low-passed), so the friction it lacked is that over the preload, not the believed demand's
-    (which would call the device's friction lower than it is)."""
+    (which would call the device's friction lower than it is); and it carried it sliding, so the
+    belief is the device's friction over the model's sliding coefficient."""
     c = PreloadController()
     carried = 1.4 * c.traction_demand()
     monkeypatch.setattr(c, 'observed_traction', lambda _sample: carried)
     for k in range(3000):  # 3 s of rolling: six filter times
         c.update(sample(k * 1e-3))
     c.update(sample(3.0, Regime.SLIDING, preload=30.0))
-    mu = c.model_mu(Regime.STEADY_ROLLING, 30.0, 0.0)
+    mu = c.model_mu(Regime.SLIDING, 30.0, 0.0)
+    assert mu < 0.9 * c.model_mu(Regime.STEADY_ROLLING, 30.0, 0.0)  # the distinction matters
     assert c.estimate.friction_ratio == pytest.approx(carried / 30.0 / mu, rel=0.01)
     assert c.estimate.friction_ratio > 1.3 * c.traction_demand() / 30.0 / mu
 
