@@ -334,9 +334,9 @@ class PreloadController:
                 # The margin is the friction belief's own uncertainty at a step: a belief learned from a
                 # slip is the device's sliding friction over the model's, read here through the
                 # transitional law, whose ratio to the device's may differ by the law's shape; 1.25 is
-                # about what the model's steady-rolling coefficient exceeds its sliding one by at the
-                # prototype's preloads (0.82 against 0.66 at 34 N), the margin the belief read against
-                # the rolling coefficient gave this floor implicitly.
+                # about what the model's steady-rolling coefficient exceeds its sliding one by (1.16-1.24
+                # over 20-70 N on the model's rubber), the margin the belief read against the rolling
+                # coefficient gave this floor implicitly.
                 bare = self._cached(law, speed, beta, p.slip_floor_margin)[0]
                 target = max(jam_limit, min(bare * self.boost, high), p.preload_min)
                 status = ControlStatus.LIMITED_JAM
