@@ -2,14 +2,14 @@
 
 `ControlNode` binds its parameter classes (`ParameterBinding`, with `OutputWaitParams`), keeps the
 sensor-input counts and a steady-clock stale watchdog, and reports through one `Diagnostics`. A
-subclass makes its output publishers (`outputs`), then `_take_sensors` (which subscribes to the
-samples once the answering output has its readers), sets `stale_timeout` (s) before `_start_watchdog`, and
-implements `_statuses()` (`_input_status` makes the shared one), `_on_parameters` and, if it counts
-per window, `_reset_window`. At exit `run_node` gives the outputs' readers a bounded wait to
-acknowledge what they were sent. `read_joints`
-reads a JointState by joint name, `fmt` (`tdrive_control.key_values`) writes a KeyValue, and
-`run_node` is a control node's main(). New parameters reach the pure objects through their own
-`set_params`, which keeps their state.
+subclass makes its output publishers (`outputs`), then calls `_take_sensors` (which subscribes to
+the samples once the answering output has its readers), sets `stale_timeout` (s) before
+`_start_watchdog`, and implements `_statuses()` (`_input_status` makes the shared one),
+`_on_parameters` and, if it counts per window, `_reset_window`. At exit `run_node` gives the
+outputs' readers a bounded wait to acknowledge what they were sent. `read_joints` reads a
+JointState by joint name, `fmt` (`tdrive_control.key_values`) writes a KeyValue, and `run_node` is a
+control node's main(). New parameters reach the pure objects through their own `set_params`, which
+keeps their state.
 """
 from __future__ import annotations
 
