@@ -268,6 +268,16 @@ def test_plant_steps_only_once_its_sensor_and_truth_readers_have_matched(graphs)
     graph.spin_until(lambda: len(graph.sensors) >= 200, 'the plant to step once its readers have matched')
 
 
+def test_plant_steps_anyway_after_graph_timeout_and_says_what_was_missing(graphs):
+    # 3 sensor readers never match (the probe is the one); after 0.5 s of wall time it steps regardless
+    started = time.monotonic()  # before the plant: its deadline is later
+    graph = graphs(dict(PROTOTYPE, duration=0.2, wait_for_subscribers=3, graph_timeout=0.5))
+    graph.spin_until(lambda: len(graph.sensors) >= 1, 'the plant to step after its graph_timeout', timeout=10.0)
+    assert time.monotonic() - started >= 0.5, 'stepped before graph_timeout without its readers'
+    graph.spin_until(lambda: len(graph.sensors) >= 200, 'every sample')
+    assert graph.plant._state != 'waiting for the graph'
+
+
 def test_truth_follows_the_regimes_in_order_with_the_sample_stamps(graphs):
     graph = graphs(dict(PROTOTYPE, duration=1.0))
     graph.spin_until(lambda: len(graph.truth) >= 1000, 'all 1000 truth samples')

@@ -28,15 +28,13 @@ from tdrive_control.interfaces import HARDWARE_ID, SENSORS_TOPIC, sensors_status
 from tdrive_control.key_values import fmt
 from tdrive_control.nodes.diagnostics import Diagnostics, status
 from tdrive_control.nodes.qos import STREAM_QOS
-from tdrive_control.nodes.ros_executor import node_main, steady_ns, wait_for_acks
+from tdrive_control.nodes.ros_executor import GraphWait, node_main, steady_ns, wait_for_acks
 from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.throttled_log import ThrottledLog
 from tdrive_control.parameters import declarations, param
 
 WATCHDOG_PERIOD_RANGE = (0.005, 0.5)
 """The stale-input watchdog checks every stale_timeout / 2 wall seconds, within these bounds."""
-OUTPUT_POLL_PERIOD = 0.02
-"""Wall seconds between looks at the output's matched readers, before the node takes samples."""
 
 
 @dataclass(frozen=True)
@@ -117,8 +115,7 @@ class ControlNode(Node):
         self.output_wait: OutputWaitParams = self.parameters.objects[OutputWaitParams]
         self.outputs: tuple = ()
         """The node's stream publishers, whose readers get a bounded wait to acknowledge at exit."""
-        self._sensors_sub = self._output_timer = None
-        self._output_deadline_ns = 0
+        self._sensors_sub = self._output_wait = None
         self.stale_timeout = 0.0
         self.received = 0
         self._last_arrival_ns: int | None = None
@@ -150,21 +147,18 @@ class ControlNode(Node):
         if wait.wait_for_subscribers == 0:
             self._subscribe_sensors(on_sensors)
             return
-        self._output_deadline_ns = steady_ns() + int(wait.graph_timeout * 1e9)
-        self._output_timer = self.create_timer(OUTPUT_POLL_PERIOD, lambda: self._check_output(output, on_sensors),
-                                               clock=self._steady)
 
-    def _check_output(self, output, on_sensors: Callable[[JointState], None]) -> None:
-        matched = output.get_subscription_count()
-        ready = matched >= self.output_wait.wait_for_subscribers
-        if self._sensors_sub is not None or (not ready and steady_ns() < self._output_deadline_ns):
-            return
-        self._output_timer.cancel()  # called from its own callback: cancel, not destroy
-        if not ready:
-            self.get_logger().warning(f'graph_timeout {self.output_wait.graph_timeout:g} s: {matched} of '
-                                      f'{self.output_wait.wait_for_subscribers} subscribers matched '
-                                      f'{output.topic_name}; taking samples anyway')
-        self._subscribe_sensors(on_sensors)
+        def matched() -> bool:
+            return output.get_subscription_count() >= wait.wait_for_subscribers
+
+        def take(ready: bool) -> None:
+            if not ready:
+                self.get_logger().warning(f'graph_timeout {wait.graph_timeout:g} s: '
+                                          f'{output.get_subscription_count()} of {wait.wait_for_subscribers} '
+                                          f'subscribers matched {output.topic_name}; taking samples anyway')
+            self._subscribe_sensors(on_sensors)
+
+        self._output_wait = GraphWait(self, matched, wait.graph_timeout, take)
 
     def _subscribe_sensors(self, on_sensors: Callable[[JointState], None]) -> None:
         self._sensors_sub = self.create_subscription(JointState, SENSORS_TOPIC, on_sensors, STREAM_QOS,

@@ -19,6 +19,7 @@ from typing import Callable
 
 import rclpy
 import rclpy.executors
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
@@ -30,6 +31,8 @@ from tdrive_control.parameters import ParameterError
 SPIN_SLICE_S = 0.5
 DRAIN_SLICE_S = 0.1
 DRAIN_MAX_S = 2.0
+GRAPH_POLL_PERIOD = 0.02
+"""Wall seconds between looks at the graph while a node waits for its peers (`GraphWait`)."""
 
 steady_ns = time.monotonic_ns
 """Now on rclpy's STEADY_TIME clock (rcutils reads CLOCK_MONOTONIC, as this does), in integer ns,
@@ -70,6 +73,29 @@ def wait_for_acks(publishers, timeout_s: float = 1.0) -> None:
             publisher.wait_for_all_acked(Duration(seconds=timeout_s))
         except Exception:  # noqa: BLE001 - the context may be going down already: nothing to wait for
             return
+
+
+class GraphWait:
+    """Before a node starts: look at `ready()` every GRAPH_POLL_PERIOD of steady time until it holds
+    or `timeout_s` has passed, then call `then(ready)` once, from the executor (rclpy has no graph
+    event for a match, so every waiting node polls). `ready` reads what only this node knows, such
+    as its writers' matched readers (docs/design.md, "QoS")."""
+
+    def __init__(self, node, ready: Callable[[], bool], timeout_s: float, then: Callable[[bool], None]):
+        self._ready, self._then = ready, then
+        self._deadline_ns = steady_ns() + int(timeout_s * 1e9)
+        self.done = False
+        self._timer = node.create_timer(GRAPH_POLL_PERIOD, self._look, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _look(self) -> None:
+        if self.done:  # a tick already queued when the wait ended
+            return
+        ready = self._ready()
+        if not ready and steady_ns() < self._deadline_ns:
+            return
+        self.done = True
+        self._timer.cancel()  # called from its own callback: cancel, not destroy
+        self._then(ready)
 
 
 def one_line(error: BaseException) -> str:

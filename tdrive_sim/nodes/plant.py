@@ -26,7 +26,7 @@ from sensor_msgs.msg import JointState
 from tdrive_control.interfaces import CLOCK_TOPIC, SENSORS_TOPIC, SIM_HARDWARE_ID, THRUST_TOPIC, TRUTH_TOPIC
 from tdrive_control.nodes.diagnostics import Diagnostics, status
 from tdrive_control.nodes.qos import CLOCK_QOS, LATCHED_STREAM_QOS, STREAM_QOS
-from tdrive_control.nodes.ros_executor import node_main, steady_ns, wait_for_acks
+from tdrive_control.nodes.ros_executor import GraphWait, node_main, steady_ns, wait_for_acks
 from tdrive_control.nodes.ros_parameters import ParameterBinding
 from tdrive_control.nodes.stamps import seconds_ns, stamp_ns, stamp_seconds
 from tdrive_control.nodes.throttled_log import ThrottledLog
@@ -36,8 +36,6 @@ from tdrive_sim.plant_run import PlantRun
 from tdrive_sim.scene import plant_declarations
 
 NODE_NAME = 'plant'
-GRAPH_POLL_PERIOD = 0.02
-"""Wall seconds between looks, before stepping, for the awaited peers in the graph."""
 EXIT_POLL_PERIOD = 0.002
 """Wall seconds between checks for the last sample's answer before an exit_when_done exit."""
 
@@ -56,7 +54,7 @@ class PlantNode(Node):
         self.sim, self.scheduler, self.report = self.loop.sim, self.loop.scheduler, self.loop.report
         self._state = 'running'
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._step_timer = self._exit_timer = self._graph_timer = None
+        self._step_timer = self._exit_timer = self._graph_wait = None
         self._exit_deadline_ns = 0
         self.on_done = None
         """Called once when stepping ends (finished or failed); `main` uses it for exit_when_done."""
@@ -74,8 +72,8 @@ class PlantNode(Node):
         self.diagnostics.baseline()
         if self.node_params.wait_for_subscribers > 0 or self.node_params.wait_for_truth_subscribers > 0:
             self._state = 'waiting for the graph'
-            self._graph_deadline_ns = steady_ns() + int(self.node_params.graph_timeout * 1e9)
-            self._graph_timer = self.create_timer(GRAPH_POLL_PERIOD, self._check_graph, clock=self._steady)
+            self._graph_wait = GraphWait(self, lambda: self.loop.graph_ready(self._graph_counts()),
+                                         self.node_params.graph_timeout, self._graph_answered)
         else:
             self._start_stepping()
         self.get_logger().info(self.loop.start_note())
@@ -88,19 +86,15 @@ class PlantNode(Node):
 
     # --- stepping -------------------------------------------------------------------------------
 
-    def _check_graph(self) -> None:
+    def _graph_counts(self) -> GraphCounts:
+        return GraphCounts(self._sensors_pub.get_subscription_count(), self._truth_pub.get_subscription_count(),
+                           self._thrust_sub.get_publisher_count())
+
+    def _graph_answered(self, ready: bool) -> None:
         """Start stepping once the awaited peers have matched (docs/design.md, "The plant")."""
-        node = self.node_params
-        counts = GraphCounts(self._sensors_pub.get_subscription_count(), self._truth_pub.get_subscription_count(),
-                             self._thrust_sub.get_publisher_count())
-        ready = self.loop.graph_ready(counts)
-        if not ready and steady_ns() < self._graph_deadline_ns:
-            return
-        self.destroy_timer(self._graph_timer)
-        self._graph_timer = None
         if not ready:
-            self.get_logger().warning(f'graph_timeout {node.graph_timeout:g} s: {counts.describe(node)}; '
-                                      'stepping anyway')
+            self.get_logger().warning(f'graph_timeout {self.node_params.graph_timeout:g} s: '
+                                      f'{self._graph_counts().describe(self.node_params)}; stepping anyway')
         self._state = 'running'
         self._start_stepping()
 
