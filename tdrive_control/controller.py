@@ -129,6 +129,10 @@ class ControllerParams:
                                             'below this share of the friction in use the creep law is too '
                                             'nearly linear to show the limit (a 10 % error of the creep is a 30 % '
                                             'error of the utilisation there): only a lower bound is learned')
+    saturation_filter_time: float = param(0.1, 's', 1e-3, 10.0,
+                                          'low-pass of the slip ratio read for the end of the grip (a creep of '
+                                          'full sliding bounds the friction at once): short against the 0.5-1 s '
+                                          'a release takes from there to a slip')
     regime_wait: float = param(0.0, 's', 0.0, 10.0,
                                'node: wait up to this long (wall time) for the regime a sample is paired with '
                                'before using the latest one (0: never wait; lockstep runs wait 5 s, to be '
@@ -142,7 +146,8 @@ class ControllerParams:
             min_utilisation=self.estimate_min_utilisation, max_loading_rate=self.estimate_max_loading_rate,
             creep_tolerance=self.estimate_creep_tolerance, relaxations=self.estimate_relaxations,
             friction_prior=self.friction_prior, friction_ratio_min=self.friction_ratio_min,
-            friction_ratio_max=self.friction_ratio_max, demand_ratio_max=self.demand_ratio_max)
+            friction_ratio_max=self.friction_ratio_max, demand_ratio_max=self.demand_ratio_max,
+            saturation_filter_time=self.saturation_filter_time)
 
     def check(self) -> None:
         if not self.friction_ratio_min <= self.friction_prior <= self.friction_ratio_max:
@@ -463,7 +468,7 @@ class PreloadController:
                     # It carried it sliding (a stall too: the carriage stands while the wheel turns, a
                     # slip of the whole rolling), so the device falls short of the sliding coefficient.
                     carried = max(self.traction_demand() * self._demand_ratio, self._carried)
-                    self.estimator.slipped(sample.stamp, carried, sample.preload,
+                    self.estimator.grip_limit(sample.stamp, carried, sample.preload,
                                            self.model_mu(Regime.SLIDING, sample.preload, 0.0))
             else:  # a slip that lasts: the grip is not back yet, raise the preload on
                 self.boost = min(self.boost * p.slip_boost ** (dt / p.slip_boost_time), p.slip_boost_max)

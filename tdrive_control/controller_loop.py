@@ -130,13 +130,13 @@ class EstimateGate:
         if estimate is None:
             return None
         belief = (estimate.friction_ratio, estimate.friction_source, estimate.demand_ratio, estimate.demand_source,
-                  command.contact_modulus)
+                  command.contact_modulus, estimate.grip_limits)
         if belief == self._sent and command.stamp - self._sent_at < self.period:
             return None
         self._sent, self._sent_at = belief, command.stamp
         return (fmt(estimate.friction_ratio), estimate.friction_source.value, fmt(estimate.demand_ratio),
                 estimate.demand_source.value, fmt(command.contact_modulus), fmt(estimate.traction),
-                fmt(estimate.utilisation), fmt(estimate.age))
+                fmt(estimate.utilisation), fmt(estimate.age), str(estimate.grip_limits))
 
 
 class ControllerLoop:

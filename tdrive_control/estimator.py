@@ -41,6 +41,7 @@ class EstimatorSettings:
     friction_ratio_min: float = 0.5
     friction_ratio_max: float = 1.3
     demand_ratio_max: float = 2.0
+    saturation_filter_time: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,8 @@ class Estimate:
     """Share of the available friction the contact uses (eq. 31-32), NaN while none."""
     age: float
     """s since the last accepted sample (inf before the first)."""
+    grip_limits: int = 0
+    """Times the contact was read at the end of its grip (a slip, or the creep of full sliding)."""
 
 
 def creep_excess(utilisation: float) -> float:
@@ -107,6 +110,8 @@ class DeviceEstimator:
         self._traction = math.nan
         self._utilisation = math.nan
         self.refused = 0
+        self.grip_limits = 0
+        self._saturated = False
 
     def _filter(self, name: str, value: float, dt: float, tau: float | None = None) -> float:
         previous = self._filtered.get(name)
@@ -157,6 +162,7 @@ class DeviceEstimator:
         if not steady or rolling_speed < s.min_speed:
             self._steady_since = None
             self._filtered.clear()
+            self._saturated = False
             return
         if self._steady_since is None:
             self._steady_since = stamp
@@ -171,6 +177,8 @@ class DeviceEstimator:
         stiffness = self._filter('stiffness', creep_stiffness, dt)
         mu = self._filter('mu', model_mu, dt)
         demand = self._filter('demand', model_demand, dt)
+        self._check_saturation(stamp, dt, rolling_speed, slip_speed, normal_force, creep_stiffness, model_mu,
+                               model_demand, carried)
         # The deflection relaxes with the time constant sigma / v: after a regime change (a step above
         # all) it carries what the change left for a few of them, and the traction is not the load.
         settle = max(s.settle_time, s.relaxations * sigma / max(rolling_speed, s.min_speed))
@@ -198,14 +206,46 @@ class DeviceEstimator:
             friction = max(traction / (s.min_utilisation * force) / mu, self._friction)
         self._friction += (friction - self._friction) * gain
 
-    def slipped(self, stamp: float, traction: float, normal_force: float, model_mu: float) -> None:
-        """A slip: the contact could not carry `traction` at `normal_force`, so the device's friction
-        is below traction / normal_force; the belief drops to that at once (never raised by a slip)."""
+    def _check_saturation(self, stamp: float, dt: float, rolling_speed: float, slip_speed: float,
+                          normal_force: float, creep_stiffness: float, model_mu: float, model_demand: float,
+                          carried: float) -> None:
+        """The grip's end before a slip: a creep at or beyond the law's full-sliding creep.
+
+        By eq. 31-32 the creep of a traction F_x is at most ``3 F_x / C`` (the creep excess of a
+        contact using all its friction, `creep_excess(1)`); beyond it the contact slides. While the
+        preload is let go after a step or the start, a device short of the model's friction shows
+        this creep for the 0.5-1 s before its carriage runs back (docs/estimation.md, "The end of
+        the grip"); the slow estimate, which waits for the deflection to relax, has not read it by
+        then. So once the wheel has rolled steadily for settle_time, a creep whose low-pass over
+        saturation_filter_time reaches ``3 F_x / C`` bounds the friction by what the contact carries
+        at this preload under the model's rolling coefficient, as a slip does (`grip_limit`): once
+        per crossing. The creep is held against the traction believed (the model's demand, raised by
+        what the estimate has learned), the lower of it and the observer's reading, so that the
+        warning comes early; the bound takes the higher, `carried` (the observer's low-passed
+        reading) where the device carries more than it was told, so that it is not pessimistic.
+        """
+        s = self.settings
+        fast = abs(self._filter('slip_fast', slip_speed, dt, s.saturation_filter_time))
+        rolling = self._filter('rolling_fast', rolling_speed, dt, s.saturation_filter_time)
+        if stamp - self._steady_since < s.settle_time:
+            return
+        traction = model_demand * min(max(self._demand, 1.0), s.demand_ratio_max)
+        saturated = creep_stiffness * fast / max(rolling, 1e-9) >= creep_excess(1.0) * traction
+        if saturated and not self._saturated:
+            self.grip_limit(stamp, max(traction, carried), normal_force, model_mu)
+        self._saturated = saturated
+
+    def grip_limit(self, stamp: float, traction: float, normal_force: float, model_mu: float) -> None:
+        """The contact at the end of its grip: it carried `traction` at `normal_force` and could carry
+        no more (a slip, or the creep of full sliding), so the device's friction is at most
+        traction / normal_force, read against `model_mu`, the model's coefficient of the way it was
+        carried; the belief drops to that at once (never raised by this)."""
         if not all(math.isfinite(v) and v > 0.0 for v in (traction, normal_force, model_mu)):
             return
         self._refresh(stamp)
         self._friction = min(self._friction, traction / normal_force / model_mu)
         self._accepted_at = stamp
+        self.grip_limits += 1
 
     def _live(self, stamp: float) -> bool:
         """A sample was accepted within the lifetime."""
@@ -224,4 +264,5 @@ class DeviceEstimator:
         s = self.settings
         friction = min(max(self._friction if live else s.friction_prior, s.friction_ratio_min), s.friction_ratio_max)
         demand = min(max(self._demand, 1.0), s.demand_ratio_max) if live else 1.0
-        return Estimate(stamp, friction, source, demand, source, self._traction, self._utilisation, age)
+        return Estimate(stamp, friction, source, demand, source, self._traction, self._utilisation, age,
+                        self.grip_limits)

@@ -39,7 +39,7 @@ IDENTIFICATION_KEYS = ('device_modulus', 'damping_time')
 """Regime values always carried: what the detector identified of the device (E* in Pa, tau_c in s)."""
 ESTIMATE_STATUS = 'tdrive/estimate'
 ESTIMATE_KEYS = ('friction_ratio', 'friction_source', 'demand_ratio', 'demand_source', 'contact_modulus',
-                 'traction', 'utilisation', 'age')
+                 'traction', 'utilisation', 'age', 'grip_limits')
 """The values of the controller's estimate status, in order (sources are 'model' or 'estimated')."""
 THRUST_FRAME_ID = 'tdrive_preload'
 HARDWARE_ID = 'tdrive'

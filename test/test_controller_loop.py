@@ -92,19 +92,21 @@ def test_previous_pairing_answers_with_the_regime_of_the_sample_before():
 
 # --- the estimate ---------------------------------------------------------------------------------
 
-def command(stamp: float, friction_ratio: float = 1.0, estimate: bool = True) -> Command:
-    belief = Estimate(stamp, friction_ratio, EstimateSource.ESTIMATED, 1.2, EstimateSource.MODEL, 3.5, 0.25, 0.01)
+def command(stamp: float, friction_ratio: float = 1.0, estimate: bool = True, grip_limits: int = 0) -> Command:
+    belief = Estimate(stamp, friction_ratio, EstimateSource.ESTIMATED, 1.2, EstimateSource.MODEL, 3.5, 0.25, 0.01,
+                      grip_limits)
     return Command(stamp, 40.0, 30.0, 0.8, 0.0, 0.0, 5.0, ControlStatus.OK, estimate=belief if estimate else None,
                    contact_modulus=2.5e6)
 
 
 def test_the_estimate_goes_out_when_the_belief_changes_and_every_period_otherwise():
     gate = EstimateGate(period=0.1)
-    assert gate.values(command(1.0)) == ('1.0', 'estimated', '1.2', 'model', '2500000.0', '3.5', '0.25', '0.01')
+    assert gate.values(command(1.0)) == ('1.0', 'estimated', '1.2', 'model', '2500000.0', '3.5', '0.25', '0.01', '0')
     assert gate.values(command(1.05)) is None
     assert gate.values(command(1.06, friction_ratio=0.9)) is not None  # a new belief: at once
     assert gate.values(command(1.15, friction_ratio=0.9)) is None
     assert gate.values(command(1.17, friction_ratio=0.9)) is not None  # 0.11 s after the last one sent
+    assert gate.values(command(1.18, friction_ratio=0.9, grip_limits=1))[-1] == '1'  # a grip limit: at once
     assert gate.values(command(2.0, estimate=False)) is None
 
 

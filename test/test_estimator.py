@@ -81,6 +81,45 @@ def test_a_creep_in_the_linear_law_raises_the_friction_only_to_the_bound_it_prov
     assert estimator.estimate(end).friction_ratio == pytest.approx(bound, rel=0.01)
 
 
+def creeping(estimator, excess, seconds, start=0.0, traction=14.9, observed=None, force=30.0, stiffness=200.0,
+             mu_model=1.0, speed=5e-3, dt=1e-3):
+    """`seconds` of steady rolling from `start` at a creep of `excess` times F_x / C (the law allows 1 to 3)."""
+    slip = excess * traction / stiffness * speed
+    n = int(round(seconds / dt))
+    for k in range(n):
+        estimator.update(start + k * dt, True, speed, slip, force, traction if observed is None else observed,
+                         stiffness, mu_model, traction)
+    return start + n * dt
+
+
+def test_a_creep_of_full_sliding_bounds_the_friction_at_once():
+    """Beyond the law's full-sliding creep (3 F_x / C) the contact is at the end of its grip: the belief
+    drops within a few saturation_filter_time to the friction that carries F_x at this preload, once
+    per crossing; a creep short of it (0.97 of the grip) teaches nothing before the slow estimate."""
+    settings = EstimatorSettings()
+    estimator = DeviceEstimator(settings)
+    end = creeping(estimator, creep_excess(0.97), settings.settle_time + 0.5, force=25.0)
+    assert estimator.grip_limits == 0 and estimator.estimate(end).friction_ratio == settings.friction_prior
+    end = creeping(estimator, 3.3, 5 * settings.saturation_filter_time, start=end, force=25.0)
+    estimate = estimator.estimate(end)
+    assert estimate.grip_limits == 1 and estimate.friction_source is EstimateSource.ESTIMATED
+    assert estimate.friction_ratio == pytest.approx(14.9 / 25.0, rel=1e-6)
+    creeping(estimator, 3.3, 1.0, start=end, force=25.0)  # the same crossing: no second limit
+    assert estimator.grip_limits == 1
+
+
+def test_the_grip_limit_waits_out_a_regime_change_and_reads_the_observed_traction():
+    """Just after the detector's steady rolling begins (within settle_time) the creep is a step's or the
+    start's; after it, the bound takes the observer's traction where it reads more than the model's."""
+    settings = EstimatorSettings()
+    estimator = DeviceEstimator(settings)
+    end = creeping(estimator, 4.0, 0.8 * settings.settle_time, observed=20.0)
+    assert estimator.grip_limits == 0
+    end = creeping(estimator, 4.0, settings.settle_time, start=end, observed=20.0)
+    assert estimator.grip_limits == 1
+    assert estimator.estimate(end).friction_ratio == pytest.approx(20.0 / 30.0, rel=0.02)
+
+
 def rolling_sample(t, preload=30.0, modulus=math.nan, regime=Regime.STEADY_ROLLING):
     return ControlInput(t, regime, 0.01 + 5e-3 * t, 5e-3, 30 * math.pi / 180 + 0.02, 0.003, preload,
                         5.2e-3 / 0.025, modulus)
