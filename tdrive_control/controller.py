@@ -469,7 +469,7 @@ class PreloadController:
                     # slip of the whole rolling), so the device falls short of the sliding coefficient.
                     carried = max(self.traction_demand() * self._demand_ratio, self._carried)
                     self.estimator.grip_limit(sample.stamp, carried, sample.preload,
-                                           self.model_mu(Regime.SLIDING, sample.preload, 0.0))
+                                              self.model_mu(Regime.SLIDING, sample.preload, 0.0))
             else:  # a slip that lasts: the grip is not back yet, raise the preload on
                 self.boost = min(self.boost * p.slip_boost ** (dt / p.slip_boost_time), p.slip_boost_max)
         elif not slipping:
