@@ -220,9 +220,9 @@ class DeviceEstimator:
         saturation_filter_time reaches ``3 F_x / C`` bounds the friction by what the contact carries
         at this preload under the model's rolling coefficient, as a slip does (`grip_limit`): once
         per crossing. The creep is held against the traction believed (the model's demand, raised by
-        what the estimate has learned), the lower of it and the observer's reading, so that the
-        warning comes early; the bound takes the higher, `carried` (the observer's low-passed
-        reading) where the device carries more than it was told, so that it is not pessimistic.
+        what the estimate has learned), not the observer's reading, which is higher where the device
+        carries more than it was told: the warning comes early. The bound takes the higher of the
+        two (`carried`: the observer's low-passed reading), so that it is not pessimistic.
         """
         s = self.settings
         fast = abs(self._filter('slip_fast', slip_speed, dt, s.saturation_filter_time))

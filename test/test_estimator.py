@@ -147,3 +147,26 @@ def test_without_adaptation_the_controller_is_the_model_alone():
     assert fixed.status in (ControlStatus.OK, ControlStatus.LIMITED_ACTUATOR)
     assert fixed.preload_target < params.engage_preload == adaptive.preload_target  # no engagement hold
     assert cautious.preload_target > fixed.preload_target  # a cautious prior asks for more
+
+
+def test_the_controller_raises_its_preload_where_the_creep_shows_the_end_of_the_grip():
+    """A release on a device short of grip: the slip ratio climbs past the law's full-sliding creep
+    while the carriage still rolls forward. The belief drops before any slip and the target rises;
+    the same run at a creep of half the grip keeps the model's friction and its target."""
+    def run(excess):
+        controller = PreloadController(ControllerParams(engage_preload=0.0))
+        dt, v, preload = 2e-3, 5e-3, 30.0
+        stiffness = controller.creep_stiffness(preload)
+        slip_ratio = excess * controller.traction_demand() / stiffness
+        surface = v * (2.0 + slip_ratio) / (2.0 - slip_ratio)  # (surface - v) / ((surface + v) / 2)
+        commands = [controller.update(ControlInput(k * dt, Regime.STEADY_ROLLING, 0.01 + v * k * dt, v,
+                                                   30 * math.pi / 180 + 0.02, 0.003, preload, surface / 0.025))
+                    for k in range(int(2.0 / dt))]
+        return commands[0], commands[-1]
+
+    first, last = run(creep_excess(0.5))
+    assert last.estimate.grip_limits == 0 and last.estimate.friction_ratio == 1.0
+    assert last.preload_target == pytest.approx(first.preload_target, rel=0.02)
+    first, last = run(3.3)  # beyond the law's 3 F_x / C
+    assert last.estimate.grip_limits == 1 and last.estimate.friction_ratio < 1.0
+    assert last.preload_target > 1.2 * first.preload_target
