@@ -219,20 +219,22 @@ class DeviceEstimator:
         then. So once the wheel has rolled steadily for settle_time, a creep whose low-pass over
         saturation_filter_time reaches ``3 F_x / C`` bounds the friction by what the contact carries
         at this preload under the model's rolling coefficient, as a slip does (`grip_limit`): once
-        per crossing. The creep is held against the traction believed (the model's demand, raised by
-        what the estimate has learned), not the observer's reading, which is higher where the device
-        carries more than it was told: the warning comes early. The bound takes the higher of the
-        two (`carried`: the observer's low-passed reading), so that it is not pessimistic.
+        per crossing. F_x is the traction best known: the higher of the traction believed (the
+        model's demand, raised by what the estimate has learned) and the observer's low-passed
+        reading (`carried`), as a slip reads it. Under a load heavier than the controller was told
+        the believed demand alone would inflate the creep excess by the load's ratio and call a
+        contact with grip to spare saturated; on an unseen draw of the envelope that raised the mean
+        thrust of five slip-free cases by 5-10 N (docs/estimation.md).
         """
         s = self.settings
         fast = abs(self._filter('slip_fast', slip_speed, dt, s.saturation_filter_time))
         rolling = self._filter('rolling_fast', rolling_speed, dt, s.saturation_filter_time)
         if stamp - self._steady_since < s.settle_time:
             return
-        traction = model_demand * min(max(self._demand, 1.0), s.demand_ratio_max)
+        traction = max(model_demand * min(max(self._demand, 1.0), s.demand_ratio_max), carried)
         saturated = creep_stiffness * fast / max(rolling, 1e-9) >= creep_excess(1.0) * traction
         if saturated and not self._saturated:
-            self.grip_limit(stamp, max(traction, carried), normal_force, model_mu)
+            self.grip_limit(stamp, traction, normal_force, model_mu)
         self._saturated = saturated
 
     def grip_limit(self, stamp: float, traction: float, normal_force: float, model_mu: float) -> None:

@@ -110,12 +110,16 @@ def test_a_creep_of_full_sliding_bounds_the_friction_at_once():
 
 def test_the_grip_limit_waits_out_a_regime_change_and_reads_the_observed_traction():
     """Just after the detector's steady rolling begins (within settle_time) the creep is a step's or the
-    start's; after it, the bound takes the observer's traction where it reads more than the model's."""
+    start's; after it, the creep is read against the observer's traction where it reads more than the
+    model's: a heavier load than told explains a creep of 3.5 times the believed demand's (2.6 times
+    the observed 20 N's), and only beyond 3 times the observed traction's is the grip at its end."""
     settings = EstimatorSettings()
     estimator = DeviceEstimator(settings)
-    end = creeping(estimator, 4.0, 0.8 * settings.settle_time, observed=20.0)
+    end = creeping(estimator, 4.5, 0.8 * settings.settle_time, observed=20.0)
     assert estimator.grip_limits == 0
-    end = creeping(estimator, 4.0, settings.settle_time, start=end, observed=20.0)
+    end = creeping(estimator, 3.5, settings.settle_time, start=end, observed=20.0)
+    assert estimator.grip_limits == 0
+    end = creeping(estimator, 4.5, 5 * settings.saturation_filter_time, start=end, observed=20.0)
     assert estimator.grip_limits == 1
     assert estimator.estimate(end).friction_ratio == pytest.approx(20.0 / 30.0, rel=0.02)
 
